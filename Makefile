@@ -1,0 +1,159 @@
+# facet — plain GNU Makefile. Targets: all check bench demo install clean.
+#   make SAN=1 ...   AddressSanitizer + UBSan build in build-san/
+#   make check       builds both and runs every test tier (plain, sanitized)
+PREFIX   ?= /usr/local
+DESTDIR  ?=
+SAN      ?= 0
+ifeq ($(SAN),1)
+BUILD    ?= build-san
+else
+BUILD    ?= build
+endif
+
+CC       ?= gcc
+CXX      ?= g++
+PKG_CONFIG ?= pkg-config
+
+WARN     := -Wall -Wextra -Werror -Wshadow -Wpointer-arith -Wstrict-prototypes \
+            -Wmissing-prototypes -Wformat=2 -Wundef -Wvla
+OPT      ?= -O2
+CPPFLAGS += -I. -D_GNU_SOURCE -MMD -MP
+CFLAGS   += -std=c17 $(OPT) -g -pthread $(WARN) -fno-strict-aliasing
+CXXFLAGS += -std=c++17 $(OPT) -g -pthread -Wall -Wextra -Werror
+LDFLAGS  += -pthread -Wl,--as-needed
+ifeq ($(SAN),1)
+SANFLAGS := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all
+CFLAGS   += $(SANFLAGS)
+CXXFLAGS += $(SANFLAGS)
+LDFLAGS  += $(SANFLAGS)
+endif
+
+# --- required libraries ---------------------------------------------------
+REQ_PKGS := libpng libtiff-4 jansson inih libsystemd libcrypto
+PKG_CFLAGS := $(shell $(PKG_CONFIG) --cflags $(REQ_PKGS))
+PKG_LIBS   := $(shell $(PKG_CONFIG) --libs $(REQ_PKGS))
+
+# --- optional backends, probed (ustreamer style) --------------------------
+HAVE_ARAVIS    := $(shell $(PKG_CONFIG) --exists aravis-0.8 && echo 1)
+HAVE_GPIOD     := $(shell $(PKG_CONFIG) --exists libgpiod && echo 1)
+GPIOD_MAJOR    := $(firstword $(subst ., ,$(shell $(PKG_CONFIG) --modversion libgpiod 2>/dev/null)))
+HAVE_LIBCAMERA := $(shell $(PKG_CONFIG) --exists libcamera && echo 1)
+# Debian ships opencv4.pc only with the full libopencv-dev; the three
+# modules we use are found by their headers.
+OPENCV_INC     ?= /usr/include/opencv4
+HAVE_OPENCV    := $(shell test -f $(OPENCV_INC)/opencv2/calib3d.hpp && echo 1)
+
+C_SRCS   := $(wildcard common/*.c model/*.c io/*.c config/*.c core/*.c drivers/*.c calib/*.c)
+CXX_SRCS :=
+C_SRCS   := $(filter-out drivers/aravis%.c drivers/gpiod%.c,$(C_SRCS))
+ifeq ($(HAVE_ARAVIS),1)
+C_SRCS     += $(wildcard drivers/aravis*.c)
+CPPFLAGS   += -DFACET_HAVE_ARAVIS=1
+PKG_CFLAGS += $(shell $(PKG_CONFIG) --cflags aravis-0.8)
+PKG_LIBS   += $(shell $(PKG_CONFIG) --libs aravis-0.8)
+endif
+ifeq ($(HAVE_GPIOD),1)
+C_SRCS     += $(wildcard drivers/gpiod.c drivers/gpiod_v$(GPIOD_MAJOR).c)
+CPPFLAGS   += -DFACET_HAVE_GPIOD=1 -DFACET_GPIOD_MAJOR=$(GPIOD_MAJOR)
+PKG_CFLAGS += $(shell $(PKG_CONFIG) --cflags libgpiod)
+PKG_LIBS   += $(shell $(PKG_CONFIG) --libs libgpiod)
+endif
+ifeq ($(HAVE_LIBCAMERA),1)
+CXX_SRCS   += $(wildcard drivers/*.cpp)
+CPPFLAGS   += -DFACET_HAVE_LIBCAMERA=1
+LIBCAMERA_CFLAGS := $(shell $(PKG_CONFIG) --cflags libcamera)
+PKG_LIBS   += $(shell $(PKG_CONFIG) --libs libcamera)
+endif
+ifeq ($(HAVE_OPENCV),1)
+CXX_SRCS   += $(wildcard calib/*.cpp)
+CPPFLAGS   += -DFACET_HAVE_OPENCV=1
+OPENCV_CFLAGS := -I$(OPENCV_INC)
+PKG_LIBS   += -lopencv_calib3d -lopencv_imgproc -lopencv_core
+endif
+
+LIB_OBJS := $(C_SRCS:%.c=$(BUILD)/%.o) $(CXX_SRCS:%.cpp=$(BUILD)/%.o)
+CLI_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard cli/*.c))
+DAEMON_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard daemon/*.c))
+TEST_SRCS := $(wildcard tests/test_*.c)
+TEST_BINS := $(TEST_SRCS:tests/%.c=$(BUILD)/tests/%)
+BENCH_SRCS := $(wildcard tests/bench_*.c tests/tool_*.c)
+BENCH_BINS := $(BENCH_SRCS:tests/%.c=$(BUILD)/tests/%)
+TEST_HELPER_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard tests/helpers/*.c))
+LIBS := $(PKG_LIBS) -lm
+
+BINS := $(BUILD)/facet $(BUILD)/facetd
+
+.PHONY: all tests check check-plain check-san bench demo install clean deps check-vm
+all: $(BINS)
+
+$(BUILD)/%.o: %.c
+	@mkdir -p $(dir $@)
+	$(CC) $(CPPFLAGS) $(PKG_CFLAGS) $(CFLAGS) -c $< -o $@
+
+$(BUILD)/%.o: %.cpp
+	@mkdir -p $(dir $@)
+	$(CXX) $(CPPFLAGS) $(LIBCAMERA_CFLAGS) $(OPENCV_CFLAGS) $(CXXFLAGS) -c $< -o $@
+
+# The fit's hot loop: -O3 for vectorisation (model/fit.c picks AVX2/FMA
+# clones at run time where the CPU has them).
+# -fno-math-errno/-fno-trapping-math let sqrt and selects vectorise, and
+# -ffp-contract=fast lets the AVX2 clone use FMA (ISO C mode turns it off); the
+# fit reads neither errno nor FP exception flags. No -ffast-math: results
+# must not depend on reassociation, and NaN marks unusable samples.
+$(BUILD)/model/fit.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=fast --param vect-max-version-for-alias-checks=40
+
+$(BUILD)/libfacet.a: $(LIB_OBJS)
+	@mkdir -p $(dir $@)
+	rm -f $@
+	ar rcs $@ $^
+
+# Linked with the C++ driver so the libcamera/OpenCV shims' runtime comes
+# along; --as-needed drops every library a binary does not use.
+$(BUILD)/facet: $(CLI_OBJS) $(BUILD)/libfacet.a
+	$(CXX) $(LDFLAGS) -o $@ $(CLI_OBJS) $(BUILD)/libfacet.a $(LIBS)
+
+$(BUILD)/facetd: $(DAEMON_OBJS) $(BUILD)/libfacet.a
+	$(CXX) $(LDFLAGS) -o $@ $(DAEMON_OBJS) $(BUILD)/libfacet.a $(LIBS)
+
+$(BUILD)/tests/%: $(BUILD)/tests/%.o $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a
+	$(CXX) $(LDFLAGS) -o $@ $< $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a $(LIBS) -lcmocka
+
+tests: $(BINS) $(TEST_BINS) $(BENCH_BINS)
+
+# Both tiers; the runner prints one summary line last ("N passed, N failed").
+check: deps
+	$(MAKE) tests
+	$(MAKE) SAN=1 tests
+	scripts/run-tests.sh build build-san
+
+check-plain: tests
+	scripts/run-tests.sh $(BUILD)
+
+check-san:
+	$(MAKE) SAN=1 tests
+	scripts/run-tests.sh build-san
+
+check-vm: tests
+	tests/vm/run.sh $(BUILD)
+
+bench: deps
+	$(MAKE) tests
+	scripts/bench.sh $(BUILD)
+
+demo: deps
+	$(MAKE) all $(BUILD)/tests/tool_compare
+	scripts/demo.sh $(BUILD)
+
+deps:
+	@scripts/install-deps.sh
+
+install: all
+	install -d $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/sbin
+	install -m 0755 $(BUILD)/facet $(DESTDIR)$(PREFIX)/bin/facet
+	install -m 0755 $(BUILD)/facetd $(DESTDIR)$(PREFIX)/sbin/facetd
+	scripts/install-data.sh "$(DESTDIR)" "$(PREFIX)"
+
+clean:
+	rm -rf build build-san
+
+-include $(shell find $(BUILD) -name '*.d' 2>/dev/null)

@@ -1,0 +1,21 @@
+/* Subcommands of the `facet` tool. Each takes argv with argv[0] = its own
+ * name, prints errors as one line on stderr ("facet NAME: ..."), and
+ * returns the process exit status (0 ok, 1 failure, 2 usage error).
+ * Owners: eval/render (model), fit (core), record (acquisition),
+ * measure/status/abort/lights (daemon), calibrate (calibration),
+ * config (config). */
+#ifndef FACET_CLI_COMMANDS_H
+#define FACET_CLI_COMMANDS_H
+
+int facet_cmd_eval(int argc, char **argv);
+int facet_cmd_render(int argc, char **argv);
+int facet_cmd_fit(int argc, char **argv);
+int facet_cmd_record(int argc, char **argv);
+int facet_cmd_measure(int argc, char **argv);
+int facet_cmd_status(int argc, char **argv);
+int facet_cmd_abort(int argc, char **argv);
+int facet_cmd_lights(int argc, char **argv);
+int facet_cmd_calibrate(int argc, char **argv);
+int facet_cmd_config(int argc, char **argv);
+
+#endif

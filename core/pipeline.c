@@ -1,0 +1,330 @@
+/* Frame set -> result directory (SPEC §5, §6): read the manifest, check it
+ * against the configuration, merge, fit, write the outputs. Nothing here
+ * logs; every failure comes back as one line in struct facet_err. */
+#include "core/pipeline.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <ftw.h>
+#include <libgen.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <openssl/evp.h>
+
+#include "io/frameset.h"
+#include "io/merge.h"
+#include "model/fit.h"
+#include "model/reflectance.h"
+
+static int64_t now_unix_ns(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_REALTIME, &ts);
+	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static double mono_seconds(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+int facet_file_sha256(const char *path, char hex[65])
+{
+	unsigned char buf[65536], md[EVP_MAX_MD_SIZE];
+	unsigned int mdlen = 0;
+	EVP_MD_CTX *ctx;
+	ssize_t n;
+	int fd, r = 0;
+
+	fd = open(path, O_RDONLY | O_CLOEXEC);
+	if (fd < 0)
+		return -errno;
+	ctx = EVP_MD_CTX_new();
+	if (!ctx || !EVP_DigestInit_ex(ctx, EVP_sha256(), NULL)) {
+		r = -ENOMEM;
+		goto out;
+	}
+	while ((n = read(fd, buf, sizeof(buf))) > 0)
+		EVP_DigestUpdate(ctx, buf, (size_t)n);
+	if (n < 0) {
+		r = -errno;
+		goto out;
+	}
+	EVP_DigestFinal_ex(ctx, md, &mdlen);
+	for (unsigned int i = 0; i < mdlen && i < 32; i++)
+		snprintf(hex + 2 * i, 3, "%02x", md[i]);
+	hex[64] = 0;
+out:
+	EVP_MD_CTX_free(ctx);
+	close(fd);
+	return r;
+}
+
+/* ---- atomic result directories ------------------------------------ */
+
+int facet_tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err)
+{
+	char copy1[FACET_PATH_MAX], copy2[FACET_PATH_MAX];
+	struct stat st;
+
+	if (strlen(final_dir) >= sizeof(copy1))
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
+	if (lstat(final_dir, &st) == 0)
+		return facet_err_set(err, -EEXIST, "%s: already exists (results are never overwritten)",
+				     final_dir);
+	strcpy(copy1, final_dir);
+	strcpy(copy2, final_dir);
+	const char *parent = dirname(copy1);
+	const char *base = basename(copy2);
+	if (stat(parent, &st) < 0 || !S_ISDIR(st.st_mode))
+		return facet_err_set(err, -ENOENT, "%s: parent directory %s does not exist", final_dir,
+				     parent);
+	if ((size_t)snprintf(tmp, len, "%s/.%s.tmp-XXXXXX", parent, base) >= len)
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
+	if (!mkdtemp(tmp))
+		return facet_err_set(err, -errno, "%s: cannot create temporary directory: %s", tmp,
+				     strerror(errno));
+	return 0;
+}
+
+int facet_tmpdir_commit(const char *tmp, const char *final_dir, struct facet_err *err)
+{
+	char copy[FACET_PATH_MAX];
+	int fd;
+
+	/* rename() would replace an empty final_dir; results never overwrite. */
+	if (access(final_dir, F_OK) == 0)
+		return facet_err_set(err, -EEXIST, "%s: already exists", final_dir);
+	if (rename(tmp, final_dir) < 0)
+		return facet_err_set(err, -errno, "%s: cannot rename into place: %s", final_dir,
+				     strerror(errno));
+	snprintf(copy, sizeof(copy), "%s", final_dir);
+	fd = open(dirname(copy), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+	if (fd >= 0) {
+		fsync(fd);
+		close(fd);
+	}
+	return 0;
+}
+
+static int rm_entry(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
+{
+	(void)sb;
+	(void)ftw;
+	if (flag == FTW_DP)
+		return rmdir(path) < 0 ? -1 : 0;
+	return unlink(path) < 0 ? -1 : 0;
+}
+
+int facet_rmtree(const char *path)
+{
+	struct stat st;
+	if (lstat(path, &st) < 0)
+		return errno == ENOENT ? 0 : -errno;
+	if (!S_ISDIR(st.st_mode))
+		return unlink(path) < 0 ? -errno : 0;
+	return nftw(path, rm_entry, 16, FTW_DEPTH | FTW_PHYS) < 0 ? -errno : 0;
+}
+
+/* ---- the pipeline -------------------------------------------------- */
+
+struct progress_ctx {
+	const struct facet_pipeline_opts *opts;
+	const char *stage;
+};
+
+static int progress_bridge(size_t done, size_t total, void *user)
+{
+	struct progress_ctx *pc = user;
+	if (pc->opts->abort && *pc->opts->abort)
+		return 1;
+	if (pc->opts->progress)
+		return pc->opts->progress(pc->stage, done, total, pc->opts->user);
+	return 0;
+}
+
+static int load_frameset_config(const char *frameset_dir, struct facet_config **out,
+				struct facet_err *err)
+{
+	char path[FACET_PATH_MAX];
+	struct facet_config_errors errs = { 0 };
+	int r;
+
+	snprintf(path, sizeof(path), "%s/%s", frameset_dir, FACET_FRAMESET_CONF);
+	r = facet_config_load(path, out, &errs);
+	if (r < 0) {
+		if (errs.n > 0)
+			facet_err_set(err, r, "%s%s", errs.lines[0],
+				      errs.n > 1 ? " (and more errors)" : "");
+		else
+			facet_err_set(err, r, "%s: cannot load: %s", path, strerror(-r));
+	}
+	facet_config_errors_free(&errs);
+	return r;
+}
+
+static void summarise(const struct facet_fit_maps *m, struct facet_pipeline_summary *s)
+{
+	size_t npix = (size_t)m->width * (size_t)m->height;
+	float *tmp = malloc(npix * sizeof(float));
+
+	s->pixels = m->n_pixels;
+	s->fitted = m->n_fitted;
+	if (!tmp)
+		return;
+	for (size_t i = 0; i < npix; i++)
+		tmp[i] = isfinite(m->sigma[i]) ? (float)(m->sigma[i] / FACET_DEG) : NAN;
+	facet_stat_compute(tmp, npix, &s->sigma_deg);
+	for (size_t i = 0; i < npix; i++)
+		tmp[i] = isfinite(m->sigma[i]) ? (float)facet_sdq(m->sigma[i]) : NAN;
+	facet_stat_compute(tmp, npix, &s->sdq);
+	facet_stat_compute(m->kd, npix, &s->kd);
+	facet_stat_compute(m->ks, npix, &s->ks);
+	facet_stat_compute(m->residual, npix, &s->residual_rel);
+	free(tmp);
+}
+
+/* Warnings that a metrologist should see in report.json. */
+static size_t collect_warnings(const struct facet_config *cfg, const struct facet_fit_maps *m,
+			       char warn[][256], size_t max)
+{
+	size_t n = 0;
+	if (m->n_pixels > 0 && m->n_fitted == 0 && n < max)
+		snprintf(warn[n++], 256, "no pixel could be fitted (check exposure, geometry and min_samples)");
+	if (m->n_at_sigma_bound > 0 && n < max)
+		snprintf(warn[n++], 256,
+			 "%zu fitted pixels have sigma_alpha on a bound of [%g, %g] deg: widen [fit] sigma_min_deg/sigma_max_deg",
+			 m->n_at_sigma_bound, cfg->fit.sigma_min_deg, cfg->fit.sigma_max_deg);
+	if (m->n_no_specular > 0 && n < max)
+		snprintf(warn[n++], 256, "%zu pixels show no specular reflection: roughness undefined there (NaN)",
+			 m->n_no_specular);
+	if (m->n_too_few > 0 && n < max)
+		snprintf(warn[n++], 256, "%zu pixels have fewer than %d usable samples (saturated or unlit): not fitted",
+			 m->n_too_few, cfg->fit.min_samples);
+	for (int j = 0; j < cfg->n_lights && n < max; j++)
+		if (m->usable_per_light[j] == 0 && m->n_pixels > 0)
+			snprintf(warn[n++], 256, "light %s gave no usable sample (saturated, unlit or missing)",
+				 cfg->lights[j].id);
+	return n;
+}
+
+int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config *cfg_in,
+			    const char *out_dir, const struct facet_pipeline_opts *opts_in,
+			    struct facet_pipeline_summary *summary, struct facet_err *err)
+{
+	static const struct facet_pipeline_opts no_opts;
+	const struct facet_pipeline_opts *opts = opts_in ? opts_in : &no_opts;
+	struct facet_config *own_cfg = NULL;
+	const struct facet_config *cfg = cfg_in;
+	struct facet_frameset *fs = NULL;
+	struct facet_signals *sig = NULL;
+	struct facet_fit_maps *maps = NULL;
+	struct facet_fit_setup setup;
+	uint8_t *mask = NULL;
+	struct progress_ctx pc = { opts, "merge" };
+	char hash[65] = "";
+	char warn[16][256];
+	const char *warn_ptr[16];
+	struct facet_pipeline_summary local;
+	int64_t started = now_unix_ns();
+	double t0, t1, t2;
+	int r;
+
+	memset(&setup, 0, sizeof(setup));
+	if (!summary)
+		summary = &local;
+	memset(summary, 0, sizeof(*summary));
+	if (!cfg) {
+		r = load_frameset_config(frameset_dir, &own_cfg, err);
+		if (r < 0)
+			return r;
+		cfg = own_cfg;
+	}
+	r = facet_frameset_read(frameset_dir, &fs, err);
+	if (r < 0)
+		goto out;
+	r = facet_frameset_check_config(fs, cfg, err);
+	if (r < 0)
+		goto out;
+	t0 = mono_seconds();
+	r = facet_merge_frameset(fs, cfg, &sig, progress_bridge, &pc, err);
+	if (r < 0)
+		goto out;
+	r = facet_pixel_mask_load(cfg, sig->width, sig->height, &mask, err);
+	if (r < 0)
+		goto out;
+	t1 = mono_seconds();
+	r = facet_fit_setup_from_config(cfg, &setup);
+	if (r < 0) {
+		facet_err_set(err, r, "%s: [camera]: invalid camera pose or intrinsics", cfg->path);
+		goto out;
+	}
+	setup.pixel_mask = mask;
+	pc.stage = "fit";
+	setup.progress = progress_bridge;
+	setup.user = &pc;
+	r = facet_fit_run(&setup, sig, &maps);
+	if (r == -ECANCELED) {
+		facet_err_set(err, r, "%s: fit aborted", frameset_dir);
+		goto out;
+	}
+	if (r < 0) {
+		facet_err_set(err, r, "%s: fit failed: %s", frameset_dir, strerror(-r));
+		goto out;
+	}
+	t2 = mono_seconds();
+	summarise(maps, summary);
+	summary->merge_seconds = t1 - t0;
+	summary->fit_seconds = t2 - t1;
+
+	if (cfg->path[0])
+		facet_file_sha256(cfg->path, hash);
+	size_t nw = collect_warnings(cfg, maps, warn, 16);
+	for (size_t i = 0; i < nw; i++)
+		warn_ptr[i] = warn[i];
+	struct facet_report_info info = {
+		.sample_id = opts->sample_id ? opts->sample_id
+			     : cfg->sample.id[0] ? cfg->sample.id : "unnamed",
+		.config_hash = hash,
+		.frameset = frameset_dir,
+		.started_unix_ns = started,
+		.finished_unix_ns = now_unix_ns(),
+		.fit_seconds = t2 - t1,
+		.acquisition_json = opts->acquisition_json,
+		.warnings = warn_ptr,
+		.n_warnings = nw,
+	};
+	r = facet_output_write(out_dir, cfg, maps, &info, err);
+out:
+	free((void *)setup.lights);
+	free(mask);
+	facet_fit_maps_free(maps);
+	facet_signals_free(sig);
+	facet_frameset_free(fs);
+	facet_config_free(own_cfg);
+	return r;
+}
+
+int facet_pipeline_fit(const char *frameset_dir, const struct facet_config *cfg,
+		       const char *out_dir, const struct facet_pipeline_opts *opts,
+		       struct facet_pipeline_summary *summary, struct facet_err *err)
+{
+	char tmp[FACET_PATH_MAX];
+	int r = facet_tmpdir_create(out_dir, tmp, sizeof(tmp), err);
+	if (r < 0)
+		return r;
+	r = facet_pipeline_fit_into(frameset_dir, cfg, tmp, opts, summary, err);
+	if (r == 0)
+		r = facet_tmpdir_commit(tmp, out_dir, err);
+	if (r < 0)
+		facet_rmtree(tmp);
+	return r;
+}

@@ -1,0 +1,55 @@
+/* Frame set -> result directory: merge, fit, outputs (SPEC §5, §6).
+ * Owner: core (issue 2). Used by `facet fit`, `facet record --fit` and facetd. */
+#ifndef FACET_CORE_PIPELINE_H
+#define FACET_CORE_PIPELINE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "common/err.h"
+#include "config/config.h"
+#include "io/output.h"
+
+struct facet_pipeline_opts {
+	const char *sample_id;          /* NULL: [sample] id, else "unnamed" */
+	const char *acquisition_json;   /* counters of the recording, or NULL */
+	/* stage: "merge" or "fit"; done/total within the stage. Non-zero aborts. */
+	int (*progress)(const char *stage, size_t done, size_t total, void *user);
+	void *user;
+	const volatile int *abort;
+};
+
+/* Summary of a finished fit (for status and the CLI). */
+struct facet_pipeline_summary {
+	size_t pixels, fitted;
+	struct facet_stat sigma_deg, sdq, kd, ks, residual_rel;
+	double merge_seconds, fit_seconds;
+};
+
+/* Fits frameset_dir with cfg (NULL: the frame set's own facet.conf) and
+ * writes report.json and the maps into out_dir, which must already exist
+ * (a temporary directory owned by the caller). */
+int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config *cfg,
+			    const char *out_dir, const struct facet_pipeline_opts *opts,
+			    struct facet_pipeline_summary *summary, struct facet_err *err);
+
+/* Same, but creates out_dir atomically: written as a hidden sibling
+ * ".NAME.tmp-XXXXXX" and renamed to out_dir when complete; on any failure
+ * the temporary directory is removed and out_dir does not exist. out_dir
+ * must not exist beforehand (-EEXIST). */
+int facet_pipeline_fit(const char *frameset_dir, const struct facet_config *cfg,
+		       const char *out_dir, const struct facet_pipeline_opts *opts,
+		       struct facet_pipeline_summary *summary, struct facet_err *err);
+
+/* Helpers for atomic result directories, shared with acquisition/daemon:
+ * creates ".NAME.tmp-XXXXXX" beside final_dir, returns its path in tmp. */
+int facet_tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err);
+/* rename(tmp, final) then fsync of the parent. */
+int facet_tmpdir_commit(const char *tmp, const char *final_dir, struct facet_err *err);
+/* Recursive removal (no symlink following). Accepts a path that does not exist. */
+int facet_rmtree(const char *path);
+
+/* Hex SHA-256 of a file's bytes, into hex[65]. */
+int facet_file_sha256(const char *path, char hex[65]);
+
+#endif

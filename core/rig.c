@@ -1,0 +1,350 @@
+/* The bench: camera + lights opened once from a configuration, and the
+ * recording of one frame set into a directory that appears atomically.
+ * Safety contract (core/rig.h): LEDs off whenever control leaves here. */
+#include <errno.h>
+#include <fcntl.h>
+#include <ftw.h>
+#include <inttypes.h>
+#include <libgen.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "core/rig.h"
+#include "core/sequencer.h"
+#include "drivers/camera.h"
+#include "drivers/light.h"
+#include "io/frameset.h"
+
+struct facet_rig {
+	struct facet_config *cfg;          /* own copy: the caller may free theirs */
+	struct facet_camera *cam;
+	struct facet_lights *lights;
+	struct facet_seq_opts seq;
+	char notes[1024];
+	char text[FACET_PATH_MAX + 128];
+};
+
+static void add_note(struct facet_rig *rig, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static void add_note(struct facet_rig *rig, const char *fmt, ...)
+{
+	size_t n = strlen(rig->notes);
+	char line[160];
+	va_list ap;
+
+	va_start(ap, fmt);
+	vsnprintf(line, sizeof(line), fmt, ap);
+	va_end(ap);
+	snprintf(rig->notes + n, sizeof(rig->notes) - n, "%s%s", n ? "\n" : "", line);
+}
+
+static const char *format_name(enum facet_pixel_format f)
+{
+	switch (f) {
+	case FACET_PIXFMT_MONO8: return "mono8";
+	case FACET_PIXFMT_MONO16: return "mono16";
+	case FACET_PIXFMT_BAYER_RGGB8: return "bayer_rggb8";
+	case FACET_PIXFMT_BAYER_RGGB16: return "bayer_rggb16";
+	}
+	return "?";
+}
+
+static int check_size(const struct facet_rig *rig, const struct facet_camera_caps *caps, struct facet_err *err)
+{
+	const struct facet_camera_cfg *c = &rig->cfg->camera;
+
+	if (caps->max_width > 0 && (c->width < caps->min_width || c->width > caps->max_width ||
+				    c->height < caps->min_height || c->height > caps->max_height))
+		return facet_err_set(err, -EINVAL, "camera: width x height %dx%d outside what %s supports "
+				     "(%d..%d x %d..%d)", c->width, c->height, facet_camera_describe(rig->cam),
+				     caps->min_width, caps->max_width, caps->min_height, caps->max_height);
+	if (caps->formats && !(caps->formats & (1u << c->pixel_format)))
+		return facet_err_set(err, -EINVAL, "camera: pixel_format %s not supported by %s",
+				     format_name(c->pixel_format), facet_camera_describe(rig->cam));
+	return 0;
+}
+
+static int check_exposure(struct facet_rig *rig, const struct facet_camera_caps *caps, struct facet_err *err)
+{
+	const struct facet_camera_cfg *c = &rig->cfg->camera;
+
+	if (!caps->has_exposure) {
+		if (c->n_exposures > 1)
+			return facet_err_set(err, -ENOTSUP, "camera: exposures_us: %s has no exposure control, "
+					     "so it cannot take a bracket; give one value",
+					     facet_camera_describe(rig->cam));
+		add_note(rig, "camera has no exposure control: exposure %g us is nominal",
+			 c->exposures_us[0]);
+	}
+	for (int i = 0; caps->has_exposure && i < c->n_exposures; i++)
+		if (c->exposures_us[i] < caps->min_exposure_us || c->exposures_us[i] > caps->max_exposure_us)
+			return facet_err_set(err, -ERANGE, "camera: exposures_us: %g us outside the camera's "
+					     "range %g..%g us", c->exposures_us[i], caps->min_exposure_us,
+					     caps->max_exposure_us);
+	if (caps->has_gain && (c->gain_db < caps->min_gain_db || c->gain_db > caps->max_gain_db))
+		return facet_err_set(err, -ERANGE, "camera: gain_db: %g outside the camera's range %g..%g",
+				     c->gain_db, caps->min_gain_db, caps->max_gain_db);
+	if (!caps->has_gain && c->gain_db != 0)
+		add_note(rig, "camera has no gain control: gain_db %g ignored", c->gain_db);
+	return 0;
+}
+
+static int configure_camera(struct facet_rig *rig, struct facet_err *err)
+{
+	const struct facet_camera_cfg *c = &rig->cfg->camera;
+	struct facet_camera_caps caps;
+	struct facet_camera_settings s = { .width = c->width, .height = c->height, .format = c->pixel_format,
+					   .bit_depth = c->bit_depth, .exposure_us = c->exposures_us[0],
+					   .gain_db = c->gain_db };
+	int r = facet_camera_query(rig->cam, &caps);
+
+	if (r == 0)
+		r = check_size(rig, &caps, err);
+	if (r == 0)
+		r = check_exposure(rig, &caps, err);
+	if (r == 0)
+		r = facet_camera_configure(rig->cam, &s, err);
+	if (r < 0)
+		return r;
+	/* The frame set must have the configured size: refuse, never crop. */
+	if (s.width != c->width || s.height != c->height)
+		return facet_err_set(err, -EINVAL, "camera: %s adjusted %dx%d to %dx%d; set [camera] width "
+				     "and height to a size it supports", facet_camera_describe(rig->cam),
+				     c->width, c->height, s.width, s.height);
+	if (fabs(s.exposure_us - c->exposures_us[0]) > 1e-9 * c->exposures_us[0])
+		add_note(rig, "exposure %g us applied as %g us", c->exposures_us[0], s.exposure_us);
+	return 0;
+}
+
+int facet_rig_open(const struct facet_config *cfg, struct facet_rig **out, struct facet_err *err)
+{
+	struct facet_rig *rig = calloc(1, sizeof(*rig));
+	int r = -ENOMEM;
+
+	*out = NULL;
+	if (!rig)
+		return facet_err_set(err, -ENOMEM, "rig: out of memory");
+	facet_seq_opts_default(&rig->seq);
+	rig->cfg = facet_config_dup(cfg);
+	if (!rig->cfg) {
+		facet_err_set(err, r, "rig: out of memory");
+		goto fail;
+	}
+	if (rig->cfg->camera.n_exposures < 1 || rig->cfg->n_lights < 1) {
+		r = facet_err_set(err, -EINVAL, "rig: need at least one exposure and one light");
+		goto fail;
+	}
+	/* Lights first: they are switched off before the camera is touched. */
+	if ((r = facet_lights_open(rig->cfg, &rig->lights, err)) < 0 ||
+	    (r = facet_camera_open(rig->cfg, &rig->cam, err)) < 0 ||
+	    (r = configure_camera(rig, err)) < 0)
+		goto fail;
+	snprintf(rig->text, sizeof(rig->text), "%s; lights %s", facet_camera_describe(rig->cam),
+		 facet_lights_describe(rig->lights));
+	*out = rig;
+	return 0;
+fail:
+	facet_rig_close(rig);
+	return r;
+}
+
+/* ---- atomic directory (same contract as core/pipeline.h's helpers) ---- */
+
+static int tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err)
+{
+	char a[FACET_PATH_MAX], b[FACET_PATH_MAX];
+
+	snprintf(a, sizeof(a), "%s", final_dir);
+	snprintf(b, sizeof(b), "%s", final_dir);
+	if (snprintf(tmp, len, "%s/.%s.tmp-XXXXXX", dirname(a), basename(b)) >= (int)len)
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
+	if (!mkdtemp(tmp))
+		return facet_err_set(err, -errno, "%s: cannot create a directory beside it: %s", final_dir,
+				     strerror(errno));
+	return 0;
+}
+
+static int rm_entry(const char *path, const struct stat *st, int type, struct FTW *ftw)
+{
+	(void)st;
+	(void)ftw;
+	return (type == FTW_DP ? rmdir(path) : unlink(path)) < 0 ? -1 : 0;
+}
+
+static void rmtree(const char *path)
+{
+	nftw(path, rm_entry, 16, FTW_DEPTH | FTW_PHYS);
+}
+
+static int tmpdir_commit(const char *tmp, const char *final_dir, struct facet_err *err)
+{
+	char a[FACET_PATH_MAX];
+	int fd;
+
+	if (renameat2(AT_FDCWD, tmp, AT_FDCWD, final_dir, RENAME_NOREPLACE) < 0)
+		return facet_err_set(err, -errno, "%s: %s", final_dir, strerror(errno));
+	snprintf(a, sizeof(a), "%s", final_dir);
+	fd = open(dirname(a), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+	if (fd >= 0) {
+		fsync(fd);
+		close(fd);
+	}
+	return 0;
+}
+
+/* ---- recording ---- */
+
+static int frame_to_writer(void *user, const char *light_id, double exposure_us, double gain_db,
+			   int64_t timestamp_ns, const struct facet_frame *f, struct facet_err *err)
+{
+	return facet_frameset_writer_add(user, light_id, exposure_us, gain_db, timestamp_ns, f->pixels, err);
+}
+
+static int write_all(int fd, const char *buf, size_t n)
+{
+	while (n > 0) {
+		ssize_t w = write(fd, buf, n);
+		if (w < 0 && errno == EINTR)
+			continue;
+		if (w < 0)
+			return -errno;
+		buf += w;
+		n -= (size_t)w;
+	}
+	return 0;
+}
+
+/* The configuration text as the user wrote it (comments included). */
+static int copy_config(const struct facet_config *cfg, const char *dir, struct facet_err *err)
+{
+	char dst[FACET_PATH_MAX + 32], buf[65536];
+	int in, out, r = 0;
+	ssize_t n;
+
+	snprintf(dst, sizeof(dst), "%s/%s", dir, FACET_FRAMESET_CONF);
+	out = open(dst, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+	if (out < 0)
+		return facet_err_set(err, -errno, "%s: %s", dst, strerror(errno));
+	if (!cfg->path[0]) {
+		FILE *f = fdopen(out, "w");
+		if (!f || facet_config_dump(cfg, f) < 0 || fclose(f) != 0)
+			return facet_err_set(err, -EIO, "%s: cannot write the configuration", dst);
+		return 0;
+	}
+	in = open(cfg->path, O_RDONLY | O_CLOEXEC);
+	if (in < 0)
+		r = facet_err_set(err, -errno, "%s: %s", cfg->path, strerror(errno));
+	while (r == 0 && (n = read(in, buf, sizeof(buf))) != 0) {
+		if (n < 0 && errno == EINTR)
+			continue;
+		if (n < 0)
+			r = facet_err_set(err, -errno, "%s: %s", cfg->path, strerror(errno));
+		else if ((r = write_all(out, buf, (size_t)n)) < 0)
+			facet_err_set(err, r, "%s: %s", dst, strerror(-r));
+	}
+	if (in >= 0)
+		close(in);
+	if (close(out) < 0 && r == 0)
+		r = facet_err_set(err, -EIO, "%s: %s", dst, strerror(errno));
+	return r;
+}
+
+static int record_into(struct facet_rig *rig, const char *tmp, const struct facet_acq_hooks *hooks,
+		       struct facet_acq_counters *c, struct facet_err *err)
+{
+	const struct facet_camera_cfg *cc = &rig->cfg->camera;
+	struct facet_frameset_writer *w = NULL;
+	struct facet_seq_sink sink = { .frame = frame_to_writer };
+	int r = facet_frameset_writer_new(tmp, cc->width, cc->height, cc->bit_depth, &w, err);
+
+	if (r < 0)
+		return r;
+	sink.user = w;
+	r = facet_sequence_run(rig->cam, rig->lights, rig->cfg, &rig->seq, &sink, hooks, c, err);
+	if (r == 0)
+		r = facet_frameset_writer_finish(w, err);
+	facet_frameset_writer_free(w);
+	if (r == 0)
+		r = copy_config(rig->cfg, tmp, err);
+	return r;
+}
+
+int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_acq_hooks *hooks,
+		     struct facet_acq_counters *counters, struct facet_err *err)
+{
+	struct facet_acq_counters local;
+	char tmp[FACET_PATH_MAX];
+	struct stat st;
+	int r;
+
+	if (!counters)
+		counters = &local;
+	memset(counters, 0, sizeof(*counters));
+	if (lstat(dir, &st) == 0)
+		return facet_err_set(err, -EEXIST, "%s: already exists", dir);
+	r = tmpdir_create(dir, tmp, sizeof(tmp), err);
+	if (r < 0)
+		return r;
+	r = record_into(rig, tmp, hooks, counters, err);
+	facet_lights_set(rig->lights, -1, NULL);
+	if (r == 0)
+		r = tmpdir_commit(tmp, dir, err);
+	if (r < 0)
+		rmtree(tmp);
+	return r;
+}
+
+int facet_rig_light(struct facet_rig *rig, int index, struct facet_err *err)
+{
+	return facet_lights_set(rig->lights, index, err);
+}
+
+int facet_rig_light_state(const struct facet_rig *rig)
+{
+	return facet_lights_state(rig->lights);
+}
+
+const char *facet_rig_describe(const struct facet_rig *rig)
+{
+	return rig ? rig->text : "none";
+}
+
+const char *facet_rig_notes(const struct facet_rig *rig)
+{
+	return rig ? rig->notes : "";
+}
+
+void facet_rig_set_seq_opts(struct facet_rig *rig, const struct facet_seq_opts *opts)
+{
+	if (opts)
+		rig->seq = *opts;
+	else
+		facet_seq_opts_default(&rig->seq);
+}
+
+int facet_acq_counters_json(const struct facet_acq_counters *c, char *buf, size_t len)
+{
+	int n = snprintf(buf, len,
+			 "{\"captured\": %" PRIu64 ", \"kept\": %" PRIu64 ", \"dropped\": %" PRIu64
+			 ", \"stale_rejected\": %" PRIu64 ", \"incomplete\": %" PRIu64 ", \"timeouts\": %" PRIu64
+			 ", \"retried\": %" PRIu64 ", \"driver\": {\"completed\": %" PRIu64 ", \"failures\": %" PRIu64
+			 ", \"underruns\": %" PRIu64 ", \"missing_packets\": %" PRIu64 "}}",
+			 c->captured, c->kept, c->dropped, c->stale_rejected, c->incomplete, c->timeouts,
+			 c->retried, c->drv_completed, c->drv_failures, c->drv_underruns, c->drv_missing_packets);
+	return n < 0 || (size_t)n >= len ? -ENOSPC : 0;
+}
+
+void facet_rig_close(struct facet_rig *rig)
+{
+	if (!rig)
+		return;
+	/* Lights off before the camera goes: close() of the lights does it. */
+	facet_lights_close(rig->lights);
+	facet_camera_close(rig->cam);
+	facet_config_free(rig->cfg);
+	free(rig);
+}

@@ -1,0 +1,47 @@
+/* Result directories under [output] directory: naming, retention and the
+ * clean-up of temporaries left by a crash. facetd touches only directories
+ * whose names it could have created ("YYYYmmddTHHMMSSZ-SAMPLE", and the
+ * hidden ".YYYYmmddTHHMMSSZ-SAMPLE.tmp-XXXXXX" temporaries), never anything
+ * else a user keeps there. */
+#ifndef FACETD_RESULTS_H
+#define FACETD_RESULTS_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <time.h>
+
+#include "common/err.h"
+
+#define FACETD_SAMPLE_MAX 64
+
+/* Sample id as it appears in a directory name: [A-Za-z0-9._-] kept, every
+ * other byte becomes '_', at most FACETD_SAMPLE_MAX-1 characters, no
+ * leading '.', "unnamed" when empty. */
+void facetd_sanitize_sample(const char *sample, char *out, size_t len);
+
+/* "DIR/YYYYmmddTHHMMSSZ-SAMPLE" (UTC); when that exists, "-2", "-3", ...
+ * are appended to the sample part. -EEXIST after 99 attempts. */
+int facetd_result_path(const char *outdir, const char *sample, time_t t, char *out, size_t len,
+		       struct facet_err *err);
+
+/* True for names facetd creates for finished results. */
+bool facetd_result_name_is_ours(const char *name);
+/* True for the hidden temporaries of facetd result directories. */
+bool facetd_tmp_name_is_ours(const char *name);
+
+/* Removes the oldest result directories until at most keep_last remain
+ * (0: no limit) and their total size is at most max_bytes (0: no limit);
+ * the newest one is always kept. *removed (may be NULL) gets the count. */
+int facetd_retention_apply(const char *outdir, int keep_last, long long max_bytes, int *removed,
+			   struct facet_err *err);
+
+/* Removes temporaries a killed facetd left behind; returns how many. */
+int facetd_remove_stale_tmp(const char *outdir);
+
+/* Total apparent size of a directory tree (no symlink following). */
+long long facetd_tree_bytes(const char *path);
+
+/* mkdir -p with mode for the components it creates. */
+int facetd_mkdir_p(const char *path, unsigned mode);
+
+#endif

@@ -1,0 +1,493 @@
+#include "daemon/worker.h"
+
+#include <errno.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/eventfd.h>
+#include <sys/resource.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "core/rig.h"
+#include "daemon/log.h"
+#include "drivers/light.h"
+
+#define WORKER_NICE 10
+
+enum job {
+	JOB_NONE,
+	JOB_OPEN,
+	JOB_MEASURE,
+};
+
+struct facetd_worker {
+	pthread_t thread;
+	bool started;
+	pthread_mutex_t mtx;
+	pthread_cond_t cond;
+	int efd;
+	/* Guarded by mtx. "running" is set by the poster and cleared by the
+	 * worker: while it is set, only the worker touches rig and cfg. */
+	enum job job;
+	bool running, quit;
+	struct facet_config *open_cfg;   /* argument of JOB_OPEN */
+	char job_sample[FACET_ID_MAX];
+	uint64_t job_id, next_id;
+	struct facetd_snapshot snap;
+	bool sim_lights;
+	/* Owned by the worker thread while running, by whoever holds mtx otherwise. */
+	struct facet_config *cfg;
+	struct facet_rig *rig;
+	volatile int abort_flag;
+	int64_t last_wake_ns;
+};
+
+const char *facetd_state_name(enum facetd_state s)
+{
+	switch (s) {
+	case FACETD_OPENING: return "opening";
+	case FACETD_IDLE: return "idle";
+	case FACETD_MEASURING: return "measuring";
+	case FACETD_FITTING: return "fitting";
+	case FACETD_FAULT: return "fault";
+	}
+	return "unknown";
+}
+
+static int64_t mono_ns(void)
+{
+	struct timespec ts;
+
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static void wake(struct facetd_worker *w)
+{
+	uint64_t one = 1;
+
+	w->last_wake_ns = mono_ns();
+	/* EAGAIN only when the counter is saturated: the loop wakes anyway. */
+	if (write(w->efd, &one, sizeof(one)) < 0 && errno != EAGAIN)
+		log_warn("worker: eventfd write failed: %s", strerror(errno));
+}
+
+/* Progress comes per frame and per fitted row: wake the loop at most
+ * every 50 ms unless the stage changed. */
+static void set_progress(struct facetd_worker *w, enum facetd_state st, const char *stage,
+			 size_t done, size_t total, double lo, double hi)
+{
+	bool changed;
+
+	pthread_mutex_lock(&w->mtx);
+	changed = strcmp(w->snap.stage, stage) != 0 || w->snap.state != st;
+	w->snap.state = st;
+	snprintf(w->snap.stage, sizeof(w->snap.stage), "%s", stage);
+	w->snap.done = done;
+	w->snap.total = total;
+	w->snap.progress = lo + (hi - lo) * (total ? (double)done / (double)total : 0.0);
+	if (changed || mono_ns() - w->last_wake_ns > 50000000LL)
+		wake(w);
+	pthread_mutex_unlock(&w->mtx);
+}
+
+static int acq_progress(size_t done, size_t total, void *user)
+{
+	set_progress(user, FACETD_MEASURING, "record", done, total, 0.0, 0.5);
+	return 0;
+}
+
+static int fit_progress(const char *stage, size_t done, size_t total, void *user)
+{
+	bool merge = !strcmp(stage, "merge");
+
+	set_progress(user, FACETD_FITTING, merge ? "merge" : "fit", done, total, merge ? 0.5 : 0.6,
+		     merge ? 0.6 : 1.0);
+	return 0;
+}
+
+static bool is_device_loss(int r)
+{
+	return r == -ENODEV || r == -ENXIO || r == -EIO || r == -ESHUTDOWN;
+}
+
+static void run_open(struct facetd_worker *w)
+{
+	struct facet_rig *old_rig, *rig = NULL;
+	struct facet_config *old_cfg, *cfg;
+	struct facet_err err = { "" };
+	int r;
+
+	pthread_mutex_lock(&w->mtx);
+	old_rig = w->rig;
+	old_cfg = w->cfg;
+	w->rig = NULL;
+	w->cfg = cfg = w->open_cfg;
+	w->open_cfg = NULL;
+	w->sim_lights = cfg->acquisition.light_driver == FACET_LIGHTS_SIM;
+	w->snap.state = FACETD_OPENING;
+	w->snap.describe[0] = '\0';
+	wake(w);
+	pthread_mutex_unlock(&w->mtx);
+
+	facet_rig_close(old_rig);
+	facet_config_free(old_cfg);
+	r = facet_rig_open(cfg, &rig, &err);
+
+	pthread_mutex_lock(&w->mtx);
+	if (r == 0) {
+		w->rig = rig;
+		w->snap.state = FACETD_IDLE;
+		w->snap.fault[0] = '\0';
+		snprintf(w->snap.describe, sizeof(w->snap.describe), "%s", facet_rig_describe(rig));
+	} else {
+		w->snap.state = FACETD_FAULT;
+		snprintf(w->snap.fault, sizeof(w->snap.fault), "%s",
+			 err.msg[0] ? err.msg : strerror(-r));
+	}
+	w->snap.open_seq++;
+	wake(w);
+	pthread_mutex_unlock(&w->mtx);
+}
+
+/* Record into TMP/frames, fit into TMP, commit TMP as FINAL. */
+static int measure_into(struct facetd_worker *w, const char *sample, const char *tmp,
+			const char *final, struct facetd_result *res, struct facet_err *err)
+{
+	const struct facet_config *cfg = w->cfg;
+	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag };
+	struct facet_pipeline_opts opts = {
+		.sample_id = sample, .progress = fit_progress, .user = w, .abort = &w->abort_flag,
+	};
+	struct facet_acq_counters counters;
+	char frames[FACET_PATH_MAX + 16], acq_json[2048];
+	int r;
+
+	memset(&counters, 0, sizeof(counters));
+	snprintf(frames, sizeof(frames), "%s/frames", tmp);
+	r = facet_rig_record(w->rig, frames, &hooks, &counters, err);
+	if (r < 0)
+		return r;
+	if (facet_acq_counters_json(&counters, acq_json, sizeof(acq_json)) == 0)
+		opts.acquisition_json = acq_json;
+	r = facet_pipeline_fit_into(frames, cfg, tmp, &opts, &res->summary, err);
+	if (r < 0)
+		return r;
+	if (__atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST))
+		return facet_err_set(err, -ECANCELED, "aborted");
+	set_progress(w, FACETD_FITTING, "write", 1, 1, 1.0, 1.0);
+	if (!cfg->output.save_frames && (r = facet_rmtree(frames)) < 0)
+		return facet_err_set(err, r, "%s: cannot remove: %s", frames, strerror(-r));
+	return facet_tmpdir_commit(tmp, final, err);
+}
+
+static void apply_retention(const struct facet_config *cfg)
+{
+	struct facet_err err = { "" };
+	int removed = 0;
+
+	if (facetd_retention_apply(cfg->output.directory, cfg->output.keep_last,
+				   cfg->output.max_bytes, &removed, &err) < 0)
+		log_warn("retention: %s", err.msg);
+	else if (removed)
+		log_info("retention: removed %d old result director%s", removed,
+			 removed == 1 ? "y" : "ies");
+}
+
+static void run_measure(struct facetd_worker *w)
+{
+	const struct facet_config *cfg = w->cfg;
+	struct facetd_result res;
+	struct facet_err err = { "" };
+	char tmp[FACET_PATH_MAX + 64] = "", final[FACET_PATH_MAX];
+	int64_t t0 = mono_ns();
+	bool lost = false;
+	int r;
+
+	memset(&res, 0, sizeof(res));
+	pthread_mutex_lock(&w->mtx);
+	res.id = w->job_id;
+	snprintf(res.sample, sizeof(res.sample), "%s", w->job_sample);
+	pthread_mutex_unlock(&w->mtx);
+	log_info("measurement %llu (sample %s) started", (unsigned long long)res.id, res.sample);
+	set_progress(w, FACETD_MEASURING, "record", 0, 0, 0.0, 0.5);
+
+	r = facetd_mkdir_p(cfg->output.directory, 0750);
+	if (r < 0)
+		facet_err_set(&err, r, "%s: cannot create: %s", cfg->output.directory, strerror(-r));
+	if (r == 0)
+		r = facetd_result_path(cfg->output.directory, res.sample, time(NULL), final,
+				       sizeof(final), &err);
+	if (r == 0)
+		r = facet_tmpdir_create(final, tmp, sizeof(tmp), &err);
+	if (r == 0) {
+		r = measure_into(w, res.sample, tmp, final, &res, &err);
+		if (r < 0)
+			facet_rmtree(tmp);
+	}
+	res.seconds = (double)(mono_ns() - t0) / 1e9;
+	res.ok = r == 0;
+	res.aborted = r == -ECANCELED || (r < 0 && __atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST));
+	if (res.ok) {
+		snprintf(res.path, sizeof(res.path), "%s", final);
+		log_info("measurement %llu done: %s, sigma median %.3f deg, %zu of %zu pixels fitted, %.2f s",
+			 (unsigned long long)res.id, final, res.summary.sigma_deg.median,
+			 res.summary.fitted, res.summary.pixels, res.seconds);
+		apply_retention(cfg);
+	} else if (res.aborted) {
+		snprintf(res.error, sizeof(res.error), "aborted");
+		log_notice("measurement %llu aborted after %.2f s; no result kept",
+			   (unsigned long long)res.id, res.seconds);
+	} else {
+		snprintf(res.error, sizeof(res.error), "%s", err.msg[0] ? err.msg : strerror(-r));
+		log_err("measurement %llu failed: %s", (unsigned long long)res.id, res.error);
+		lost = is_device_loss(r);
+	}
+
+	pthread_mutex_lock(&w->mtx);
+	w->snap.last = res;
+	w->snap.current_id = 0;
+	w->snap.current_sample[0] = '\0';
+	w->snap.stage[0] = '\0';
+	w->snap.done = w->snap.total = 0;
+	w->snap.progress = 0;
+	w->snap.state = FACETD_IDLE;
+	if (res.ok)
+		w->snap.n_ok++;
+	else if (res.aborted)
+		w->snap.n_aborted++;
+	else
+		w->snap.n_failed++;
+	if (lost) {
+		/* The device went away: drop the rig; the loop reopens it. */
+		facet_rig_close(w->rig);
+		w->rig = NULL;
+		w->snap.state = FACETD_FAULT;
+		snprintf(w->snap.fault, sizeof(w->snap.fault), "%s", res.error);
+		w->snap.describe[0] = '\0';
+		w->snap.open_seq++;
+	}
+	pthread_mutex_unlock(&w->mtx);
+}
+
+static void *worker_main(void *arg)
+{
+	struct facetd_worker *w = arg;
+
+	/* Measurements run at a lower CPU priority than the event loop (the
+	 * fit's threads inherit it), so status answers at once even when the
+	 * fit keeps every core busy. Lowering one's own priority needs no
+	 * privilege; on failure the loop is merely less protected. */
+	if (setpriority(PRIO_PROCESS, (id_t)gettid(), WORKER_NICE) < 0)
+		log_debug("worker: setpriority: %s", strerror(errno));
+	pthread_mutex_lock(&w->mtx);
+	for (;;) {
+		enum job job;
+		while (!w->quit && w->job == JOB_NONE)
+			pthread_cond_wait(&w->cond, &w->mtx);
+		if (w->quit)
+			break;
+		job = w->job;
+		pthread_mutex_unlock(&w->mtx);
+		if (job == JOB_OPEN)
+			run_open(w);
+		else
+			run_measure(w);
+		pthread_mutex_lock(&w->mtx);
+		w->job = JOB_NONE;
+		w->running = false;
+		wake(w);
+	}
+	pthread_mutex_unlock(&w->mtx);
+	return NULL;
+}
+
+int facetd_worker_new(struct facetd_worker **out, struct facet_err *err)
+{
+	struct facetd_worker *w = calloc(1, sizeof(*w));
+	int r;
+
+	if (!w)
+		return facet_err_set(err, -ENOMEM, "out of memory");
+	pthread_mutex_init(&w->mtx, NULL);
+	pthread_cond_init(&w->cond, NULL);
+	w->next_id = 1;
+	w->snap.state = FACETD_FAULT;
+	snprintf(w->snap.fault, sizeof(w->snap.fault), "no configuration loaded");
+	w->efd = eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK);
+	if (w->efd < 0) {
+		r = -errno;
+		facetd_worker_free(w);
+		return facet_err_set(err, r, "eventfd: %s", strerror(-r));
+	}
+	r = -pthread_create(&w->thread, NULL, worker_main, w);
+	if (r < 0) {
+		facetd_worker_free(w);
+		return facet_err_set(err, r, "cannot start the worker thread: %s", strerror(-r));
+	}
+	w->started = true;
+	*out = w;
+	return 0;
+}
+
+int facetd_worker_stop(struct facetd_worker *w, int *sim_after)
+{
+	int before = -1;
+
+	if (sim_after)
+		*sim_after = -2;
+	if (w->started) {
+		pthread_mutex_lock(&w->mtx);
+		__atomic_store_n(&w->abort_flag, 1, __ATOMIC_SEQ_CST);
+		w->quit = true;
+		pthread_cond_signal(&w->cond);
+		pthread_mutex_unlock(&w->mtx);
+		pthread_join(w->thread, NULL);
+		w->started = false;
+	}
+	if (w->rig) {
+		before = facet_rig_light_state(w->rig);
+		facet_rig_close(w->rig);
+		w->rig = NULL;
+	}
+	if (sim_after && w->sim_lights)
+		*sim_after = facet_sim_lights_current();
+	return before;
+}
+
+void facetd_worker_free(struct facetd_worker *w)
+{
+	if (!w)
+		return;
+	facetd_worker_stop(w, NULL);
+	facet_config_free(w->cfg);
+	facet_config_free(w->open_cfg);
+	if (w->efd >= 0)
+		close(w->efd);
+	pthread_cond_destroy(&w->cond);
+	pthread_mutex_destroy(&w->mtx);
+	free(w);
+}
+
+int facetd_worker_fd(const struct facetd_worker *w)
+{
+	return w->efd;
+}
+
+void facetd_worker_drain(struct facetd_worker *w)
+{
+	uint64_t v;
+
+	while (read(w->efd, &v, sizeof(v)) > 0)
+		;
+}
+
+int facetd_worker_open(struct facetd_worker *w, struct facet_config *cfg)
+{
+	int r = 0;
+
+	pthread_mutex_lock(&w->mtx);
+	if (w->running) {
+		r = -EBUSY;
+		facet_config_free(cfg);
+	} else {
+		w->open_cfg = cfg;
+		w->job = JOB_OPEN;
+		w->running = true;
+		w->snap.state = FACETD_OPENING;
+		pthread_cond_signal(&w->cond);
+	}
+	pthread_mutex_unlock(&w->mtx);
+	return r;
+}
+
+int facetd_worker_measure(struct facetd_worker *w, const char *sample, uint64_t *id,
+			  struct facet_err *err)
+{
+	int r = 0;
+
+	pthread_mutex_lock(&w->mtx);
+	if (w->running && w->job == JOB_MEASURE) {
+		r = facet_err_set(err, -EBUSY, "busy: measurement %llu is running",
+				  (unsigned long long)w->job_id);
+	} else if (w->running) {
+		r = facet_err_set(err, -EBUSY, "busy: the camera is being opened");
+	} else if (!w->rig) {
+		r = facet_err_set(err, -ENODEV, "no camera: %s", w->snap.fault);
+	} else {
+		const char *s = sample && *sample ? sample : w->cfg->sample.id[0] ? w->cfg->sample.id : "unnamed";
+		w->job_id = w->next_id++;
+		snprintf(w->job_sample, sizeof(w->job_sample), "%s", s);
+		__atomic_store_n(&w->abort_flag, 0, __ATOMIC_SEQ_CST);
+		w->job = JOB_MEASURE;
+		w->running = true;
+		w->snap.state = FACETD_MEASURING;
+		w->snap.current_id = w->job_id;
+		snprintf(w->snap.current_sample, sizeof(w->snap.current_sample), "%s", s);
+		snprintf(w->snap.stage, sizeof(w->snap.stage), "start");
+		w->snap.done = w->snap.total = 0;
+		w->snap.progress = 0;
+		*id = w->job_id;
+		pthread_cond_signal(&w->cond);
+	}
+	pthread_mutex_unlock(&w->mtx);
+	return r;
+}
+
+bool facetd_worker_abort(struct facetd_worker *w)
+{
+	bool running;
+
+	pthread_mutex_lock(&w->mtx);
+	running = w->running && w->job == JOB_MEASURE;
+	if (running)
+		__atomic_store_n(&w->abort_flag, 1, __ATOMIC_SEQ_CST);
+	pthread_mutex_unlock(&w->mtx);
+	return running;
+}
+
+int facetd_worker_light(struct facetd_worker *w, int index, struct facet_err *err)
+{
+	int r;
+
+	pthread_mutex_lock(&w->mtx);
+	if (w->running)
+		r = facet_err_set(err, -EBUSY, "busy: lights are switched by the running %s",
+				  w->job == JOB_MEASURE ? "measurement" : "camera open");
+	else if (!w->rig)
+		r = facet_err_set(err, -ENODEV, "no rig: %s", w->snap.fault);
+	else
+		r = facet_rig_light(w->rig, index, err);
+	pthread_mutex_unlock(&w->mtx);
+	return r;
+}
+
+bool facetd_worker_busy(struct facetd_worker *w)
+{
+	bool b;
+
+	pthread_mutex_lock(&w->mtx);
+	b = w->running;
+	pthread_mutex_unlock(&w->mtx);
+	return b;
+}
+
+void facetd_worker_snapshot(struct facetd_worker *w, struct facetd_snapshot *s)
+{
+	pthread_mutex_lock(&w->mtx);
+	*s = w->snap;
+	if (!w->running) {
+		/* No rig: its lines were released with every LED off. */
+		s->lights_known = true;
+		s->light = w->rig ? facet_rig_light_state(w->rig) : -1;
+	} else if (w->sim_lights) {
+		s->lights_known = true;
+		s->light = facet_sim_lights_current();
+	} else {
+		s->lights_known = false;
+		s->light = -1;
+	}
+	pthread_mutex_unlock(&w->mtx);
+}

@@ -1,0 +1,784 @@
+/* Image files: PNG (libpng), TIFF (libtiff), PGM P5 (by hand).
+ *
+ * Every decoder delivers runs of samples to one "sink", which either stores
+ * them in a freshly allocated struct facet_image (native sample type) or
+ * converts them straight into the caller's float buffer (the merge's hot
+ * path: one row or tile of scratch, no full-image copy). */
+#include "io/image.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <math.h>
+#include <png.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stdbool.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <tiffio.h>
+#include <unistd.h>
+
+#include "common/parse.h"
+
+/* Far above any camera; keeps w*h*4 bytes well inside size_t and int. */
+#define MAX_SIDE 65536
+#define MAX_PIXELS (1u << 28)
+
+/* ---- sink ---------------------------------------------------------------- */
+
+struct sink {
+	const char *path;
+	struct facet_err *err;
+	/* f32 mode: dst != NULL, the image must be exactly want_w x want_h. */
+	float *dst;
+	int want_w, want_h;
+	const char *size_source;      /* "expected" / "manifest says" */
+	/* image mode */
+	struct facet_image *img;
+	int w, h;
+	enum facet_sample_type type;
+};
+
+static size_t sample_size(enum facet_sample_type t)
+{
+	return t == FACET_SAMPLE_U8 ? 1 : t == FACET_SAMPLE_U16 ? 2 : 4;
+}
+
+static const char *type_name(enum facet_sample_type t)
+{
+	return t == FACET_SAMPLE_U8 ? "8-bit" : t == FACET_SAMPLE_U16 ? "16-bit" : "float";
+}
+
+static int check_dims(const char *path, long w, long h, struct facet_err *err)
+{
+	if (w <= 0 || h <= 0 || w > MAX_SIDE || h > MAX_SIDE || (size_t)w * (size_t)h > MAX_PIXELS)
+		return facet_err_set(err, -EINVAL, "%s: unsupported image size %ldx%ld", path, w, h);
+	return 0;
+}
+
+/* Called once the header is known: validates and allocates. */
+static int sink_begin(struct sink *s, int w, int h, int channels, enum facet_sample_type type)
+{
+	int r = check_dims(s->path, w, h, s->err);
+
+	if (r < 0)
+		return r;
+	if (channels != 1)
+		return facet_err_set(s->err, -EINVAL, "%s: %d channels, expected 1", s->path, channels);
+	s->w = w;
+	s->h = h;
+	s->type = type;
+	if (s->dst) {
+		if (w != s->want_w || h != s->want_h)
+			return facet_err_set(s->err, -EINVAL, "%s: %dx%d, %s %dx%d", s->path, w, h,
+					     s->size_source, s->want_w, s->want_h);
+		return 0;
+	}
+	s->img->data = malloc((size_t)w * (size_t)h * sample_size(type));
+	if (!s->img->data)
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	s->img->width = w;
+	s->img->height = h;
+	s->img->channels = 1;
+	s->img->type = type;
+	return 0;
+}
+
+static int check_finite(const struct sink *s, const float *v, int x0, int y, int n)
+{
+	for (int i = 0; i < n; i++)
+		if (!isfinite(v[i]))
+			return facet_err_set(s->err, -EINVAL, "%s: %s at (%d, %d)", s->path,
+					     isnan(v[i]) ? "NaN" : "Inf", x0 + i, y);
+	return 0;
+}
+
+/* Stores n samples of s->type starting at (x0, y). */
+static int sink_store(struct sink *s, int x0, int y, const void *src, int n)
+{
+	size_t at = (size_t)y * (size_t)s->w + (size_t)x0;
+
+	if (s->type == FACET_SAMPLE_F32) {
+		float tmp[256];
+		/* memcpy through a local: src may be unaligned inside a tile buffer */
+		for (int i = 0; i < n; i += 256) {
+			int k = n - i < 256 ? n - i : 256;
+			memcpy(tmp, (const char *)src + (size_t)i * 4, (size_t)k * 4);
+			int r = check_finite(s, tmp, x0 + i, y, k);
+			if (r < 0)
+				return r;
+		}
+	}
+	if (!s->dst) {
+		size_t ss = sample_size(s->type);
+		memcpy((char *)s->img->data + at * ss, src, (size_t)n * ss);
+		return 0;
+	}
+	float *d = s->dst + at;
+	if (s->type == FACET_SAMPLE_U8) {
+		const uint8_t *p = src;
+		for (int i = 0; i < n; i++)
+			d[i] = p[i];
+	} else if (s->type == FACET_SAMPLE_U16) {
+		const uint16_t *p = src;
+		for (int i = 0; i < n; i++)
+			d[i] = p[i];
+	} else {
+		memcpy(d, src, (size_t)n * 4);
+	}
+	return 0;
+}
+
+/* ---- PNG ----------------------------------------------------------------- */
+
+struct png_ctx {
+	FILE *f;
+	const char *path;
+	bool truncated;
+	char msg[200];
+	png_bytep row;
+};
+
+static void png_on_error(png_structp png, png_const_charp msg)
+{
+	struct png_ctx *c = png_get_error_ptr(png);
+	snprintf(c->msg, sizeof(c->msg), "%s", msg);
+	png_longjmp(png, 1);
+}
+
+static void png_on_warning(png_structp png, png_const_charp msg)
+{
+	(void)png;
+	(void)msg; /* benign (e.g. unknown chunks); never printed by library code */
+}
+
+static void png_read_data(png_structp png, png_bytep data, size_t len)
+{
+	struct png_ctx *c = png_get_io_ptr(png);
+	if (fread(data, 1, len, c->f) != len) {
+		c->truncated = true;
+		png_error(png, "truncated");
+	}
+}
+
+static int png_header_check(struct png_ctx *c, png_structp png, png_infop info, struct sink *s)
+{
+	png_uint_32 w, h;
+	int depth, ctype;
+
+	png_get_IHDR(png, info, &w, &h, &depth, &ctype, NULL, NULL, NULL);
+	if (ctype == PNG_COLOR_TYPE_PALETTE)
+		return facet_err_set(s->err, -EINVAL, "%s: palette PNG, expected greyscale", c->path);
+	if (ctype & PNG_COLOR_MASK_COLOR)
+		return facet_err_set(s->err, -EINVAL, "%s: colour PNG, expected greyscale", c->path);
+	if (ctype & PNG_COLOR_MASK_ALPHA)
+		return facet_err_set(s->err, -EINVAL, "%s: PNG with alpha, expected plain greyscale",
+				     c->path);
+	if (depth != 8 && depth != 16)
+		return facet_err_set(s->err, -EINVAL, "%s: %d-bit PNG, expected 8 or 16 bits", c->path,
+				     depth);
+	if (png_get_interlace_type(png, info) != PNG_INTERLACE_NONE)
+		return facet_err_set(s->err, -EINVAL, "%s: interlaced PNG is not supported", c->path);
+#if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+	if (depth == 16)
+		png_set_swap(png); /* PNG stores big-endian; we want host order */
+#endif
+	png_read_update_info(png, info);
+	return sink_begin(s, (int)w, (int)h, 1, depth == 8 ? FACET_SAMPLE_U8 : FACET_SAMPLE_U16);
+}
+
+/* Everything that can longjmp lives in here; the caller owns cleanup. */
+static int png_decode(struct png_ctx *c, png_structp png, png_infop info, struct sink *s)
+{
+	int r;
+
+	if (setjmp(png_jmpbuf(png)))
+		return c->truncated ? facet_err_set(s->err, -EINVAL, "%s: truncated PNG", c->path)
+				    : facet_err_set(s->err, -EINVAL, "%s: bad PNG: %s", c->path, c->msg);
+	png_set_read_fn(png, c, png_read_data);
+	png_set_user_limits(png, MAX_SIDE, MAX_SIDE);
+	png_read_info(png, info);
+	r = png_header_check(c, png, info, s);
+	if (r < 0)
+		return r;
+	c->row = malloc(png_get_rowbytes(png, info));
+	if (!c->row)
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", c->path);
+	for (int y = 0; y < s->h; y++) {
+		png_read_row(png, c->row, NULL);
+		r = sink_store(s, 0, y, c->row, s->w);
+		if (r < 0)
+			return r;
+	}
+	png_read_end(png, NULL); /* catches a file cut off after the pixel data */
+	return 0;
+}
+
+static int png_read_file(FILE *f, struct sink *s)
+{
+	struct png_ctx c = { .f = f, .path = s->path };
+	png_structp png;
+	png_infop info;
+	int r;
+
+	png = png_create_read_struct(PNG_LIBPNG_VER_STRING, &c, png_on_error, png_on_warning);
+	if (!png)
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	info = png_create_info_struct(png);
+	if (!info) {
+		png_destroy_read_struct(&png, NULL, NULL);
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	}
+	r = png_decode(&c, png, info, s);
+	png_destroy_read_struct(&png, &info, NULL);
+	free(c.row);
+	return r;
+}
+
+/* ---- TIFF ---------------------------------------------------------------- */
+
+struct tiff_ctx {
+	char msg[200];
+};
+
+static int tiff_on_error(TIFF *tif, void *user, const char *module, const char *fmt, va_list ap)
+{
+	struct tiff_ctx *c = user;
+	(void)tif;
+	(void)module;
+	if (c && !c->msg[0])
+		vsnprintf(c->msg, sizeof(c->msg), fmt, ap);
+	return 1; /* handled: libtiff prints nothing */
+}
+
+static int tiff_on_warning(TIFF *tif, void *user, const char *module, const char *fmt, va_list ap)
+{
+	(void)tif;
+	(void)user;
+	(void)module;
+	(void)fmt;
+	(void)ap;
+	return 1;
+}
+
+static void tiff_silent(const char *module, const char *fmt, va_list ap)
+{
+	(void)module;
+	(void)fmt;
+	(void)ap;
+}
+
+/* Global handlers too, for messages libtiff emits without a handle. */
+static void tiff_silence_globals(void)
+{
+	static bool done;
+	if (!done) {
+		TIFFSetErrorHandler(tiff_silent);
+		TIFFSetWarningHandler(tiff_silent);
+		done = true;
+	}
+}
+
+static TIFF *tiff_open(const char *path, const char *mode, struct tiff_ctx *c, struct facet_err *err)
+{
+	int flags = mode[0] == 'r' ? O_RDONLY : O_WRONLY | O_CREAT | O_TRUNC;
+	TIFFOpenOptions *opts;
+	TIFF *tif;
+	int fd;
+
+	tiff_silence_globals();
+	fd = open(path, flags | O_CLOEXEC, 0644);
+	if (fd < 0) {
+		int e = errno;
+		facet_err_set(err, -e, "%s: %s", path, strerror(e));
+		return NULL;
+	}
+	opts = TIFFOpenOptionsAlloc();
+	if (!opts) {
+		close(fd);
+		facet_err_set(err, -ENOMEM, "%s: out of memory", path);
+		return NULL;
+	}
+	TIFFOpenOptionsSetErrorHandlerExtR(opts, tiff_on_error, c);
+	TIFFOpenOptionsSetWarningHandlerExtR(opts, tiff_on_warning, c);
+	tif = TIFFFdOpenExt(fd, path, mode, opts);
+	TIFFOpenOptionsFree(opts);
+	if (!tif) {
+		close(fd);
+		facet_err_set(err, -EINVAL, "%s: bad TIFF: %s", path, c->msg[0] ? c->msg : "cannot open");
+	}
+	return tif;
+}
+
+static int tiff_fail(const struct tiff_ctx *c, struct sink *s, const char *what)
+{
+	return facet_err_set(s->err, -EINVAL, "%s: truncated or corrupt TIFF (%s): %s", s->path, what,
+			     c->msg[0] ? c->msg : "read error");
+}
+
+static int tiff_sample_type(TIFF *tif, struct sink *s, enum facet_sample_type *type, int *spp)
+{
+	uint16_t bps = 1, fmt = SAMPLEFORMAT_UINT, photo = PHOTOMETRIC_MINISBLACK, n = 1;
+
+	TIFFGetFieldDefaulted(tif, TIFFTAG_BITSPERSAMPLE, &bps);
+	TIFFGetFieldDefaulted(tif, TIFFTAG_SAMPLEFORMAT, &fmt);
+	TIFFGetFieldDefaulted(tif, TIFFTAG_SAMPLESPERPIXEL, &n);
+	TIFFGetField(tif, TIFFTAG_PHOTOMETRIC, &photo);
+	*spp = n;
+	if (n != 1)
+		return facet_err_set(s->err, -EINVAL, "%s: %u channels, expected 1", s->path, n);
+	if (photo != PHOTOMETRIC_MINISBLACK)
+		return facet_err_set(s->err, -EINVAL,
+				     "%s: TIFF photometric %u, expected min-is-black greyscale",
+				     s->path, photo);
+	if (fmt == SAMPLEFORMAT_UINT && bps == 8)
+		*type = FACET_SAMPLE_U8;
+	else if (fmt == SAMPLEFORMAT_UINT && bps == 16)
+		*type = FACET_SAMPLE_U16;
+	else if (fmt == SAMPLEFORMAT_IEEEFP && bps == 32)
+		*type = FACET_SAMPLE_F32;
+	else
+		return facet_err_set(s->err, -EINVAL,
+				     "%s: TIFF with %u-bit %s samples, expected 8/16-bit unsigned or 32-bit float",
+				     s->path, bps, fmt == SAMPLEFORMAT_IEEEFP ? "float" :
+				     fmt == SAMPLEFORMAT_INT ? "signed" : "unsigned");
+	return 0;
+}
+
+static int tiff_read_strips(TIFF *tif, struct tiff_ctx *c, struct sink *s)
+{
+	tmsize_t len = TIFFScanlineSize(tif);
+	void *row;
+	int r = 0;
+
+	if (len < (tmsize_t)((size_t)s->w * sample_size(s->type)))
+		return tiff_fail(c, s, "scanline size");
+	row = malloc((size_t)len);
+	if (!row)
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	for (int y = 0; y < s->h && r == 0; y++) {
+		if (TIFFReadScanline(tif, row, (uint32_t)y, 0) < 0)
+			r = tiff_fail(c, s, "strip");
+		else
+			r = sink_store(s, 0, y, row, s->w);
+	}
+	free(row);
+	return r;
+}
+
+static int tiff_read_tiles(TIFF *tif, struct tiff_ctx *c, struct sink *s)
+{
+	uint32_t tw = 0, th = 0;
+	size_t ss = sample_size(s->type);
+	void *tile;
+	int r = 0;
+
+	TIFFGetField(tif, TIFFTAG_TILEWIDTH, &tw);
+	TIFFGetField(tif, TIFFTAG_TILELENGTH, &th);
+	if (tw == 0 || th == 0 || TIFFTileSize(tif) < (tmsize_t)((size_t)tw * th * ss))
+		return tiff_fail(c, s, "tile size");
+	tile = malloc((size_t)TIFFTileSize(tif));
+	if (!tile)
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	for (uint32_t y0 = 0; y0 < (uint32_t)s->h && r == 0; y0 += th) {
+		for (uint32_t x0 = 0; x0 < (uint32_t)s->w && r == 0; x0 += tw) {
+			if (TIFFReadTile(tif, tile, x0, y0, 0, 0) < 0) {
+				r = tiff_fail(c, s, "tile");
+				break;
+			}
+			uint32_t nx = (uint32_t)s->w - x0 < tw ? (uint32_t)s->w - x0 : tw;
+			for (uint32_t y = y0; y < y0 + th && y < (uint32_t)s->h && r == 0; y++)
+				r = sink_store(s, (int)x0, (int)y,
+					       (char *)tile + (size_t)(y - y0) * tw * ss, (int)nx);
+		}
+	}
+	free(tile);
+	return r;
+}
+
+static int tiff_read_file(struct sink *s)
+{
+	struct tiff_ctx c = { .msg = "" };
+	enum facet_sample_type type = FACET_SAMPLE_U8;
+	uint32_t w = 0, h = 0;
+	int spp = 1, r;
+	TIFF *tif = tiff_open(s->path, "r", &c, s->err);
+
+	if (!tif)
+		return -EINVAL;
+	TIFFGetField(tif, TIFFTAG_IMAGEWIDTH, &w);
+	TIFFGetField(tif, TIFFTAG_IMAGELENGTH, &h);
+	r = tiff_sample_type(tif, s, &type, &spp);
+	if (r == 0)
+		r = sink_begin(s, (int)(w > MAX_SIDE ? MAX_SIDE + 1 : w),
+			       (int)(h > MAX_SIDE ? MAX_SIDE + 1 : h), spp, type);
+	if (r == 0)
+		r = TIFFIsTiled(tif) ? tiff_read_tiles(tif, &c, s) : tiff_read_strips(tif, &c, s);
+	TIFFClose(tif);
+	return r;
+}
+
+/* ---- PGM ----------------------------------------------------------------- */
+
+/* Reads one header number: skips whitespace and '#' comments. */
+static int pgm_number(FILE *f, const char *path, const char *what, long *out, struct facet_err *err)
+{
+	char buf[16];
+	size_t n = 0;
+	int ch = fgetc(f);
+
+	for (;;) {
+		while (ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r' || ch == '\v' || ch == '\f')
+			ch = fgetc(f);
+		if (ch != '#')
+			break;
+		while (ch != '\n' && ch != EOF)
+			ch = fgetc(f);
+	}
+	while (ch >= '0' && ch <= '9' && n < sizeof(buf) - 1) {
+		buf[n++] = (char)ch;
+		ch = fgetc(f);
+	}
+	buf[n] = '\0';
+	if (ch == EOF)
+		return facet_err_set(err, -EINVAL, "%s: truncated PGM header", path);
+	/* exactly one whitespace character ends the header's last number */
+	if (n == 0 || !(ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r'))
+		return facet_err_set(err, -EINVAL, "%s: bad PGM header: %s is not a number", path, what);
+	if (facet_parse_long(buf, out) < 0)
+		return facet_err_set(err, -EINVAL, "%s: bad PGM header: %s out of range", path, what);
+	return 0;
+}
+
+static int pgm_read_rows(FILE *f, struct sink *s, long maxval)
+{
+	size_t bps = maxval > 255 ? 2 : 1;
+	size_t len = (size_t)s->w * bps;
+	uint8_t *raw = malloc(len);
+	uint16_t *row16 = bps == 2 ? malloc((size_t)s->w * 2) : NULL;
+	int r = 0;
+
+	if (!raw || (bps == 2 && !row16))
+		r = facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	for (int y = 0; y < s->h && r == 0; y++) {
+		if (fread(raw, 1, len, f) != len) {
+			r = facet_err_set(s->err, -EINVAL, "%s: truncated PGM", s->path);
+			break;
+		}
+		for (int x = 0; x < s->w && r == 0; x++) {
+			long v = bps == 2 ? (long)raw[2 * x] << 8 | raw[2 * x + 1] : raw[x];
+			if (v > maxval)
+				r = facet_err_set(s->err, -EINVAL, "%s: value %ld at (%d, %d) above maxval %ld",
+						  s->path, v, x, y, maxval);
+			else if (row16)
+				row16[x] = (uint16_t)v;
+		}
+		if (r == 0)
+			r = sink_store(s, 0, y, row16 ? (const void *)row16 : (const void *)raw, s->w);
+	}
+	free(raw);
+	free(row16);
+	return r;
+}
+
+static int pgm_read_file(FILE *f, struct sink *s)
+{
+	long w, h, maxval;
+	int r;
+
+	if (fgetc(f) != 'P' || fgetc(f) != '5')
+		return facet_err_set(s->err, -EINVAL, "%s: not a binary PGM", s->path);
+	if ((r = pgm_number(f, s->path, "width", &w, s->err)) < 0 ||
+	    (r = pgm_number(f, s->path, "height", &h, s->err)) < 0 ||
+	    (r = pgm_number(f, s->path, "maxval", &maxval, s->err)) < 0)
+		return r;
+	if (maxval < 1 || maxval > 65535)
+		return facet_err_set(s->err, -EINVAL, "%s: PGM maxval %ld, must be 1..65535", s->path, maxval);
+	r = check_dims(s->path, w, h, s->err);
+	if (r < 0)
+		return r;
+	r = sink_begin(s, (int)w, (int)h, 1, maxval > 255 ? FACET_SAMPLE_U16 : FACET_SAMPLE_U8);
+	return r < 0 ? r : pgm_read_rows(f, s, maxval);
+}
+
+/* ---- dispatch ------------------------------------------------------------ */
+
+enum file_kind { KIND_PNG, KIND_TIFF, KIND_PGM, KIND_UNKNOWN };
+
+static enum file_kind sniff(const uint8_t *m, size_t n)
+{
+	static const uint8_t png_magic[8] = { 0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n' };
+
+	if (n >= 8 && memcmp(m, png_magic, 8) == 0)
+		return KIND_PNG;
+	if (n >= 4 && ((m[0] == 'I' && m[1] == 'I' && m[2] == 42 && m[3] == 0) ||
+		       (m[0] == 'M' && m[1] == 'M' && m[2] == 0 && m[3] == 42)))
+		return KIND_TIFF;
+	if (n >= 2 && m[0] == 'P' && m[1] == '5')
+		return KIND_PGM;
+	return KIND_UNKNOWN;
+}
+
+static int read_any(struct sink *s)
+{
+	uint8_t magic[8];
+	size_t n;
+	int r;
+	FILE *f = fopen(s->path, "rbe");
+
+	if (!f) {
+		int e = errno;
+		return facet_err_set(s->err, -e, "%s: %s", s->path, strerror(e));
+	}
+	n = fread(magic, 1, sizeof(magic), f);
+	rewind(f);
+	switch (sniff(magic, n)) {
+	case KIND_PNG:
+		r = png_read_file(f, s);
+		break;
+	case KIND_PGM:
+		r = pgm_read_file(f, s);
+		break;
+	case KIND_TIFF:
+		r = tiff_read_file(s); /* libtiff opens its own descriptor */
+		break;
+	default:
+		r = facet_err_set(s->err, -EINVAL, "%s: %s", s->path,
+				  n == 0 ? "empty file" : "not a PNG, TIFF or PGM (P5) image");
+	}
+	fclose(f);
+	return r;
+}
+
+int facet_image_read(const char *path, struct facet_image *img, struct facet_err *err)
+{
+	struct sink s = { .path = path, .err = err, .img = img };
+	int r;
+
+	memset(img, 0, sizeof(*img));
+	r = read_any(&s);
+	if (r < 0)
+		facet_image_free(img);
+	return r;
+}
+
+int facet_image_read_f32_ex(const char *path, int w, int h, float *dst, const char *size_source,
+			    struct facet_err *err)
+{
+	struct sink s = { .path = path, .err = err, .dst = dst, .want_w = w, .want_h = h,
+			  .size_source = size_source ? size_source : "expected" };
+	return read_any(&s);
+}
+
+int facet_image_read_f32(const char *path, int w, int h, float *dst, struct facet_err *err)
+{
+	return facet_image_read_f32_ex(path, w, h, dst, "expected", err);
+}
+
+void facet_image_free(struct facet_image *img)
+{
+	if (!img)
+		return;
+	free(img->data);
+	img->data = NULL;
+}
+
+/* ---- writers ------------------------------------------------------------- */
+
+static int image_check(const char *path, const struct facet_image *img, int channels_max,
+		       struct facet_err *err)
+{
+	int r = check_dims(path, img->width, img->height, err);
+
+	if (r < 0)
+		return r;
+	if (!img->data || img->channels < 1 || img->channels > channels_max)
+		return facet_err_set(err, -EINVAL, "%s: cannot write a %d-channel image here", path,
+				     img->channels);
+	return 0;
+}
+
+struct png_wctx {
+	char msg[200];
+};
+
+static void png_w_error(png_structp png, png_const_charp msg)
+{
+	struct png_wctx *c = png_get_error_ptr(png);
+	snprintf(c->msg, sizeof(c->msg), "%s", msg);
+	png_longjmp(png, 1);
+}
+
+static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, int depth, int ctype,
+		      const uint8_t *data, size_t stride)
+{
+	if (setjmp(png_jmpbuf(png)))
+		return -EIO;
+	png_init_io(png, f);
+	png_set_IHDR(png, info, (png_uint_32)w, (png_uint_32)h, depth, ctype, PNG_INTERLACE_NONE,
+		     PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+	png_set_compression_level(png, 3); /* frames are written during acquisition: be quick */
+	png_write_info(png, info);
+#if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+	if (depth == 16)
+		png_set_swap(png); /* host order in memory, big-endian in the file */
+#endif
+	for (int y = 0; y < h; y++)
+		png_write_row(png, data + (size_t)y * stride);
+	png_write_end(png, NULL);
+	return 0;
+}
+
+static int png_write(const char *path, int w, int h, int depth, int ctype, const void *data,
+		     size_t stride, struct facet_err *err)
+{
+	struct png_wctx c = { .msg = "" };
+	png_structp png;
+	png_infop info = NULL;
+	int r, e;
+	FILE *f = fopen(path, "wbe");
+
+	if (!f) {
+		e = errno;
+		return facet_err_set(err, -e, "%s: %s", path, strerror(e));
+	}
+	png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &c, png_w_error, png_on_warning);
+	if (png)
+		info = png_create_info_struct(png);
+	r = info ? png_encode(png, info, f, w, h, depth, ctype, data, stride) : -ENOMEM;
+	png_destroy_write_struct(&png, &info);
+	e = errno;
+	if (fclose(f) != 0 && r == 0) {
+		r = -errno;
+		snprintf(c.msg, sizeof(c.msg), "%s", strerror(errno));
+	}
+	if (r < 0) {
+		unlink(path);
+		return facet_err_set(err, r == -ENOMEM ? -ENOMEM : -EIO, "%s: cannot write PNG: %s", path,
+				     c.msg[0] ? c.msg : strerror(e));
+	}
+	return 0;
+}
+
+int facet_image_write_png(const char *path, const struct facet_image *img, struct facet_err *err)
+{
+	int r = image_check(path, img, 1, err);
+
+	if (r < 0)
+		return r;
+	if (img->type == FACET_SAMPLE_F32)
+		return facet_err_set(err, -EINVAL, "%s: PNG cannot hold float samples", path);
+	int depth = img->type == FACET_SAMPLE_U8 ? 8 : 16;
+	return png_write(path, img->width, img->height, depth, PNG_COLOR_TYPE_GRAY, img->data,
+			 (size_t)img->width * (size_t)(depth / 8), err);
+}
+
+int facet_image_write_png_rgb(const char *path, int w, int h, const uint8_t *rgb,
+			      struct facet_err *err)
+{
+	int r = check_dims(path, w, h, err);
+
+	if (r < 0)
+		return r;
+	return png_write(path, w, h, 8, PNG_COLOR_TYPE_RGB, rgb, (size_t)w * 3, err);
+}
+
+static int tiff_write_rows(TIFF *tif, const struct facet_image *img)
+{
+	size_t stride = (size_t)img->width * (size_t)img->channels * sample_size(img->type);
+
+	for (int y = 0; y < img->height; y++)
+		if (TIFFWriteScanline(tif, (char *)img->data + (size_t)y * stride, (uint32_t)y, 0) < 0)
+			return -EIO;
+	return TIFFWriteDirectory(tif) ? 0 : -EIO;
+}
+
+int facet_image_write_tiff_ex(const char *path, const struct facet_image *img, bool deflate,
+			      struct facet_err *err)
+{
+	struct tiff_ctx c = { .msg = "" };
+	TIFF *tif;
+	int r = image_check(path, img, 3, err);
+
+	if (r < 0)
+		return r;
+	if (img->channels != 1 && img->channels != 3)
+		return facet_err_set(err, -EINVAL, "%s: TIFF maps have 1 or 3 channels", path);
+	tif = tiff_open(path, "w", &c, err);
+	if (!tif)
+		return -EIO;
+	TIFFSetField(tif, TIFFTAG_IMAGEWIDTH, (uint32_t)img->width);
+	TIFFSetField(tif, TIFFTAG_IMAGELENGTH, (uint32_t)img->height);
+	TIFFSetField(tif, TIFFTAG_SAMPLESPERPIXEL, (uint16_t)img->channels);
+	TIFFSetField(tif, TIFFTAG_BITSPERSAMPLE, (uint16_t)(8 * sample_size(img->type)));
+	TIFFSetField(tif, TIFFTAG_SAMPLEFORMAT,
+		     img->type == FACET_SAMPLE_F32 ? SAMPLEFORMAT_IEEEFP : SAMPLEFORMAT_UINT);
+	TIFFSetField(tif, TIFFTAG_PHOTOMETRIC,
+		     img->channels == 3 ? PHOTOMETRIC_RGB : PHOTOMETRIC_MINISBLACK);
+	TIFFSetField(tif, TIFFTAG_PLANARCONFIG, PLANARCONFIG_CONTIG);
+	TIFFSetField(tif, TIFFTAG_COMPRESSION, deflate ? COMPRESSION_ADOBE_DEFLATE : COMPRESSION_NONE);
+	TIFFSetField(tif, TIFFTAG_ROWSPERSTRIP, TIFFDefaultStripSize(tif, 0));
+	r = tiff_write_rows(tif, img);
+	TIFFClose(tif);
+	if (r < 0) {
+		unlink(path);
+		return facet_err_set(err, -EIO, "%s: cannot write TIFF: %s", path,
+				     c.msg[0] ? c.msg : "write error");
+	}
+	return 0;
+}
+
+int facet_image_write_tiff(const char *path, const struct facet_image *img, struct facet_err *err)
+{
+	return facet_image_write_tiff_ex(path, img, true, err);
+}
+
+int facet_image_write_pgm(const char *path, const struct facet_image *img, struct facet_err *err)
+{
+	size_t n, bps;
+	uint8_t *buf;
+	int r = image_check(path, img, 1, err), e = 0;
+	FILE *f;
+
+	if (r < 0)
+		return r;
+	if (img->type == FACET_SAMPLE_F32)
+		return facet_err_set(err, -EINVAL, "%s: PGM cannot hold float samples", path);
+	n = (size_t)img->width * (size_t)img->height;
+	bps = sample_size(img->type);
+	buf = malloc(n * bps);
+	if (!buf)
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
+	if (bps == 1) {
+		memcpy(buf, img->data, n);
+	} else {
+		const uint16_t *p = img->data;
+		for (size_t i = 0; i < n; i++) {
+			buf[2 * i] = (uint8_t)(p[i] >> 8); /* PGM is big-endian */
+			buf[2 * i + 1] = (uint8_t)(p[i] & 0xff);
+		}
+	}
+	f = fopen(path, "wbe");
+	if (!f) {
+		e = errno;
+	} else {
+		if (fprintf(f, "P5\n%d %d\n%d\n", img->width, img->height, bps == 1 ? 255 : 65535) < 0 ||
+		    fwrite(buf, bps, n, f) != n)
+			e = errno ? errno : EIO;
+		if (fclose(f) != 0 && !e)
+			e = errno;
+	}
+	free(buf);
+	if (e) {
+		if (f)
+			unlink(path);
+		return facet_err_set(err, -e, "%s: cannot write PGM: %s", path, strerror(e));
+	}
+	return 0;
+}
+
+const char *facet_image_type_name(enum facet_sample_type t)
+{
+	return type_name(t);
+}

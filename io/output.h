@@ -1,0 +1,41 @@
+/* Outputs of one measurement (SPEC §6), written into a directory that the
+ * caller created under a temporary name (core/pipeline renames it when
+ * complete). Owner: io/. */
+#ifndef FACET_IO_OUTPUT_H
+#define FACET_IO_OUTPUT_H
+
+#include <stdint.h>
+
+#include "common/err.h"
+#include "config/config.h"
+#include "model/fit.h"
+
+struct facet_stat {
+	double mean, median, std, p05, p95;
+};
+
+struct facet_report_info {
+	const char *sample_id;
+	const char *config_hash;       /* hex SHA-256 of the configuration text */
+	const char *frameset;          /* source frame set path, may be NULL */
+	int64_t started_unix_ns, finished_unix_ns;
+	double fit_seconds;
+	/* Acquisition counters (NULL when fitting a recorded set). */
+	const char *acquisition_json;  /* a JSON object text, inserted as "acquisition" */
+	const char *const *warnings;
+	size_t n_warnings;
+};
+
+/* Statistics over finite values (NaN skipped); n = 0 gives NaNs. */
+void facet_stat_compute(const float *v, size_t n, struct facet_stat *out);
+
+/* report.json, the float32 TIFF maps, preview.png. */
+int facet_output_write(const char *dir, const struct facet_config *cfg,
+		       const struct facet_fit_maps *maps, const struct facet_report_info *info,
+		       struct facet_err *err);
+
+/* Writes the preview alone (perceptual colour map + legend in degrees). */
+int facet_preview_write(const char *path, const float *sigma_rad, int w, int h,
+			double lo_deg, double hi_deg, struct facet_err *err);
+
+#endif

@@ -1,0 +1,248 @@
+/* Inner kernels of the per-pixel fit, shared by model/fit.c and the
+ * benchmark. Header-only so that each function is inlined into the
+ * target-specific clones of the pixel loop (AVX2/FMA where the CPU has it).
+ * Everything here works on structure-of-arrays scratch buffers of n lights;
+ * unusable samples have weight 0 and contribute nothing, so the loops have
+ * no branches and vectorise. */
+#ifndef FACET_MODEL_FIT_KERNEL_H
+#define FACET_MODEL_FIT_KERNEL_H
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define FK_INLINE static inline __attribute__((always_inline))
+
+/* exp(x) for x <= 0, relative error < 1e-15; exp(x) = 0 below -300 so no
+ * denormal ever reaches the accumulations (they would cost ~100 cycles
+ * each on x86). Written without calls or branches so loops vectorise. */
+FK_INLINE double fk_exp_neg(double x)
+{
+	const double shift = 0x1.8p52;          /* rounds to an integer in the low mantissa bits */
+	const double ln2_hi = 0x1.62e42fefa3800p-1;
+	const double ln2_lo = 0x1.ef35793c76730p-45;
+	double xc = x < -300.0 ? -300.0 : x;
+	double kd = xc * 1.4426950408889634 + shift;
+	uint64_t kbits, sbits;
+	double k, r, p, s;
+
+	memcpy(&kbits, &kd, sizeof(kbits));
+	k = kd - shift;
+	r = xc - k * ln2_hi - k * ln2_lo;       /* |r| <= ln2/2 */
+	p = 1.0 / 479001600.0;                  /* Taylor to degree 12: 2e-16 on |r| <= 0.347 */
+	p = p * r + 1.0 / 39916800.0;
+	p = p * r + 1.0 / 3628800.0;
+	p = p * r + 1.0 / 362880.0;
+	p = p * r + 1.0 / 40320.0;
+	p = p * r + 1.0 / 5040.0;
+	p = p * r + 1.0 / 720.0;
+	p = p * r + 1.0 / 120.0;
+	p = p * r + 1.0 / 24.0;
+	p = p * r + 1.0 / 6.0;
+	p = p * r + 0.5;
+	p = p * r + 1.0;
+	p = p * r + 1.0;
+	/* The mantissa holds 2^51 + k; shifting by 52 drops everything above
+	 * k + 1023, which is the biased exponent of 2^k. */
+	sbits = (kbits + 1023) << 52;
+	memcpy(&s, &sbits, sizeof(s));
+	return x < -300.0 ? 0.0 : p * s;
+}
+
+/* Unpolarised Fresnel reflectance for incidence from air on n + ik at
+ * cos(theta) = c, in real arithmetic (the a^2, b^2 form; valid for
+ * dielectrics, k = 0, and conductors). The p term is multiplied through by
+ * cos^2 so that grazing incidence has no tan() singularity. This is an
+ * independent implementation from model/reflectance.c on purpose: the
+ * round-trip tests compare the two. */
+FK_INLINE double fk_fresnel(double c, double n, double k)
+{
+	double s2 = 1.0 - c * c;
+	double t = n * n - k * k - s2;
+	double root = sqrt(t * t + 4.0 * n * n * k * k);   /* a^2 + b^2 */
+	double a2 = 0.5 * (root + t);
+	double a = sqrt(a2 > 0.0 ? a2 : 0.0);   /* a2 < 0 only by rounding */
+	double rs_num = root - 2.0 * a * c + c * c;
+	double rs_den = root + 2.0 * a * c + c * c;
+	double rs = rs_num / rs_den;
+	double rp_num = root * c * c - 2.0 * a * s2 * c + s2 * s2;
+	double rp_den = root * c * c + 2.0 * a * s2 * c + s2 * s2;
+	double rp = rs * rp_num / rp_den;
+	return 0.5 * (rs + rp);
+}
+
+/* acos(x) for x in [-1, 1] without a call: asin by its Taylor series on
+ * [0, 0.5] after the usual reductions (acos x = 2 asin sqrt((1-x)/2) for
+ * x >= 0.5, pi/2 - asin x in between). 24 terms: |error| < 2e-16 rad. */
+FK_INLINE double fk_acos(double x)
+{
+	double ax = x < 0 ? -x : x;
+	double big = ax >= 0.5 ? 1.0 : 0.0;
+	double zz = 0.5 * (1.0 - ax);
+	double z = big != 0.0 ? sqrt(zz > 0 ? zz : 0.0) : ax;
+	double z2 = z * z;
+	/* Coefficients (2n)! / (4^n (n!)^2 (2n+1)), Horner from the top. */
+	static const double c[24] = {
+		1, 0.16666666666666666, 0.074999999999999997, 0.044642857142857144,
+		0.030381944444444444, 0.022372159090909092, 0.017352764423076924, 0.013964843750000001,
+		0.011551800896139705, 0.0097616095291940784, 0.0083903358096168151, 0.0073125258735988454,
+		0.0064472103118896487, 0.0057400376708419236, 0.0051533096823199046, 0.0046601434869150962,
+		0.0042409070936793632, 0.0038809645588376691, 0.0035692053938259347, 0.0032970595034734849,
+		0.0030578216492580306, 0.0028461784011089421, 0.0026578706382072901, 0.0024894486782468836,
+	};
+
+	/* Written out: a loop here would stop the caller's loop vectorising. */
+	double p = c[23];
+	p = p * z2 + c[22]; p = p * z2 + c[21]; p = p * z2 + c[20]; p = p * z2 + c[19];
+	p = p * z2 + c[18]; p = p * z2 + c[17]; p = p * z2 + c[16]; p = p * z2 + c[15];
+	p = p * z2 + c[14]; p = p * z2 + c[13]; p = p * z2 + c[12]; p = p * z2 + c[11];
+	p = p * z2 + c[10]; p = p * z2 + c[9]; p = p * z2 + c[8]; p = p * z2 + c[7];
+	p = p * z2 + c[6]; p = p * z2 + c[5]; p = p * z2 + c[4]; p = p * z2 + c[3];
+	p = p * z2 + c[2]; p = p * z2 + c[1]; p = p * z2 + c[0];
+	double as = z * p;                         /* asin(z) */
+	double r_big = 2.0 * as;                   /* acos(ax), ax >= 0.5 */
+	double r_mid = 1.5707963267948966 - as;    /* acos(ax), ax < 0.5 */
+	double r = big != 0.0 ? r_big : r_mid;
+	return x < 0 ? 3.141592653589793 - r : r;
+}
+
+/* Sums over samples for one value of t = 1/sigma^2, with E_j = B_j e_j:
+ *   AE = sum w A E, EE = sum w E^2, SE = sum w S E,
+ *   aAE = sum w a A E, aEE = sum w a E^2, aSE = sum w a S E
+ * (a = alpha^2 / 2). The a-weighted sums give the derivative of the
+ * reduced objective with respect to t. */
+struct fk_sums {
+	double AE, EE, SE, aAE, aEE, aSE;
+};
+
+/* Four lanes of partial sums, written with GCC vector extensions: without
+ * -ffast-math the compiler may not reorder a scalar floating-point
+ * reduction, so it would never vectorise one. The arrays are padded to a
+ * multiple of 4 with zero weights and 64-byte aligned (see scratch_init). */
+typedef double fk_v4d __attribute__((vector_size(32)));
+/* These helpers are always inlined, so no 32-byte vector ever crosses a
+ * call boundary and the psABI note about AVX argument passing is moot. */
+#pragma GCC diagnostic ignored "-Wpsabi"
+
+FK_INLINE double fk_hsum(fk_v4d v)
+{
+	return (v[0] + v[1]) + (v[2] + v[3]);
+}
+
+FK_INLINE fk_v4d fk_load(const double *p)
+{
+	return *(const fk_v4d *)__builtin_assume_aligned(p, 32);
+}
+
+/* fk_exp_neg on four lanes at once, the same arithmetic written with
+ * vector extensions so that it is 4-wide wherever the clone has AVX2. */
+typedef long long fk_v4i __attribute__((vector_size(32)));
+
+FK_INLINE fk_v4d fk_exp_neg4(fk_v4d x)
+{
+	const fk_v4d shift = { 0x1.8p52, 0x1.8p52, 0x1.8p52, 0x1.8p52 };
+	const fk_v4d lo = { -300.0, -300.0, -300.0, -300.0 };
+	fk_v4i below = x < lo;
+	fk_v4d xc = (fk_v4d)((below & (fk_v4i)lo) | (~below & (fk_v4i)x));
+	fk_v4d kd = xc * 1.4426950408889634 + shift;
+	fk_v4d k = kd - shift;
+	fk_v4d r = xc - k * 0x1.62e42fefa3800p-1 - k * 0x1.ef35793c76730p-45;
+	fk_v4d p = r * (1.0 / 479001600.0) + 1.0 / 39916800.0;
+	p = p * r + 1.0 / 3628800.0;
+	p = p * r + 1.0 / 362880.0;
+	p = p * r + 1.0 / 40320.0;
+	p = p * r + 1.0 / 5040.0;
+	p = p * r + 1.0 / 720.0;
+	p = p * r + 1.0 / 120.0;
+	p = p * r + 1.0 / 24.0;
+	p = p * r + 1.0 / 6.0;
+	p = p * r + 0.5;
+	p = p * r + 1.0;
+	p = p * r + 1.0;
+	fk_v4i sbits = ((fk_v4i)kd + 1023) << 52;
+	fk_v4d res = p * (fk_v4d)sbits;
+	return (fk_v4d)(~below & (fk_v4i)res);
+}
+
+/* e[j] = exp(-a[j] t) over the padded length (pads have a = 0, e = 1,
+ * and weight 0, so they add nothing). */
+FK_INLINE void fk_exp_all(int n, const double *restrict a, double t, double *restrict e)
+{
+	for (int j = 0; j < n; j += 4)
+		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = fk_exp_neg4(-fk_load(a + j) * t);
+}
+
+FK_INLINE void fk_accumulate(int n, const double *restrict A, const double *restrict B,
+			     const double *restrict a, const double *restrict w,
+			     const double *restrict S, const double *restrict e,
+			     struct fk_sums *out)
+{
+	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 }, aAE = { 0 }, aEE = { 0 }, aSE = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d E = fk_load(B + j) * fk_load(e + j);
+		fk_v4d wE = fk_load(w + j) * E;
+		fk_v4d wAE = wE * fk_load(A + j), wEE = wE * E, wSE = wE * fk_load(S + j);
+		fk_v4d aj = fk_load(a + j);
+		AE += wAE;
+		EE += wEE;
+		SE += wSE;
+		aAE += aj * wAE;
+		aEE += aj * wEE;
+		aSE += aj * wSE;
+	}
+	out->AE = fk_hsum(AE);
+	out->EE = fk_hsum(EE);
+	out->SE = fk_hsum(SE);
+	out->aAE = fk_hsum(aAE);
+	out->aEE = fk_hsum(aEE);
+	out->aSE = fk_hsum(aSE);
+}
+
+/* The 2x2 non-negative least squares for (kd, q) given the sums; returns
+ * the objective chi^2 = SS - 2 kd SA - 2 q SE + kd^2 AA + 2 kd q AE + q^2 EE
+ * and the derivative of chi^2 with respect to t at the optimum
+ * (envelope theorem: only the explicit dependence through E counts). */
+struct fk_solution {
+	double kd, q, chi2, dchi2_dt;
+};
+
+FK_INLINE void fk_nnls2(double SS, double SA, double AA, const struct fk_sums *s,
+			struct fk_solution *out)
+{
+	double det = AA * s->EE - s->AE * s->AE;
+	double kd = -1, q = -1;
+	double best = INFINITY, bkd = 0, bq = 0;
+
+	if (det > 1e-14 * AA * s->EE) {
+		kd = (SA * s->EE - s->SE * s->AE) / det;
+		q = (AA * s->SE - s->AE * SA) / det;
+	}
+	if (kd >= 0 && q >= 0) {
+		bkd = kd;
+		bq = q;
+		best = SS - kd * SA - q * s->SE; /* at the unconstrained optimum */
+	} else {
+		/* Boundary candidates: one of the two is zero. */
+		double kd1 = AA > 0 && SA > 0 ? SA / AA : 0;
+		double c1 = SS - kd1 * SA;
+		double q2 = s->EE > 0 && s->SE > 0 ? s->SE / s->EE : 0;
+		double c2 = SS - q2 * s->SE;
+		if (c1 <= c2) {
+			bkd = kd1;
+			bq = 0;
+			best = c1;
+		} else {
+			bkd = 0;
+			bq = q2;
+			best = c2;
+		}
+	}
+	out->kd = bkd;
+	out->q = bq;
+	out->chi2 = best > 0 ? best : 0;
+	/* chi2 = sum w (S - kd A - q E)^2, dE/dt = -a E:
+	 * d chi2/dt = 2 q sum w (S - kd A - q E) a E. */
+	out->dchi2_dt = 2.0 * bq * (s->aSE - bkd * s->aAE - bq * s->aEE);
+}
+
+#endif

@@ -1,0 +1,412 @@
+/* Per-pixel normal estimation, included by model/fit.c (it shares that
+ * file's inline kernels and scratch buffers).
+ *
+ * 1. Photometric stereo: S_j / (cam E_j) = k_d (n . l_j) on the samples
+ *    that are diffuse-dominated. Specular samples are the ones far above
+ *    the Lambertian prediction, so the fit is repeated a few times, each
+ *    time leaving out the samples with the largest positive residuals.
+ * 2. The planar variable-projection search with that normal gives k_d,
+ *    k_s and sigma.
+ * 3. Levenberg–Marquardt on (k_d, k_s, sigma, two tilts of the normal).
+ *    Samples with n.l <= 0 stay in the fit with I = 0: a dark sample is
+ *    evidence about the normal too. */
+
+#define LM_MAX_ITER 40
+
+/* Orthonormal tangent basis (t1, t2) of unit n. */
+static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
+{
+	double a[3] = { 1, 0, 0 };
+	if (fabs(n[0]) > 0.9) {
+		a[0] = 0;
+		a[1] = 1;
+	}
+	double d = a[0] * n[0] + a[1] * n[1] + a[2] * n[2];
+	t1[0] = a[0] - d * n[0];
+	t1[1] = a[1] - d * n[1];
+	t1[2] = a[2] - d * n[2];
+	double l = sqrt(t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2]);
+	t1[0] /= l;
+	t1[1] /= l;
+	t1[2] /= l;
+	t2[0] = n[1] * t1[2] - n[2] * t1[1];
+	t2[1] = n[2] * t1[0] - n[0] * t1[2];
+	t2[2] = n[0] * t1[1] - n[1] * t1[0];
+}
+
+static inline int solve3(double M[3][3], const double b[3], double x[3])
+{
+	double det = M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1]) -
+		     M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0]) +
+		     M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0]);
+	if (!(fabs(det) > 1e-300))
+		return -1;
+	for (int c = 0; c < 3; c++) {
+		double T[3][3];
+		memcpy(T, M, sizeof(T));
+		for (int r = 0; r < 3; r++)
+			T[r][c] = b[r];
+		x[c] = (T[0][0] * (T[1][1] * T[2][2] - T[1][2] * T[2][1]) -
+			T[0][1] * (T[1][0] * T[2][2] - T[1][2] * T[2][0]) +
+			T[0][2] * (T[1][0] * T[2][1] - T[1][1] * T[2][0])) / det;
+	}
+	return 0;
+}
+
+/* Photometric stereo with trimming. keep[] marks samples in use. */
+static int photometric_normal(int n, const struct scratch *s, double cam, double nout[3],
+			      double *kd_out)
+{
+	unsigned char keep[FACET_MAX_LIGHTS];
+	double b[3] = { 0, 0, 1 };
+	int m = 0;
+
+	for (int j = 0; j < n; j++) {
+		keep[j] = s->w[j] > 0 && s->S[j] > 0 && s->E[j] > 0;
+		m += keep[j];
+	}
+	for (int round = 0; round < 4; round++) {
+		double M[3][3] = { { 0 } }, r[3] = { 0 };
+		double l3[3];
+		if (m < 3)
+			return -1;
+		for (int j = 0; j < n; j++) {
+			if (!keep[j])
+				continue;
+			double y = s->S[j] / (cam * s->E[j]);
+			l3[0] = s->lx[j];
+			l3[1] = s->ly[j];
+			l3[2] = s->lz[j];
+			for (int a = 0; a < 3; a++) {
+				r[a] += l3[a] * y;
+				for (int c = 0; c < 3; c++)
+					M[a][c] += l3[a] * l3[c];
+			}
+		}
+		if (solve3(M, r, b) < 0)
+			return -1;
+		/* Leave out the samples far above the Lambertian prediction
+		 * (specular) and the ones the current normal says are unlit. */
+		double res[FACET_MAX_LIGHTS], absres[FACET_MAX_LIGHTS];
+		int q = 0;
+		for (int j = 0; j < n; j++) {
+			if (!keep[j])
+				continue;
+			double pred = b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j];
+			res[j] = s->S[j] / (cam * s->E[j]) - pred;
+			absres[q++] = fabs(res[j]);
+		}
+		/* Median absolute residual by partial insertion sort (q <= 256). */
+		for (int i = 1; i < q; i++) {
+			double v = absres[i];
+			int k = i - 1;
+			while (k >= 0 && absres[k] > v) {
+				absres[k + 1] = absres[k];
+				k--;
+			}
+			absres[k + 1] = v;
+		}
+		double mad = q ? absres[q / 2] : 0;
+		double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
+		int changed = 0;
+		for (int j = 0; j < n; j++) {
+			if (!keep[j])
+				continue;
+			double pred = b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j];
+			if (res[j] > 3.0 * mad + 1e-6 * bl || pred <= 0.02 * bl) {
+				keep[j] = 0;
+				m--;
+				changed = 1;
+			}
+		}
+		if (!changed)
+			break;
+	}
+	double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
+	if (!(bl > 0))
+		return -1;
+	nout[0] = b[0] / bl;
+	nout[1] = b[1] / bl;
+	nout[2] = b[2] / bl;
+	*kd_out = bl;
+	return 0;
+}
+
+/* Normal estimate from the specular peak: the intensity-weighted half
+ * vector of the three samples brightest relative to their irradiance. */
+static int peak_half_vector(int n, const struct scratch *s, const struct pixel_in *px,
+			    double nout[3])
+{
+	int top[3] = { -1, -1, -1 };
+	double val[3] = { -INFINITY, -INFINITY, -INFINITY };
+	for (int j = 0; j < n; j++) {
+		if (!(s->w[j] > 0 && s->E[j] > 0))
+			continue;
+		double y = s->S[j] / s->E[j];
+		for (int k = 0; k < 3; k++)
+			if (y > val[k]) {
+				for (int m = 2; m > k; m--) {
+					val[m] = val[m - 1];
+					top[m] = top[m - 1];
+				}
+				val[k] = y;
+				top[k] = j;
+				break;
+			}
+	}
+	if (top[0] < 0 || !(val[0] > 0))
+		return -1;
+	double h[3] = { 0, 0, 0 };
+	for (int k = 0; k < 3; k++) {
+		if (top[k] < 0 || !(val[k] > 0))
+			continue;
+		int j = top[k];
+		double hx = s->lx[j] + px->v[0], hy = s->ly[j] + px->v[1], hz = s->lz[j] + px->v[2];
+		double l = sqrt(hx * hx + hy * hy + hz * hz);
+		h[0] += val[k] * hx / l;
+		h[1] += val[k] * hy / l;
+		h[2] += val[k] * hz / l;
+	}
+	double l = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+	if (!(l > 0))
+		return -1;
+	nout[0] = h[0] / l;
+	nout[1] = h[1] / l;
+	nout[2] = h[2] / l;
+	return 0;
+}
+
+/* Model bases for normal n with every gathered sample kept (I = 0 where
+ * n.l <= 0 is part of the model). */
+static inline void bases_for_normal(const struct fit_job *job, struct scratch *s,
+				    struct pixel_in *px, const double n[3])
+{
+	px->n[0] = n[0];
+	px->n[1] = n[1];
+	px->n[2] = n[2];
+	model_bases(job->L.n, px, job->setup->eta_n, job->setup->eta_k, s);
+}
+
+static inline double chi2_at(int n, const struct scratch *s, const double *wall, double kd,
+			     double q, double t, double *pred)
+{
+	double chi2 = 0;
+	for (int j = 0; j < n; j++) {
+		double I = kd * s->A[j] + q * s->B[j] * fk_exp_neg(-s->a[j] * t);
+		double r = s->S[j] - I;
+		pred[j] = I;
+		chi2 += wall[j] * r * r;
+	}
+	return chi2;
+}
+
+static inline void normal_from_tilt(const double n0[3], const double t1[3], const double t2[3],
+				    double p, double q, double n[3])
+{
+	n[0] = n0[0] + p * t1[0] + q * t2[0];
+	n[1] = n0[1] + p * t1[1] + q * t2[1];
+	n[2] = n0[2] + p * t1[2] + q * t2[2];
+	double l = sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+	n[0] /= l;
+	n[1] /= l;
+	n[2] /= l;
+}
+
+/* Levenberg–Marquardt on x = (kd, ks, sigma, p, q). */
+static void fit_one_normal(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
+			   int n_usable, struct pixel_out *o)
+{
+	const int n = job->L.n;
+	const struct facet_fit_setup *st = job->setup;
+	double wall[FACET_MAX_LIGHTS], Sall[FACET_MAX_LIGHTS], pred[FACET_MAX_LIGHTS];
+	double J[5][FACET_MAX_LIGHTS];
+	double n0[3] = { 0, 0, 1 }, t1[3], t2[3], kd_ps = 0;
+	struct planar_result pr = { 0 };
+
+	(void)n_usable;
+	memcpy(wall, s->w, sizeof(double) * (size_t)n);
+	memcpy(Sall, s->S, sizeof(double) * (size_t)n);
+
+	/* Starting normals: photometric stereo (good when some LEDs are far
+	 * from every specular direction), the half vector of the brightest
+	 * samples (good when the lobe dominates) and the nominal +z. The one
+	 * whose planar fit explains the data best starts the joint fit. */
+	double cand[3][3] = { { 0, 0, 1 } };
+	int ncand = 1;
+	if (photometric_normal(n, s, px->cam, cand[ncand], &kd_ps) == 0)
+		ncand++;
+	if (peak_half_vector(n, s, px, cand[ncand]) == 0)
+		ncand++;
+	double best_chi2 = INFINITY;
+	for (int c = 0; c < ncand; c++) {
+		struct planar_result cpr;
+		if (cand[c][0] * px->v[0] + cand[c][1] * px->v[1] + cand[c][2] * px->v[2] <= 0)
+			continue;
+		bases_for_normal(job, s, px, cand[c]);
+		/* The planar search uses only samples lit under that normal. */
+		for (int j = 0; j < n; j++)
+			s->w[j] = s->A[j] > 0 ? wall[j] : 0;
+		solve_planar(job, s, &cpr);
+		memcpy(s->w, wall, sizeof(double) * (size_t)n);
+		double e2 = chi2_at(n, s, wall, cpr.kd, cpr.q, cpr.t, pred);
+		if (e2 < best_chi2) {
+			best_chi2 = e2;
+			pr = cpr;
+			memcpy(n0, cand[c], sizeof(n0));
+		}
+	}
+	if (!isfinite(best_chi2))
+		return;
+	bases_for_normal(job, s, px, n0);
+
+	double x[5];
+	x[0] = pr.kd;
+	x[2] = 1.0 / sqrt(pr.t);
+	x[1] = pr.q / facet_c_norm(x[2]);
+	x[3] = x[4] = 0;
+	tangent_basis(n0, t1, t2);
+	double nrm[3];
+	memcpy(nrm, n0, sizeof(nrm));
+	double lambda = 1e-3;
+	double chi2 = chi2_at(n, s, wall, x[0], x[1] * facet_c_norm(x[2]), 1.0 / (x[2] * x[2]), pred);
+
+	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
+		/* Jacobian at x (bases are for the current normal). */
+		double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
+		double t = 1.0 / (x[2] * x[2]);
+		for (int j = 0; j < n; j++) {
+			double e = fk_exp_neg(-s->a[j] * t);
+			J[0][j] = s->A[j];
+			J[1][j] = c * s->B[j] * e;
+			J[2][j] = x[1] * s->B[j] * e * (dc + c * 2.0 * s->a[j] / (x[2] * x[2] * x[2]));
+		}
+		const double h = 1e-6;
+		for (int d = 0; d < 2; d++) {
+			double np[3], nm[3], pp = x[3], qq = x[4];
+			double plus[FACET_MAX_LIGHTS];
+			normal_from_tilt(n0, t1, t2, pp + (d == 0 ? h : 0), qq + (d == 1 ? h : 0), np);
+			normal_from_tilt(n0, t1, t2, pp - (d == 0 ? h : 0), qq - (d == 1 ? h : 0), nm);
+			bases_for_normal(job, s, px, np);
+			chi2_at(n, s, wall, x[0], x[1] * c, t, plus);
+			bases_for_normal(job, s, px, nm);
+			chi2_at(n, s, wall, x[0], x[1] * c, t, J[3 + d]);
+			for (int j = 0; j < n; j++)
+				J[3 + d][j] = (plus[j] - J[3 + d][j]) / (2 * h);
+		}
+		bases_for_normal(job, s, px, nrm);
+
+		double M[5][5] = { { 0 } }, g[5] = { 0 };
+		for (int j = 0; j < n; j++) {
+			double r = Sall[j] - pred[j];
+			for (int a = 0; a < 5; a++) {
+				g[a] += wall[j] * J[a][j] * r;
+				for (int b = a; b < 5; b++)
+					M[a][b] += wall[j] * J[a][j] * J[b][j];
+			}
+		}
+		for (int a = 0; a < 5; a++)
+			for (int b = 0; b < a; b++)
+				M[a][b] = M[b][a];
+
+		int accepted = 0;
+		for (int tries = 0; tries < 10 && !accepted; tries++) {
+			double A5[5][6];
+			for (int a = 0; a < 5; a++) {
+				for (int b = 0; b < 5; b++)
+					A5[a][b] = M[a][b] + (a == b ? lambda * (M[a][a] > 0 ? M[a][a] : 1e-30) : 0);
+				A5[a][5] = g[a];
+			}
+			/* Gaussian elimination with partial pivoting. */
+			int ok = 1;
+			for (int col = 0; col < 5 && ok; col++) {
+				int piv = col;
+				for (int r = col + 1; r < 5; r++)
+					if (fabs(A5[r][col]) > fabs(A5[piv][col]))
+						piv = r;
+				if (!(fabs(A5[piv][col]) > 0)) {
+					ok = 0;
+					break;
+				}
+				if (piv != col)
+					for (int k = 0; k < 6; k++) {
+						double tmp = A5[col][k];
+						A5[col][k] = A5[piv][k];
+						A5[piv][k] = tmp;
+					}
+				for (int r = col + 1; r < 5; r++) {
+					double f = A5[r][col] / A5[col][col];
+					for (int k = col; k < 6; k++)
+						A5[r][k] -= f * A5[col][k];
+				}
+			}
+			double dx[5];
+			if (ok) {
+				for (int r = 4; r >= 0; r--) {
+					double v = A5[r][5];
+					for (int k = r + 1; k < 5; k++)
+						v -= A5[r][k] * dx[k];
+					dx[r] = v / A5[r][r];
+				}
+			}
+			if (!ok) {
+				lambda *= 10;
+				continue;
+			}
+			double xn[5];
+			for (int a = 0; a < 5; a++)
+				xn[a] = x[a] + dx[a];
+			xn[0] = fmax(xn[0], 0.0);
+			xn[1] = fmax(xn[1], 0.0);
+			xn[2] = fmin(fmax(xn[2], st->sigma_min), st->sigma_max);
+			double nn[3];
+			normal_from_tilt(n0, t1, t2, xn[3], xn[4], nn);
+			bases_for_normal(job, s, px, nn);
+			double newpred[FACET_MAX_LIGHTS];
+			double c2 = chi2_at(n, s, wall, xn[0], xn[1] * facet_c_norm(xn[2]),
+					    1.0 / (xn[2] * xn[2]), newpred);
+			if (c2 <= chi2) {
+				double rel = (chi2 - c2) / (chi2 > 0 ? chi2 : 1);
+				memcpy(x, xn, sizeof(x));
+				memcpy(nrm, nn, sizeof(nrm));
+				memcpy(pred, newpred, sizeof(double) * (size_t)n);
+				chi2 = c2;
+				lambda = fmax(lambda * 0.3, 1e-12);
+				accepted = 1;
+				if (rel < 1e-13)
+					iter = LM_MAX_ITER;
+			} else {
+				bases_for_normal(job, s, px, nrm);
+				lambda *= 10;
+			}
+		}
+		if (!accepted)
+			break;
+	}
+
+	/* Outputs at the final normal; sigma error from the same 5-parameter
+	 * normal matrix as the planar case uses for 3. */
+	bases_for_normal(job, s, px, nrm);
+	double t = 1.0 / (x[2] * x[2]);
+	for (int j = 0; j < n; j++)
+		s->ek[j] = fk_exp_neg(-s->a[j] * t);
+	double q = x[1] * facet_c_norm(x[2]);
+	int m = 0;
+	for (int j = 0; j < n; j++)
+		m += wall[j] > 0;
+	o->kd = (float)x[0];
+	o->ks = (float)x[1];
+	o->residual = (float)residual_rel(n, s, x[0], q);
+	o->normal[0] = (float)nrm[0];
+	o->normal[1] = (float)nrm[1];
+	o->normal[2] = (float)nrm[2];
+	if (x[1] <= 0) {
+		o->sigma = o->sigma_err = NAN;
+		o->fitted = 0;
+		o->no_specular = 1;
+		return;
+	}
+	o->at_bound = x[2] <= st->sigma_min * (1 + 1e-9) || x[2] >= st->sigma_max * (1 - 1e-9);
+	o->sigma = (float)x[2];
+	o->sigma_err = (float)sigma_std_error(n, s, x[0], x[1], x[2], chi2, m > 2 ? m - 2 : 0);
+	o->fitted = 1;
+}

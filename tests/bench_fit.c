@@ -1,0 +1,266 @@
+/* make bench: fit throughput and peak memory (issue 2, item 8).
+ *
+ * usage: bench_fit CONFIG WORKDIR
+ *
+ * 1. renders CONFIG (640x480, 40 LEDs x 2 exposures + darks; regions of
+ *    sigma 3/6/10/16 deg, noise) into WORKDIR/set, in a child process;
+ * 2. fits it through the whole pipeline (read, merge, fit, write) in a
+ *    fresh child whose peak RSS is measured (wait4), planar and with
+ *    fit_normals = true;
+ * 3. dumps the merged signals, weights and per-pixel geometry of a subset
+ *    of pixels for the numpy reference (tests/ref/fit_numpy.py), with the
+ *    C fit's sigma for those pixels, so the two can be compared on the same
+ *    data.
+ * Prints "bench: ..." lines; scripts/bench.sh adds the numpy comparison. */
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/resource.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include "config/config.h"
+#include "core/pipeline.h"
+#include "core/render.h"
+#include "io/frameset.h"
+#include "io/image.h"
+#include "io/merge.h"
+#include "model/fit.h"
+#include "model/geometry.h"
+#include "model/reflectance.h"
+
+#define SUBSET 20000
+
+static struct facet_config *load_cfg(const char *path)
+{
+	struct facet_config *cfg = NULL;
+	struct facet_config_errors errs = { 0 };
+	if (facet_config_load(path, &cfg, &errs) < 0) {
+		for (size_t i = 0; i < errs.n; i++)
+			fprintf(stderr, "bench: %s\n", errs.lines[i]);
+		facet_config_errors_free(&errs);
+		return NULL;
+	}
+	facet_config_errors_free(&errs);
+	return cfg;
+}
+
+static int render_child(const char *conf, const char *set)
+{
+	struct facet_config *cfg = load_cfg(conf);
+	struct facet_render_opts ro;
+	struct facet_err err = { "" };
+	static const double regions[] = { 3, 6, 10, 16 };
+	if (!cfg)
+		return 1;
+	facet_render_opts_defaults(&ro);
+	ro.region_sigma_deg = regions;
+	ro.n_regions = 4;
+	ro.kd = 400000;
+	ro.ks = 8000000;
+	ro.noise = true;
+	ro.ambient_dn = 40;
+	ro.seed = 7;
+	ro.write_truth = true;
+	if (facet_render_frameset(cfg, set, &ro, &err) < 0) {
+		fprintf(stderr, "bench: render: %s\n", err.msg);
+		return 1;
+	}
+	facet_config_free(cfg);
+	return 0;
+}
+
+static int fit_child(const char *conf, const char *set, const char *out, bool normals, int wfd)
+{
+	struct facet_config *cfg = load_cfg(conf);
+	struct facet_pipeline_summary sum;
+	struct facet_err err = { "" };
+	if (!cfg)
+		return 1;
+	cfg->fit.fit_normals = normals;
+	if (facet_pipeline_fit(set, cfg, out, NULL, &sum, &err) < 0) {
+		fprintf(stderr, "bench: fit: %s\n", err.msg);
+		return 1;
+	}
+	if (write(wfd, &sum, sizeof(sum)) != (ssize_t)sizeof(sum))
+		return 1;
+	facet_config_free(cfg);
+	return 0;
+}
+
+/* Runs fn in a child; returns its peak RSS in KiB (or -1). */
+static long run_child(int (*fn)(void *), void *arg)
+{
+	struct rusage ru;
+	int status;
+	pid_t pid = fork();
+	if (pid < 0)
+		return -1;
+	if (pid == 0)
+		_exit(fn(arg));
+	if (wait4(pid, &status, 0, &ru) < 0 || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
+		return -1;
+	return ru.ru_maxrss;
+}
+
+struct fit_args {
+	const char *conf, *set, *out;
+	bool normals;
+	int wfd;
+};
+
+static int fit_thunk(void *p)
+{
+	struct fit_args *a = p;
+	return fit_child(a->conf, a->set, a->out, a->normals, a->wfd);
+}
+
+struct render_args {
+	const char *conf, *set;
+};
+
+static int render_thunk(void *p)
+{
+	struct render_args *a = p;
+	return render_child(a->conf, a->set);
+}
+
+static int bench_fit(const char *conf, const char *set, const char *out, bool normals,
+		     size_t decoded_bytes)
+{
+	int fds[2];
+	struct facet_pipeline_summary sum;
+	if (pipe(fds) < 0)
+		return -1;
+	struct fit_args fa = { conf, set, out, normals, fds[1] };
+	long rss = run_child(fit_thunk, &fa);
+	close(fds[1]);
+	ssize_t n = read(fds[0], &sum, sizeof(sum));
+	close(fds[0]);
+	if (rss < 0 || n != (ssize_t)sizeof(sum))
+		return -1;
+	printf("bench: %-8s %zu pixels fitted in %.3f s: %.0f pixel fits/s (merge %.3f s); "
+	       "sigma median %.3f deg\n",
+	       normals ? "normals" : "planar", sum.pixels, sum.fit_seconds,
+	       (double)sum.pixels / sum.fit_seconds, sum.merge_seconds, sum.sigma_deg.median);
+	printf("bench: %-8s peak RSS of the whole fit process %.1f MiB = %.2f x the decoded samples (%.1f MiB as 16-bit)\n",
+	       normals ? "normals" : "planar", (double)rss / 1024.0, (double)rss * 1024.0 / (double)decoded_bytes,
+	       (double)decoded_bytes / 1048576.0);
+	return 0;
+}
+
+/* Writes WORKDIR/numpy.bin: header, lights, then per subset pixel
+ * P(3) v(3) cam S(n) w(n) sigma_c. Weights are computed exactly as the C
+ * fit does (io/merge.h noise model); unusable samples have w = 0. */
+static int dump_subset(const char *conf, const char *set, const char *result, const char *path)
+{
+	struct facet_config *cfg = load_cfg(conf);
+	struct facet_frameset *fs = NULL;
+	struct facet_signals *sig = NULL;
+	struct facet_err err = { "" };
+	struct facet_camera_model cam;
+	char sp[4096];
+	FILE *f;
+
+	if (!cfg || facet_frameset_read(set, &fs, &err) < 0 ||
+	    facet_merge_frameset(fs, cfg, &sig, NULL, NULL, &err) < 0 ||
+	    facet_camera_from_config(&cfg->camera, &cam) < 0) {
+		fprintf(stderr, "bench: dump: %s\n", err.msg);
+		return -1;
+	}
+	snprintf(sp, sizeof(sp), "%s/sigma_alpha.tiff", result);
+	struct facet_image simg;
+	if (facet_image_read(sp, &simg, &err) < 0) {
+		fprintf(stderr, "bench: %s\n", err.msg);
+		return -1;
+	}
+	f = fopen(path, "wb");
+	if (!f)
+		return -1;
+	double hdr[8] = { cfg->n_lights, SUBSET, cfg->sample.refractive_index, cfg->sample.extinction,
+			  cfg->fit.sigma_min_deg * FACET_DEG, cfg->fit.sigma_max_deg * FACET_DEG, 0, 0 };
+	fwrite(hdr, sizeof(double), 8, f);
+	for (int j = 0; j < cfg->n_lights; j++) {
+		struct facet_light_model lm;
+		facet_light_from_config(&cfg->lights[j], &lm);
+		double row[4] = { lm.pos[0], lm.pos[1], lm.pos[2], lm.J };
+		fwrite(row, sizeof(double), 4, f);
+	}
+	srand(3);
+	double *rec = malloc(sizeof(double) * (size_t)(7 + 2 * cfg->n_lights + 1));
+	for (int i = 0; i < SUBSET; i++) {
+		size_t pix = (size_t)rand() % sig->npix;
+		struct facet_pixel_geom g;
+		facet_camera_pixel(&cam, (double)(pix % (size_t)sig->width),
+				   (double)(pix / (size_t)sig->width), &g);
+		memcpy(rec, g.P, 3 * sizeof(double));
+		memcpy(rec + 3, g.v, 3 * sizeof(double));
+		rec[6] = g.cam;
+		for (int j = 0; j < cfg->n_lights; j++) {
+			size_t idx = (size_t)j * sig->npix + pix;
+			uint8_t used = sig->used[idx];
+			double S = sig->S[idx], T = 0, var;
+			int N = __builtin_popcount(used) * sig->frames_per_exposure;
+			for (int e = 0; e < sig->n_exposures; e++)
+				if (used & (1u << e))
+					T += sig->exposure_s[e];
+			T *= sig->frames_per_exposure;
+			var = used ? (fmax(S, 0) * T / sig->electrons_per_dn + N * sig->read_var_dn2) / (T * T) : 0;
+			rec[7 + j] = used && isfinite(S) ? S : 0;
+			rec[7 + cfg->n_lights + j] = used && isfinite(S) && var > 0 ? 1.0 / var : 0;
+		}
+		rec[7 + 2 * cfg->n_lights] = ((float *)simg.data)[pix];
+		fwrite(rec, sizeof(double), (size_t)(7 + 2 * cfg->n_lights + 1), f);
+	}
+	free(rec);
+	fclose(f);
+	facet_image_free(&simg);
+	facet_signals_free(sig);
+	facet_frameset_free(fs);
+	facet_config_free(cfg);
+	return 0;
+}
+
+int main(int argc, char **argv)
+{
+	char set[4096], out1[4096], out2[4096], dump[4096];
+	struct facet_frameset *fs = NULL;
+	struct facet_err err = { "" };
+
+	if (argc != 3) {
+		fprintf(stderr, "usage: bench_fit CONFIG WORKDIR\n");
+		return 2;
+	}
+	snprintf(set, sizeof(set), "%s/set", argv[2]);
+	snprintf(out1, sizeof(out1), "%s/planar", argv[2]);
+	snprintf(out2, sizeof(out2), "%s/normals", argv[2]);
+	snprintf(dump, sizeof(dump), "%s/numpy.bin", argv[2]);
+	mkdir(argv[2], 0755);
+	facet_rmtree(set);
+	facet_rmtree(out1);
+	facet_rmtree(out2);
+	struct render_args ra = { argv[1], set };
+	if (run_child(render_thunk, &ra) < 0) {
+		fprintf(stderr, "bench: rendering failed\n");
+		return 1;
+	}
+	if (facet_frameset_read(set, &fs, &err) < 0) {
+		fprintf(stderr, "bench: %s\n", err.msg);
+		return 1;
+	}
+	size_t decoded = fs->n_frames * (size_t)fs->width * (size_t)fs->height * 2;
+	printf("bench: frame set %dx%d, %zu frames (%s)\n", fs->width, fs->height, fs->n_frames, argv[1]);
+	facet_frameset_free(fs);
+	if (bench_fit(argv[1], set, out1, false, decoded) < 0 ||
+	    bench_fit(argv[1], set, out2, true, decoded) < 0) {
+		fprintf(stderr, "bench: fit failed\n");
+		return 1;
+	}
+	if (dump_subset(argv[1], set, out1, dump) < 0)
+		return 1;
+	printf("bench: wrote %s for the numpy reference\n", dump);
+	return 0;
+}

@@ -1,0 +1,33 @@
+#!/bin/bash
+# facetd soak (issue 4): 200 consecutive measurements in replay mode on a
+# tiny frame set; the daemon's RSS and open file descriptors must stay flat
+# (read from /proc/PID/status and /proc/PID/fd after every measurement).
+set -u
+. "$(dirname "$0")/daemon_lib.sh"
+
+N=${SOAK_N:-200}
+gen tiny 32 24 6 100 || { echo "generator failed"; exit 1; }
+conf tiny soak.conf '\n'
+sed -i 's/^save_frames = true/save_frames = false\nkeep_last = 5/' "$T/tiny/soak.conf"
+sed -i 's/^min_samples = 4/min_samples = 4\nthreads = 1/' "$T/tiny/soak.conf"
+start tiny soak.conf || exit 1
+S=$T/tiny/facetd.sock
+wait_state "$S" idle
+out=$($H soak "$S" "$N" "$dpid")
+read -r failed secs rss0 rss1 rssmax fd0 fd1 fdmax < <($PY -c '
+import json, sys
+d = json.loads(sys.argv[1])
+r, f = d["rss_kb"], d["fds"]
+w = len(r) // 10          # after a warm-up tenth
+print(d["failed"], "%.1f" % d["seconds"], r[w], r[-1], max(r[w:]), f[w], f[-1], max(f[w:]))' "$out")
+echo "     $N measurements in $secs s; RSS $rss0 -> $rss1 kB (max $rssmax); fds $fd0 -> $fd1 (max $fdmax)"
+check "soak: $N measurements, none failed ($failed)" [ "$failed" -eq 0 ]
+check "soak: RSS growth after warm-up $((rss1 - rss0)) kB < 1024 kB" [ $((rssmax - rss0)) -lt 1024 ]
+check "soak: fd count flat ($fd0 -> $fd1, max $fdmax)" [ "$fd1" -eq "$fd0" -a "$fdmax" -eq "$fd0" ]
+n=$(ls -d "$T"/tiny/results/*Z-soak* | wc -l)
+check "soak: retention kept exactly 5 results ($n)" [ "$n" -eq 5 ]
+check "soak: no temporaries left" [ -z "$(ls -A "$T/tiny/results" | grep '^\.')" ]
+st=$("$FACET" status --json --socket "$S")
+check "soak: status counts $N ok" [ "$(echo "$st" | jget counters.measurements_ok)" = "$N" ]
+stop "$dpid"
+finish

@@ -1,0 +1,422 @@
+/* io/image: round trips of every format, bit for bit, and bad input with
+ * its message. Files go under one mktemp -d directory. */
+#include <errno.h>
+#include <math.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cmocka.h>
+#include <png.h>
+#include <tiffio.h>
+
+#include "io/image.h"
+
+static char tmpdir[256];
+
+static const char *tpath(const char *name)
+{
+	static char buf[4][512];
+	static int k;
+	k = (k + 1) % 4;
+	snprintf(buf[k], sizeof(buf[k]), "%s/%s", tmpdir, name);
+	return buf[k];
+}
+
+static int setup(void **state)
+{
+	(void)state;
+	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-image-XXXXXX");
+	return mkdtemp(tmpdir) ? 0 : -1;
+}
+
+static int teardown(void **state)
+{
+	char cmd[300];
+	(void)state;
+	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
+	return system(cmd) == 0 ? 0 : -1;
+}
+
+static struct facet_image make_u16(int w, int h)
+{
+	struct facet_image img = { .width = w, .height = h, .channels = 1, .type = FACET_SAMPLE_U16 };
+	uint16_t *p = malloc((size_t)w * h * 2);
+	for (int i = 0; i < w * h; i++)
+		p[i] = (uint16_t)(i * 4099u + 0x1234u); /* both bytes vary, 0..65535 */
+	p[0] = 0;
+	p[1] = 65535;
+	img.data = p;
+	return img;
+}
+
+static struct facet_image make_u8(int w, int h)
+{
+	struct facet_image img = { .width = w, .height = h, .channels = 1, .type = FACET_SAMPLE_U8 };
+	uint8_t *p = malloc((size_t)w * h);
+	for (int i = 0; i < w * h; i++)
+		p[i] = (uint8_t)(i * 37 + 5);
+	p[0] = 0;
+	p[1] = 255;
+	img.data = p;
+	return img;
+}
+
+static size_t bytes_of(const struct facet_image *img)
+{
+	size_t s = img->type == FACET_SAMPLE_U8 ? 1 : img->type == FACET_SAMPLE_U16 ? 2 : 4;
+	return (size_t)img->width * img->height * img->channels * s;
+}
+
+static void assert_same(const struct facet_image *a, const struct facet_image *b)
+{
+	assert_int_equal(a->width, b->width);
+	assert_int_equal(a->height, b->height);
+	assert_int_equal(a->channels, b->channels);
+	assert_int_equal(a->type, b->type);
+	assert_memory_equal(a->data, b->data, bytes_of(a));
+}
+
+typedef int (*writer_fn)(const char *, const struct facet_image *, struct facet_err *);
+
+/* write, read back, compare; then read_f32 and compare as floats */
+static void round_trip(const struct facet_image *img, writer_fn wr, const char *name)
+{
+	struct facet_err err = { "" };
+	struct facet_image back;
+	const char *p = tpath(name);
+	size_t n = (size_t)img->width * img->height;
+	float *f = malloc(n * sizeof(float));
+
+	assert_int_equal(wr(p, img, &err), 0);
+	assert_int_equal(facet_image_read(p, &back, &err), 0);
+	assert_same(img, &back);
+	assert_int_equal(facet_image_read_f32(p, img->width, img->height, f, &err), 0);
+	for (size_t i = 0; i < n; i++) {
+		double v = img->type == FACET_SAMPLE_U8 ? ((uint8_t *)img->data)[i] :
+			   img->type == FACET_SAMPLE_U16 ? ((uint16_t *)img->data)[i] :
+			   ((float *)img->data)[i];
+		assert_true(f[i] == (float)v);
+	}
+	facet_image_free(&back);
+	free(f);
+}
+
+static void test_png_round_trip(void **state)
+{
+	(void)state;
+	struct facet_image a = make_u8(37, 23), b = make_u16(37, 23);
+	round_trip(&a, facet_image_write_png, "a8.png");
+	round_trip(&b, facet_image_write_png, "a16.png");
+	facet_image_free(&a);
+	facet_image_free(&b);
+}
+
+/* PNG stores 16-bit big-endian: check the file with libpng itself, no swap. */
+static void test_png16_byte_order(void **state)
+{
+	(void)state;
+	struct facet_image img = make_u16(3, 1);
+	struct facet_err err;
+	const char *p = tpath("order.png");
+	uint16_t *px = img.data;
+	px[2] = 0x0102;
+	assert_int_equal(facet_image_write_png(p, &img, &err), 0);
+
+	png_image pi;
+	memset(&pi, 0, sizeof(pi));
+	pi.version = PNG_IMAGE_VERSION;
+	assert_true(png_image_begin_read_from_file(&pi, p));
+	assert_int_equal(pi.width, 3);
+	assert_true(pi.format & PNG_FORMAT_FLAG_LINEAR); /* 16-bit grey */
+	png_image_free(&pi);
+
+	FILE *f = fopen(p, "rb");
+	png_structp png = png_create_read_struct(PNG_LIBPNG_VER_STRING, NULL, NULL, NULL);
+	png_infop info = png_create_info_struct(png);
+	uint8_t row[6];
+	png_init_io(png, f);
+	png_read_info(png, info);
+	assert_int_equal(png_get_bit_depth(png, info), 16);
+	png_read_row(png, row, NULL);
+	assert_int_equal(row[4], 0x01); /* high byte first in the file */
+	assert_int_equal(row[5], 0x02);
+	png_destroy_read_struct(&png, &info, NULL);
+	fclose(f);
+	facet_image_free(&img);
+}
+
+static int write_tiff_raw(const char *p, const struct facet_image *img, struct facet_err *err)
+{
+	return facet_image_write_tiff_ex(p, img, false, err);
+}
+
+static void test_tiff_round_trip(void **state)
+{
+	(void)state;
+	struct facet_image a = make_u8(41, 19), b = make_u16(41, 19);
+	struct facet_image f = { .width = 41, .height = 19, .channels = 1, .type = FACET_SAMPLE_F32 };
+	float *v = malloc(41 * 19 * sizeof(float));
+	for (int i = 0; i < 41 * 19; i++)
+		v[i] = (float)(sin(i * 0.37) * 1e3) + 1e-7f * (float)i;
+	v[0] = -0.0f;
+	v[1] = 3.4e38f;
+	v[2] = 1e-40f; /* subnormal */
+	f.data = v;
+	round_trip(&a, facet_image_write_tiff, "a8.tiff");
+	round_trip(&b, facet_image_write_tiff, "a16.tiff");
+	round_trip(&b, write_tiff_raw, "a16raw.tiff");
+	round_trip(&f, facet_image_write_tiff, "f.tiff");
+	round_trip(&f, write_tiff_raw, "fraw.tiff");
+	facet_image_free(&a);
+	facet_image_free(&b);
+	facet_image_free(&f);
+}
+
+/* A tiled 16-bit TIFF whose size is not a multiple of the tile. */
+static void test_tiff_tiled(void **state)
+{
+	(void)state;
+	const int w = 40, h = 21;
+	struct facet_image ref = make_u16(w, h), back;
+	struct facet_err err;
+	const char *p = tpath("tiled.tiff");
+	TIFF *t = TIFFOpen(p, "w");
+	uint16_t tile[16 * 16];
+
+	TIFFSetField(t, TIFFTAG_IMAGEWIDTH, w);
+	TIFFSetField(t, TIFFTAG_IMAGELENGTH, h);
+	TIFFSetField(t, TIFFTAG_SAMPLESPERPIXEL, 1);
+	TIFFSetField(t, TIFFTAG_BITSPERSAMPLE, 16);
+	TIFFSetField(t, TIFFTAG_PHOTOMETRIC, PHOTOMETRIC_MINISBLACK);
+	TIFFSetField(t, TIFFTAG_TILEWIDTH, 16);
+	TIFFSetField(t, TIFFTAG_TILELENGTH, 16);
+	TIFFSetField(t, TIFFTAG_COMPRESSION, COMPRESSION_ADOBE_DEFLATE);
+	for (int y0 = 0; y0 < h; y0 += 16)
+		for (int x0 = 0; x0 < w; x0 += 16) {
+			memset(tile, 0, sizeof(tile));
+			for (int y = 0; y < 16 && y0 + y < h; y++)
+				for (int x = 0; x < 16 && x0 + x < w; x++)
+					tile[y * 16 + x] = ((uint16_t *)ref.data)[(y0 + y) * w + x0 + x];
+			assert_true(TIFFWriteTile(t, tile, (uint32_t)x0, (uint32_t)y0, 0, 0) > 0);
+		}
+	TIFFClose(t);
+	assert_int_equal(facet_image_read(p, &back, &err), 0);
+	assert_same(&ref, &back);
+	facet_image_free(&back);
+	facet_image_free(&ref);
+}
+
+static void test_pgm_round_trip(void **state)
+{
+	(void)state;
+	struct facet_image a = make_u8(13, 7), b = make_u16(13, 7);
+	round_trip(&a, facet_image_write_pgm, "a8.pgm");
+	round_trip(&b, facet_image_write_pgm, "a16.pgm");
+	facet_image_free(&a);
+	facet_image_free(&b);
+}
+
+static void write_bytes(const char *p, const void *d, size_t n)
+{
+	FILE *f = fopen(p, "wb");
+	assert_non_null(f);
+	assert_int_equal(fwrite(d, 1, n, f), n);
+	fclose(f);
+}
+
+/* Hand-made PGM: comments in the header, maxval 1000 (2 bytes, big-endian). */
+static void test_pgm_handmade(void **state)
+{
+	(void)state;
+	static const char hdr[] = "P5\n# made by hand\n3 # width\n1\n# max\n1000\n";
+	uint8_t buf[sizeof(hdr) - 1 + 6];
+	struct facet_image img;
+	struct facet_err err = { "" };
+	const char *p = tpath("hand.pgm");
+
+	memcpy(buf, hdr, sizeof(hdr) - 1);
+	memcpy(buf + sizeof(hdr) - 1, "\x00\x01\x03\xe8\x01\x02", 6);
+	write_bytes(p, buf, sizeof(buf));
+	assert_int_equal(facet_image_read(p, &img, &err), 0);
+	assert_int_equal(img.type, FACET_SAMPLE_U16);
+	assert_int_equal(((uint16_t *)img.data)[0], 1);
+	assert_int_equal(((uint16_t *)img.data)[1], 1000);
+	assert_int_equal(((uint16_t *)img.data)[2], 258);
+	facet_image_free(&img);
+
+	/* a value above maxval is refused, naming the pixel */
+	buf[sizeof(hdr) - 1 + 2] = 0x03;
+	buf[sizeof(hdr) - 1 + 3] = 0xe9;
+	write_bytes(p, buf, sizeof(buf));
+	assert_int_equal(facet_image_read(p, &img, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "value 1001 at (1, 0) above maxval 1000"));
+	/* truncated data */
+	write_bytes(p, buf, sizeof(buf) - 1);
+	assert_int_equal(facet_image_read(p, &img, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "truncated PGM"));
+	/* maxval 0 */
+	write_bytes(p, "P5 1 1 0\n\x00", 10);
+	assert_int_equal(facet_image_read(p, &img, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "maxval 0"));
+}
+
+static void expect_error_wh(const char *p, const char *needle, int w, int h)
+{
+	struct facet_image img;
+	struct facet_err err = { "" };
+	float *f = malloc((size_t)w * h * sizeof(float));
+
+	assert_true(facet_image_read(p, &img, &err) < 0);
+	if (!strstr(err.msg, needle) || !strstr(err.msg, p))
+		fail_msg("message \"%s\" lacks \"%s\"", err.msg, needle);
+	assert_null(img.data);
+	err.msg[0] = '\0';
+	assert_true(facet_image_read_f32(p, w, h, f, &err) < 0);
+	free(f);
+	if (!strstr(err.msg, needle))
+		fail_msg("read_f32 message \"%s\" lacks \"%s\"", err.msg, needle);
+}
+
+static void expect_error(const char *p, const char *needle)
+{
+	expect_error_wh(p, needle, 4, 4);
+}
+
+static void test_truncated_png(void **state)
+{
+	(void)state;
+	struct facet_image img = make_u16(64, 64);
+	struct facet_err err;
+	const char *p = tpath("trunc.png");
+	assert_int_equal(facet_image_write_png(p, &img, &err), 0);
+	struct stat st;
+	assert_int_equal(stat(p, &st), 0);
+	assert_int_equal(truncate(p, st.st_size / 2), 0); /* inside the pixel data */
+	expect_error_wh(p, "truncated PNG", 64, 64);
+	assert_int_equal(truncate(p, st.st_size - 6), 0); /* inside IEND only */
+	assert_int_equal(facet_image_write_png(p, &img, &err), 0);
+	assert_int_equal(truncate(p, st.st_size - 6), 0);
+	expect_error_wh(p, "truncated PNG", 64, 64);
+	assert_int_equal(truncate(p, 20), 0); /* inside the IHDR chunk */
+	expect_error_wh(p, "truncated PNG", 64, 64);
+	facet_image_free(&img);
+}
+
+static void test_colour_png(void **state)
+{
+	(void)state;
+	uint8_t rgb[4 * 4 * 3] = { 0 };
+	struct facet_err err;
+	const char *p = tpath("rgb.png");
+	assert_int_equal(facet_image_write_png_rgb(p, 4, 4, rgb, &err), 0);
+	expect_error(p, "colour PNG, expected greyscale");
+}
+
+static void test_float_nan_inf(void **state)
+{
+	(void)state;
+	float v[4 * 4] = { 0 };
+	struct facet_image f = { .width = 4, .height = 4, .channels = 1, .type = FACET_SAMPLE_F32,
+				 .data = v };
+	struct facet_err err;
+	const char *p = tpath("nan.tiff");
+	v[2 * 4 + 3] = NAN;
+	assert_int_equal(facet_image_write_tiff(p, &f, &err), 0);
+	expect_error(p, "NaN at (3, 2)");
+	v[2 * 4 + 3] = 0;
+	v[1 * 4 + 0] = -INFINITY;
+	assert_int_equal(facet_image_write_tiff(p, &f, &err), 0);
+	expect_error(p, "Inf at (0, 1)");
+}
+
+static void test_multi_sample_tiff(void **state)
+{
+	(void)state;
+	float v[4 * 4 * 3] = { 0 };
+	struct facet_image f = { .width = 4, .height = 4, .channels = 3, .type = FACET_SAMPLE_F32,
+				 .data = v };
+	struct facet_err err;
+	const char *p = tpath("rgb.tiff");
+	assert_int_equal(facet_image_write_tiff(p, &f, &err), 0);
+	expect_error(p, "3 channels, expected 1");
+}
+
+/* libtiff must not print anything itself: its messages become err text. */
+static void test_truncated_tiff_is_quiet(void **state)
+{
+	(void)state;
+	struct facet_image img = make_u16(64, 64);
+	struct facet_err err = { "" };
+	const char *p = tpath("trunc.tiff"), *log = tpath("stderr.txt");
+	assert_int_equal(facet_image_write_tiff_ex(p, &img, false, &err), 0);
+	facet_image_free(&img);
+	assert_int_equal(truncate(p, 4000), 0);
+
+	fflush(stderr);
+	int saved = dup(2);
+	FILE *f = freopen(log, "w", stderr);
+	assert_non_null(f);
+	int r = facet_image_read(p, &img, &err);
+	fflush(stderr);
+	dup2(saved, 2);
+	close(saved);
+	assert_true(r < 0);
+	assert_non_null(strstr(err.msg, p));
+	assert_non_null(strstr(err.msg, "TIFF"));
+	FILE *l = fopen(log, "r");
+	assert_int_equal(fgetc(l), EOF); /* nothing was printed */
+	fclose(l);
+}
+
+static void test_unknown_and_missing(void **state)
+{
+	(void)state;
+	const char *p = tpath("text.png");
+	write_bytes(p, "hello world\n", 12);
+	expect_error(p, "not a PNG, TIFF or PGM (P5) image");
+	write_bytes(p, "", 0);
+	expect_error(p, "empty file");
+	expect_error(tpath("does-not-exist.png"), "No such file or directory");
+}
+
+static void test_f32_wrong_size(void **state)
+{
+	(void)state;
+	struct facet_image img = make_u8(5, 3);
+	struct facet_err err = { "" };
+	float f[64];
+	const char *p = tpath("size.png");
+	assert_int_equal(facet_image_write_png(p, &img, &err), 0);
+	assert_int_equal(facet_image_read_f32(p, 4, 4, f, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, ": 5x3, expected 4x4"));
+	assert_int_equal(facet_image_read_f32_ex(p, 6, 4, f, "manifest says", &err), -EINVAL);
+	assert_non_null(strstr(err.msg, ": 5x3, manifest says 6x4"));
+	facet_image_free(&img);
+}
+
+int main(void)
+{
+	const struct CMUnitTest tests[] = {
+		cmocka_unit_test(test_png_round_trip),
+		cmocka_unit_test(test_png16_byte_order),
+		cmocka_unit_test(test_tiff_round_trip),
+		cmocka_unit_test(test_tiff_tiled),
+		cmocka_unit_test(test_pgm_round_trip),
+		cmocka_unit_test(test_pgm_handmade),
+		cmocka_unit_test(test_truncated_png),
+		cmocka_unit_test(test_colour_png),
+		cmocka_unit_test(test_float_nan_inf),
+		cmocka_unit_test(test_multi_sample_tiff),
+		cmocka_unit_test(test_truncated_tiff_is_quiet),
+		cmocka_unit_test(test_unknown_and_missing),
+		cmocka_unit_test(test_f32_wrong_size),
+	};
+	return cmocka_run_group_tests(tests, setup, teardown);
+}

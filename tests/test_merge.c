@@ -1,0 +1,418 @@
+/* io/merge: the HDR merge against hand-computed values, its errors, the
+ * pixel mask, and the time for a bench-sized set. */
+#include <errno.h>
+#include <math.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <cmocka.h>
+
+#include "io/frameset.h"
+#include "io/image.h"
+#include "io/merge.h"
+
+static char tmpdir[256];
+
+static int setup(void **state)
+{
+	(void)state;
+	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-merge-XXXXXX");
+	return mkdtemp(tmpdir) ? 0 : -1;
+}
+
+static int teardown(void **state)
+{
+	char cmd[300];
+	(void)state;
+	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
+	return system(cmd) == 0 ? 0 : -1;
+}
+
+static const char *tpath(const char *a, const char *b)
+{
+	static char buf[4][600];
+	static int k;
+	k = (k + 1) % 4;
+	if (b)
+		snprintf(buf[k], sizeof(buf[k]), "%s/%s/%s", tmpdir, a, b);
+	else
+		snprintf(buf[k], sizeof(buf[k]), "%s/%s", tmpdir, a);
+	return buf[k];
+}
+
+static struct facet_config *mkcfg(int w, int h, int n_lights, int fpe, bool darks)
+{
+	struct facet_config *c = calloc(1, sizeof(*c));
+	c->camera.width = w;
+	c->camera.height = h;
+	c->camera.bit_depth = 12;
+	c->camera.saturation = 4000;
+	c->camera.black_level = 10;
+	c->camera.n_exposures = 2;
+	c->camera.exposures_us[0] = 1000;
+	c->camera.exposures_us[1] = 4000;
+	c->camera.frames_per_exposure = fpe;
+	c->camera.read_noise_dn = 2;
+	c->camera.electrons_per_dn = 1.5;
+	c->acquisition.dark_frames = darks;
+	c->n_lights = n_lights;
+	c->lights = calloc((size_t)n_lights, sizeof(*c->lights));
+	for (int j = 0; j < n_lights; j++)
+		snprintf(c->lights[j].id, sizeof(c->lights[j].id), "L%d", j + 1);
+	return c;
+}
+
+static void freecfg(struct facet_config *c)
+{
+	free(c->lights);
+	free(c);
+}
+
+/* Frames of scenario A: 3x2 pixels, 2 darks and 2 lit frames per exposure. */
+static const uint16_t d1a[6] = { 10, 10, 10, 10, 10, 10 }, d1b[6] = { 12, 12, 12, 12, 12, 12 };
+static const uint16_t d2a[6] = { 20, 20, 20, 20, 20, 20 }, d2b[6] = { 24, 24, 24, 24, 24, 24 };
+static const uint16_t a1[6] = { 111, 211, 1011, 3011, 4000, 50 };
+static const uint16_t a2[6] = { 113, 213, 1013, 3013, 3999, 52 };
+static const uint16_t b1[6] = { 422, 822, 3999, 4095, 4095, 200 };
+static const uint16_t b2[6] = { 426, 826, 4000, 4095, 4095, 204 };
+
+static void add(struct facet_frameset_writer *w, const char *light, double us, const uint16_t *px)
+{
+	struct facet_err err = { "" };
+	if (facet_frameset_writer_add(w, light, us, 0, 0, px, &err) < 0)
+		fail_msg("%s", err.msg);
+}
+
+static const char *write_scenario_a(const char *name, bool darks)
+{
+	struct facet_frameset_writer *w;
+	struct facet_err err = { "" };
+	const char *dir = tpath(name, NULL);
+
+	assert_int_equal(facet_frameset_writer_new(dir, 3, 2, 12, &w, &err), 0);
+	if (darks) {
+		add(w, NULL, 1000, d1a);
+		add(w, NULL, 1000, d1b);
+		add(w, NULL, 4000, d2a);
+		add(w, NULL, 4000, d2b);
+	}
+	add(w, "L1", 1000, a1);
+	add(w, "L1", 4000, b1); /* manifest order need not follow the bracket */
+	add(w, "L1", 1000, a2);
+	add(w, "L1", 4000, b2);
+	assert_int_equal(facet_frameset_writer_finish(w, &err), 0);
+	facet_frameset_writer_free(w);
+	return dir;
+}
+
+static struct facet_signals *merge_dir(const char *dir, const struct facet_config *cfg)
+{
+	struct facet_frameset *fs;
+	struct facet_signals *s;
+	struct facet_err err = { "" };
+
+	if (facet_frameset_read(dir, &fs, &err) < 0)
+		fail_msg("%s", err.msg);
+	if (facet_merge_frameset(fs, cfg, &s, NULL, NULL, &err) < 0)
+		fail_msg("%s", err.msg);
+	facet_frameset_free(fs);
+	return s;
+}
+
+static void assert_rel(double got, double want)
+{
+	if (!(fabs(got - want) <= 1e-6 * fabs(want)))
+		fail_msg("got %.9g, want %.9g", got, want);
+}
+
+/* Hand computation, dark_1000 = 11, dark_4000 = 22, T per frame 1 ms / 4 ms:
+ *  p0: ((111-11)+(113-11) + (422-22)+(426-22)) / (2*0.001 + 2*0.004) = 1006/0.01
+ *  p1: (200+202+800+804)/0.01
+ *  p2: one 4000 us frame at saturation (4000): that exposure dropped whole:
+ *      (1000+1002)/0.002, used = exposure 0 only
+ *  p3: 4000 us saturated in both frames: (3000+3002)/0.002
+ *  p4: saturated at both exposures: NaN, used 0
+ *  p5: (39+41+178+182)/0.01 */
+static void test_dark_saturation_hdr(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(3, 2, 1, 2, true);
+	struct facet_signals *s = merge_dir(write_scenario_a("a", true), cfg);
+	static const double want[6] = { 100600, 200600, 1001000, 3001000, NAN, 44000 };
+	static const uint8_t used[6] = { 3, 3, 1, 1, 0, 3 };
+
+	assert_int_equal(s->width, 3);
+	assert_int_equal(s->n_lights, 1);
+	assert_int_equal(s->npix, 6);
+	for (int p = 0; p < 6; p++) {
+		assert_int_equal(s->used[p], used[p]);
+		if (isnan(want[p]))
+			assert_true(isnan(s->S[p]));
+		else
+			assert_rel(s->S[p], want[p]);
+	}
+	assert_int_equal(s->n_exposures, 2);
+	assert_rel(s->exposure_s[1], 0.004);
+	assert_int_equal(s->frames_per_exposure, 2);
+	assert_rel(s->read_var_dn2, 4.0 * 1.5); /* read^2 (1 + 1/2 dark frames) */
+	assert_rel(s->electrons_per_dn, 1.5);
+	facet_signals_free(s);
+	facet_signals_free(NULL);
+	freecfg(cfg);
+}
+
+/* frames_per_exposure = 1 uses the first frame of each exposure in manifest
+ * order (a1, b1); no dark frames: black_level = 10 is subtracted.
+ *  p0: (111-10 + 422-10) / (0.001 + 0.004) = 513/0.005
+ *  p2: b1 = 3999 is below saturation here: (1001 + 3989)/0.005 */
+static void test_black_level_single_frame(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(3, 2, 1, 1, false);
+	struct facet_signals *s = merge_dir(write_scenario_a("b", false), cfg);
+
+	assert_rel(s->S[0], 513 / 0.005);
+	assert_rel(s->S[2], 4990 / 0.005);
+	assert_int_equal(s->used[2], 3);
+	assert_true(isnan(s->S[4]));
+	assert_int_equal(s->used[4], 0); /* a1 = 4000 saturated, b1 = 4095 saturated */
+	assert_rel(s->read_var_dn2, 4.0);
+	facet_signals_free(s);
+	freecfg(cfg);
+}
+
+/* The same DN stored as float TIFF and as PGM under the manifest's names:
+ * format comes from the content, and S does not change. */
+static void test_other_formats(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(3, 2, 1, 2, true);
+	const char *dir = write_scenario_a("c", true);
+	struct facet_err err = { "" };
+	float f[6];
+	uint16_t u[6];
+	struct facet_image tif = { .width = 3, .height = 2, .channels = 1, .type = FACET_SAMPLE_F32, .data = f };
+	struct facet_image pgm = { .width = 3, .height = 2, .channels = 1, .type = FACET_SAMPLE_U16, .data = u };
+
+	for (int i = 0; i < 6; i++) {
+		f[i] = a1[i];
+		u[i] = b2[i];
+	}
+	assert_int_equal(facet_image_write_tiff(tpath("c", "L1-e1000-0.png"), &tif, &err), 0);
+	assert_int_equal(facet_image_write_pgm(tpath("c", "L1-e4000-1.png"), &pgm, &err), 0);
+	struct facet_signals *s = merge_dir(dir, cfg);
+	assert_rel(s->S[0], 100600);
+	assert_rel(s->S[2], 1001000);
+	facet_signals_free(s);
+	freecfg(cfg);
+}
+
+static void expect_merge_error(const char *dir, const struct facet_config *cfg, const char *needle)
+{
+	struct facet_frameset *fs;
+	struct facet_signals *s = (void *)1;
+	struct facet_err err = { "" };
+
+	assert_int_equal(facet_frameset_read(dir, &fs, &err), 0);
+	assert_true(facet_merge_frameset(fs, cfg, &s, NULL, NULL, &err) < 0);
+	assert_null(s);
+	if (!strstr(err.msg, needle))
+		fail_msg("message \"%s\" lacks \"%s\"", err.msg, needle);
+	facet_frameset_free(fs);
+}
+
+static void test_merge_errors(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(3, 2, 1, 2, true);
+	struct facet_err err = { "" };
+	uint16_t px[6] = { 0, 5000, 0, 0, 0, 0 };
+	struct facet_image small = { .width = 2, .height = 2, .channels = 1, .type = FACET_SAMPLE_U16, .data = px };
+	struct facet_image hot = { .width = 3, .height = 2, .channels = 1, .type = FACET_SAMPLE_U16, .data = px };
+
+	const char *dir = write_scenario_a("e1", true);
+	assert_int_equal(unlink(tpath("e1", "L1-e4000-1.png")), 0);
+	expect_merge_error(dir, cfg, "e1/L1-e4000-1.png: No such file or directory");
+
+	dir = write_scenario_a("e2", true);
+	assert_int_equal(facet_image_write_png(tpath("e2", "L1-e1000-1.png"), &small, &err), 0);
+	expect_merge_error(dir, cfg, "e2/L1-e1000-1.png: 2x2, manifest says 3x2");
+
+	dir = write_scenario_a("e3", true);
+	assert_int_equal(facet_image_write_png(tpath("e3", "dark-e4000-1.png"), &hot, &err), 0);
+	expect_merge_error(dir, cfg, "e3/dark-e4000-1.png: DN 5000 at (1, 0) outside 0..4095 (bit_depth 12)");
+
+	freecfg(cfg);
+	cfg = mkcfg(3, 2, 2, 2, true); /* L2 configured, never recorded */
+	expect_merge_error(write_scenario_a("e4", true), cfg, "light L2: no frames in the frame set");
+	freecfg(cfg);
+
+	cfg = mkcfg(3, 2, 1, 3, true); /* three frames per exposure wanted, two recorded */
+	expect_merge_error(write_scenario_a("e5", true), cfg, "light L1: 2 frame(s) at exposure 1000 us");
+	freecfg(cfg);
+}
+
+struct progress_log {
+	int calls;
+	size_t last_done, total;
+	int stop_at;
+};
+
+static int on_progress(size_t done, size_t total, void *user)
+{
+	struct progress_log *l = user;
+	l->calls++;
+	l->last_done = done;
+	l->total = total;
+	return l->calls == l->stop_at;
+}
+
+static void test_progress_and_cancel(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(3, 2, 1, 1, false);
+	struct facet_frameset *fs;
+	struct facet_signals *s;
+	struct facet_err err = { "" };
+	struct progress_log log = { 0 };
+
+	assert_int_equal(facet_frameset_read(write_scenario_a("p", false), &fs, &err), 0);
+	assert_int_equal(facet_merge_frameset(fs, cfg, &s, on_progress, &log, &err), 0);
+	assert_int_equal(log.calls, 1);
+	assert_int_equal(log.last_done, 1);
+	assert_int_equal(log.total, 1);
+	facet_signals_free(s);
+	log = (struct progress_log){ .stop_at = 1 };
+	assert_int_equal(facet_merge_frameset(fs, cfg, &s, on_progress, &log, &err), -ECANCELED);
+	assert_null(s);
+	facet_frameset_free(fs);
+	freecfg(cfg);
+}
+
+static void test_pixel_mask(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(3, 2, 1, 1, false);
+	struct facet_err err = { "" };
+	uint8_t *m, mk[6] = { 1, 0, 9, 1, 255, 0 }, zero[6] = { 0 };
+	struct facet_image img = { .width = 3, .height = 2, .channels = 1, .type = FACET_SAMPLE_U8, .data = mk };
+	static const uint8_t want[6] = { 0, 0, 1, 0, 1, 0 };
+
+	assert_int_equal(facet_pixel_mask_load(cfg, 3, 2, &m, &err), 0); /* neither: all */
+	assert_memory_equal(m, "\1\1\1\1\1\1", 6);
+	free(m);
+
+	cfg->sample.has_roi = true;
+	memcpy(cfg->sample.roi, (int[4]){ 1, 0, 2, 2 }, sizeof(cfg->sample.roi));
+	snprintf(cfg->sample.mask, sizeof(cfg->sample.mask), "%s", tpath("mask.png", NULL));
+	assert_int_equal(facet_image_write_png(cfg->sample.mask, &img, &err), 0);
+	assert_int_equal(facet_pixel_mask_load(cfg, 3, 2, &m, &err), 0);
+	assert_memory_equal(m, want, 6);
+	free(m);
+
+	assert_int_equal(facet_pixel_mask_load(cfg, 4, 2, &m, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "[sample] mask: "));
+	assert_non_null(strstr(err.msg, "mask.png: 3x2, frames are 4x2"));
+
+	img.data = zero;
+	assert_int_equal(facet_image_write_png(cfg->sample.mask, &img, &err), 0);
+	assert_int_equal(facet_pixel_mask_load(cfg, 3, 2, &m, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "leave no pixel to fit"));
+
+	cfg->sample.roi[0] = 2;
+	assert_int_equal(facet_pixel_mask_load(cfg, 3, 2, &m, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "[sample] roi: 2, 0, 2, 2 does not lie inside the 3x2 image"));
+	assert_null(m);
+
+	cfg->sample.has_roi = false;
+	snprintf(cfg->sample.mask, sizeof(cfg->sample.mask), "%s", tpath("nomask.png", NULL));
+	assert_int_equal(facet_pixel_mask_load(cfg, 3, 2, &m, &err), -ENOENT);
+	assert_non_null(strstr(err.msg, "[sample] mask: "));
+	assert_non_null(strstr(err.msg, "nomask.png: No such file or directory"));
+	freecfg(cfg);
+}
+
+static double now_s(clockid_t clock)
+{
+	struct timespec t;
+	clock_gettime(clock, &t);
+	return t.tv_sec + t.tv_nsec * 1e-9;
+}
+
+/* 40 lights x 2 exposures + 2 dark frames, 640x480, 16-bit PNG. */
+static void test_bench_size(void **state)
+{
+	(void)state;
+	const int w = 640, h = 480, L = 40;
+	struct facet_config *cfg = mkcfg(w, h, L, 1, true);
+	struct facet_frameset_writer *wr;
+	struct facet_frameset *fs;
+	struct facet_signals *s;
+	struct facet_err err = { "" };
+	uint16_t *px = malloc((size_t)w * h * 2), *dark = malloc((size_t)w * h * 2);
+	uint32_t rng = 12345;
+	const char *dir = tpath("bench", NULL);
+
+	cfg->camera.saturation = 4095;
+	for (size_t i = 0; i < (size_t)w * h; i++) {
+		rng = rng * 1664525u + 1013904223u;
+		dark[i] = (uint16_t)(30 + (rng >> 29)); /* 30..37 */
+	}
+	assert_int_equal(facet_frameset_writer_new(dir, w, h, 12, &wr, &err), 0);
+	add(wr, NULL, 1000, dark);
+	add(wr, NULL, 4000, dark);
+	for (int j = 0; j < L; j++)
+		for (int e = 0; e < 2; e++) {
+			for (size_t i = 0; i < (size_t)w * h; i++) {
+				rng = rng * 1664525u + 1013904223u;
+				/* signal 100 + 5 j DN/ms plus noise, 4 ms frames reach ~1200 DN */
+				px[i] = (uint16_t)(dark[i] + (100 + 5 * j) * (e ? 4 : 1) * 1.0 + (rng >> 28));
+			}
+			add(wr, cfg->lights[j].id, e ? 4000 : 1000, px);
+		}
+	assert_int_equal(facet_frameset_writer_finish(wr, &err), 0);
+	facet_frameset_writer_free(wr);
+
+	double t0 = now_s(CLOCK_MONOTONIC), c0 = now_s(CLOCK_PROCESS_CPUTIME_ID);
+	assert_int_equal(facet_frameset_read(dir, &fs, &err), 0);
+	assert_int_equal(facet_merge_frameset(fs, cfg, &s, NULL, NULL, &err), 0);
+	double dt = now_s(CLOCK_MONOTONIC) - t0, cpu = now_s(CLOCK_PROCESS_CPUTIME_ID) - c0;
+	print_message("merge of 40 lights x 2 exposures + 2 darks, 640x480 16-bit PNG: "
+		      "%.3f s wall, %.3f s CPU\n", dt, cpu);
+	/* last pixel of the last light: exact recomputation of the final frame's DN */
+	size_t p = (size_t)w * h - 1;
+	assert_int_equal(s->used[(size_t)(L - 1) * s->npix + p], 3);
+	float sv = s->S[(size_t)(L - 1) * s->npix + p];
+	assert_true(sv > (295 * 5 - 1) / 0.005 && sv < (295 * 5 + 31) / 0.005);
+#if !defined(__SANITIZE_ADDRESS__)
+	/* 2 s is the target; CPU time, so a busy shared machine does not fail it */
+	assert_true(cpu < 3.0);
+#endif
+	facet_signals_free(s);
+	facet_frameset_free(fs);
+	free(px);
+	free(dark);
+	freecfg(cfg);
+}
+
+int main(void)
+{
+	const struct CMUnitTest tests[] = {
+		cmocka_unit_test(test_dark_saturation_hdr),
+		cmocka_unit_test(test_black_level_single_frame),
+		cmocka_unit_test(test_other_formats),
+		cmocka_unit_test(test_merge_errors),
+		cmocka_unit_test(test_progress_and_cancel),
+		cmocka_unit_test(test_pixel_mask),
+		cmocka_unit_test(test_bench_size),
+	};
+	return cmocka_run_group_tests(tests, setup, teardown);
+}

@@ -1,0 +1,391 @@
+/* io/output: statistics against known arrays, report.json parsed back,
+ * maps read back with libtiff, and the preview's colours. */
+#include <errno.h>
+#include <jansson.h>
+#include <math.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cmocka.h>
+#include <png.h>
+#include <tiffio.h>
+
+#include "io/colormap.h"
+#include "io/output.h"
+
+#define DEG (3.14159265358979323846 / 180.0)
+
+static char tmpdir[256];
+
+static int setup(void **state)
+{
+	(void)state;
+	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-output-XXXXXX");
+	return mkdtemp(tmpdir) ? 0 : -1;
+}
+
+static int teardown(void **state)
+{
+	char cmd[300];
+	(void)state;
+	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
+	return system(cmd) == 0 ? 0 : -1;
+}
+
+static const char *tpath(const char *name)
+{
+	static char buf[4][600];
+	static int k;
+	k = (k + 1) % 4;
+	snprintf(buf[k], sizeof(buf[k]), "%s/%s", tmpdir, name);
+	return buf[k];
+}
+
+static void assert_near(double got, double want, double tol)
+{
+	if (!(fabs(got - want) <= tol))
+		fail_msg("got %.9g, want %.9g (tol %g)", got, want, tol);
+}
+
+static void test_stats_known(void **state)
+{
+	(void)state;
+	float v[13] = { 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, NAN, INFINITY, -INFINITY };
+	struct facet_stat s;
+
+	facet_stat_compute(v, 13, &s);
+	assert_near(s.mean, 5.5, 1e-12);
+	assert_near(s.median, 5.5, 1e-12);
+	assert_near(s.std, sqrt(8.25), 1e-12); /* population std of 1..10 */
+	assert_near(s.p05, 1.45, 1e-6);          /* 1 + 0.05 * 9 */
+	assert_near(s.p95, 9.55, 1e-6);
+
+	facet_stat_compute(v, 0, &s);
+	assert_true(isnan(s.mean) && isnan(s.median) && isnan(s.std) && isnan(s.p05) && isnan(s.p95));
+	facet_stat_compute(v + 10, 1, &s); /* only NaN */
+	assert_true(isnan(s.mean));
+
+	float one = 5;
+	facet_stat_compute(&one, 1, &s);
+	assert_true(s.mean == 5 && s.median == 5 && s.std == 0 && s.p05 == 5 && s.p95 == 5);
+
+	float *c = malloc(100000 * sizeof(float));
+	for (int i = 0; i < 100000; i++)
+		c[i] = 3.25f;
+	facet_stat_compute(c, 100000, &s); /* constant: must stay fast and exact */
+	assert_true(s.median == 3.25 && s.p05 == 3.25 && s.p95 == 3.25 && s.std == 0);
+	free(c);
+}
+
+static int cmpf(const void *a, const void *b)
+{
+	float x = *(const float *)a, y = *(const float *)b;
+	return (x > y) - (x < y);
+}
+
+/* Against percentiles read off a sorted copy. */
+static void test_stats_random(void **state)
+{
+	(void)state;
+	const size_t n = 20001;
+	float *v = malloc(n * sizeof(float)), *sorted = malloc(n * sizeof(float));
+	uint32_t rng = 7;
+	struct facet_stat s;
+	double sum = 0;
+
+	for (size_t i = 0; i < n; i++) {
+		rng = rng * 1664525u + 1013904223u;
+		v[i] = (float)(rng >> 8) / 65536.0f - (i % 7 == 0 ? 100 : 0); /* with repeats of shape */
+		if (i % 11 == 0)
+			v[i] = 42; /* many ties */
+		sorted[i] = v[i];
+		sum += v[i];
+	}
+	qsort(sorted, n, sizeof(float), cmpf);
+	facet_stat_compute(v, n, &s);
+	assert_near(s.mean, sum / n, 1e-9 * fabs(sum / n) + 1e-9);
+	assert_true(s.median == sorted[10000]);
+	/* p05 at position 0.05 * 20000 = 1000 exactly; p95 at 19000 */
+	assert_true(s.p05 == sorted[1000]);
+	assert_true(s.p95 == sorted[19000]);
+	free(v);
+	free(sorted);
+}
+
+/* beta_rms by direct numeric integration (Simpson), independent of model/. */
+static double beta_rms_numeric(double sigma)
+{
+	const int N = 2000;
+	double h = (3.14159265358979323846 / 2) / N, num = 0, den = 0;
+	for (int i = 0; i <= N; i++) {
+		double b = i * h, w = (i == 0 || i == N) ? 1 : (i % 2 ? 4 : 2);
+		double r = exp(-b * b / (2 * sigma * sigma));
+		num += w * b * b * r;
+		den += w * r;
+	}
+	return sqrt(num / den);
+}
+
+struct fixture {
+	float sigma[32], err[32], kd[32], ks[32], res[32], normal[96];
+	int usable[2];
+	struct facet_fit_maps maps;
+	struct facet_config cfg;
+	struct facet_light_cfg lights[2];
+};
+
+static void fixture_init(struct fixture *f, size_t n_fitted)
+{
+	memset(f, 0, sizeof(*f));
+	for (int p = 0; p < 32; p++) {
+		bool fitted = (size_t)p < n_fitted;
+		f->sigma[p] = fitted ? (float)((1 + 0.1 * p) * DEG) : NAN;
+		f->err[p] = fitted ? 0.001f : NAN;
+		f->kd[p] = fitted ? (float)p : NAN;
+		f->ks[p] = fitted ? 2.0f * p : NAN;
+		f->res[p] = fitted ? 0.01f * p : NAN;
+		f->normal[3 * p + 2] = 1;
+	}
+	f->usable[0] = 100;
+	f->usable[1] = 200;
+	f->maps = (struct facet_fit_maps){ .width = 8, .height = 4, .sigma = f->sigma,
+					   .sigma_err = f->err, .kd = f->kd, .ks = f->ks,
+					   .residual = f->res, .normal = f->normal, .n_pixels = 32,
+					   .n_fitted = n_fitted, .usable_per_light = f->usable };
+	snprintf(f->lights[0].id, sizeof(f->lights[0].id), "L1");
+	snprintf(f->lights[1].id, sizeof(f->lights[1].id), "north");
+	f->cfg.lights = f->lights;
+	f->cfg.n_lights = 2;
+	snprintf(f->cfg.path, sizeof(f->cfg.path), "/etc/facet/facet.conf");
+	snprintf(f->cfg.sample.id, sizeof(f->cfg.sample.id), "from-config");
+}
+
+static json_t *load_report(const char *dir)
+{
+	char path[700];
+	json_error_t jerr;
+	snprintf(path, sizeof(path), "%s/report.json", dir);
+	json_t *r = json_load_file(path, 0, &jerr);
+	if (!r)
+		fail_msg("%s:%d: %s", path, jerr.line, jerr.text);
+	return r;
+}
+
+static double jget(json_t *root, const char *a, const char *b, const char *c)
+{
+	json_t *v = json_object_get(json_object_get(json_object_get(root, a), b), c);
+	if (!json_is_number(v))
+		fail_msg("%s.%s.%s is not a number", a, b, c);
+	return json_number_value(v);
+}
+
+static void check_tiff(const char *path, const float *want, int spp)
+{
+	TIFF *t = TIFFOpen(path, "r");
+	uint32_t w = 0, h = 0;
+	uint16_t s = 0, bps = 0, fmt = 0;
+	float row[8 * 3];
+
+	assert_non_null(t);
+	TIFFGetField(t, TIFFTAG_IMAGEWIDTH, &w);
+	TIFFGetField(t, TIFFTAG_IMAGELENGTH, &h);
+	TIFFGetField(t, TIFFTAG_SAMPLESPERPIXEL, &s);
+	TIFFGetField(t, TIFFTAG_BITSPERSAMPLE, &bps);
+	TIFFGetField(t, TIFFTAG_SAMPLEFORMAT, &fmt);
+	assert_int_equal(w, 8);
+	assert_int_equal(h, 4);
+	assert_int_equal(s, spp);
+	assert_int_equal(bps, 32);
+	assert_int_equal(fmt, SAMPLEFORMAT_IEEEFP);
+	for (uint32_t y = 0; y < h; y++) {
+		assert_true(TIFFReadScanline(t, row, y, 0) >= 0);
+		assert_memory_equal(row, want + y * 8 * spp, 8 * spp * sizeof(float)); /* NaN bits too */
+	}
+	TIFFClose(t);
+}
+
+static void test_report(void **state)
+{
+	(void)state;
+	struct fixture f;
+	const char *warn[] = { "light L1 was dim" };
+	struct facet_report_info info = {
+		.sample_id = "S-17", .config_hash = "abc123", .frameset = "/data/fs1",
+		.started_unix_ns = 1700000000123456789LL, .finished_unix_ns = 1700000005000000000LL,
+		.fit_seconds = 1.25, .acquisition_json = "{\"frames\": 82, \"retries\": 0}",
+		.warnings = warn, .n_warnings = 1,
+	};
+	struct facet_err err = { "" };
+	const char *dir = tpath("r1");
+	char path[700];
+
+	mkdir(dir, 0755);
+	fixture_init(&f, 24);
+	assert_int_equal(facet_output_write(dir, &f.cfg, &f.maps, &info, &err), 0);
+	json_t *r = load_report(dir);
+	assert_string_equal(json_string_value(json_object_get(r, "format")), "facet-report/1");
+	assert_string_equal(json_string_value(json_object_get(r, "sample_id")), "S-17");
+	assert_string_equal(json_string_value(json_object_get(r, "config_hash")), "abc123");
+	assert_string_equal(json_string_value(json_object_get(r, "frameset")), "/data/fs1");
+	assert_string_equal(json_string_value(json_object_get(r, "started")), "2023-11-14T22:13:20.123Z");
+	assert_int_equal(json_integer_value(json_object_get(r, "started_unix_ns")), 1700000000123456789LL);
+	assert_string_equal(json_string_value(json_object_get(r, "finished")), "2023-11-14T22:13:25.000Z");
+	assert_int_equal(json_integer_value(json_object_get(json_object_get(r, "counts"), "pixels")), 32);
+	assert_int_equal(json_integer_value(json_object_get(json_object_get(r, "counts"), "fitted")), 24);
+
+	/* sigma_deg = 1 + 0.1 p over p = 0..23 */
+	assert_near(jget(r, "stats", "sigma_alpha_deg", "mean"), 2.15, 1e-5);
+	assert_near(jget(r, "stats", "sigma_alpha_deg", "median"), 2.15, 1e-5);
+	assert_near(jget(r, "stats", "sigma_alpha_deg", "p05"), 1.115, 1e-5);
+	assert_near(jget(r, "stats", "sigma_alpha_deg", "p95"), 1 + 0.1 * 21.85, 1e-5);
+	assert_near(jget(r, "stats", "sigma_alpha_deg", "std"), 0.1 * sqrt((24.0 * 24 - 1) / 12), 1e-5);
+	assert_near(jget(r, "stats", "k_d", "mean"), 11.5, 1e-9);
+	assert_near(jget(r, "stats", "k_s", "median"), 23, 1e-9);
+	assert_near(jget(r, "stats", "residual_rel", "p95"), 0.2185, 1e-6);
+	double sdq = 0, brms = 0;
+	for (int p = 0; p < 24; p++) {
+		double b = beta_rms_numeric((1 + 0.1 * p) * DEG);
+		sdq += tan(b) / 24;
+		brms += b / DEG / 24;
+	}
+	assert_near(jget(r, "stats", "sdq", "mean"), sdq, 1e-5 * sdq);
+	assert_near(jget(r, "stats", "beta_rms_deg", "mean"), brms, 1e-5 * brms);
+
+	json_t *pl = json_object_get(r, "usable_samples_per_light");
+	assert_int_equal(json_integer_value(json_object_get(pl, "L1")), 100);
+	assert_int_equal(json_integer_value(json_object_get(pl, "north")), 200);
+	json_t *w = json_object_get(r, "warnings");
+	assert_int_equal(json_array_size(w), 1);
+	assert_string_equal(json_string_value(json_array_get(w, 0)), "light L1 was dim");
+	assert_int_equal(json_integer_value(json_object_get(json_object_get(r, "acquisition"), "frames")), 82);
+	assert_non_null(strstr(json_string_value(json_object_get(r, "notes")), "not a profilometer reading"));
+	json_decref(r);
+
+	snprintf(path, sizeof(path), "%s/sigma_alpha.tiff", dir);
+	check_tiff(path, f.sigma, 1);
+	snprintf(path, sizeof(path), "%s/sigma_alpha_err.tiff", dir);
+	check_tiff(path, f.err, 1);
+	snprintf(path, sizeof(path), "%s/k_d.tiff", dir);
+	check_tiff(path, f.kd, 1);
+	snprintf(path, sizeof(path), "%s/k_s.tiff", dir);
+	check_tiff(path, f.ks, 1);
+	snprintf(path, sizeof(path), "%s/residual.tiff", dir);
+	check_tiff(path, f.res, 1);
+	snprintf(path, sizeof(path), "%s/normal.tiff", dir);
+	check_tiff(path, f.normal, 3);
+	snprintf(path, sizeof(path), "%s/preview.png", dir);
+	assert_int_equal(access(path, R_OK), 0);
+}
+
+static void test_report_edge_cases(void **state)
+{
+	(void)state;
+	struct fixture f;
+	struct facet_report_info info = { .acquisition_json = NULL };
+	struct facet_err err = { "" };
+	const char *dir = tpath("r2");
+	char path[700];
+
+	mkdir(dir, 0755);
+	fixture_init(&f, 0); /* nothing fitted: stats are null, a warning says so */
+	f.maps.normal = NULL;
+	assert_int_equal(facet_output_write(dir, &f.cfg, &f.maps, &info, &err), 0);
+	json_t *r = load_report(dir);
+	assert_string_equal(json_string_value(json_object_get(r, "sample_id")), "from-config");
+	assert_true(json_is_null(json_object_get(json_object_get(json_object_get(r, "stats"), "sdq"), "mean")));
+	assert_true(json_is_null(json_object_get(r, "frameset")));
+	assert_true(json_is_null(json_object_get(r, "started")));
+	assert_null(json_object_get(r, "acquisition"));
+	json_t *w = json_object_get(r, "warnings");
+	assert_int_equal(json_array_size(w), 1);
+	assert_non_null(strstr(json_string_value(json_array_get(w, 0)), "only 0 of 32 pixels"));
+	json_decref(r);
+	snprintf(path, sizeof(path), "%s/normal.tiff", dir);
+	assert_int_equal(access(path, F_OK), -1);
+
+	info.acquisition_json = "[1, 2]";
+	assert_int_equal(facet_output_write(dir, &f.cfg, &f.maps, &info, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "acquisition"));
+	f.maps.kd = NULL;
+	assert_int_equal(facet_output_write(dir, &f.cfg, &f.maps, &info, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "no k_d.tiff map"));
+	assert_int_equal(facet_output_write(tpath("no/such/dir"), &f.cfg, &f.maps, &info, &err) < 0, 1);
+}
+
+static uint8_t *read_rgb(const char *path, int *w, int *h)
+{
+	png_image pi;
+	memset(&pi, 0, sizeof(pi));
+	pi.version = PNG_IMAGE_VERSION;
+	assert_true(png_image_begin_read_from_file(&pi, path));
+	pi.format = PNG_FORMAT_RGB;
+	uint8_t *buf = malloc(PNG_IMAGE_SIZE(pi));
+	assert_true(png_image_finish_read(&pi, NULL, buf, 0, NULL));
+	*w = (int)pi.width;
+	*h = (int)pi.height;
+	return buf;
+}
+
+static void test_preview(void **state)
+{
+	(void)state;
+	const int w = 256, h = 64;
+	float *s = malloc((size_t)w * h * sizeof(float));
+	struct facet_err err = { "" };
+	const char *p = tpath("preview.png");
+	int pw, ph;
+
+	for (int y = 0; y < h; y++)
+		for (int x = 0; x < w; x++)
+			s[y * w + x] = (float)(x / 25.5 * DEG); /* 0..10 deg */
+	s[5 * w + 7] = NAN;
+	assert_int_equal(facet_preview_write(p, s, w, h, 0, 10, &err), 0);
+	uint8_t *rgb = read_rgb(p, &pw, &ph);
+	assert_true(pw > w + 40); /* a legend to the right */
+	assert_true(ph >= h);
+	assert_memory_equal(rgb, "\x44\x01\x54", 3);                   /* viridis(0) = #440154 */
+	assert_memory_equal(rgb + 3 * 255, "\xfd\xe7\x25", 3);          /* viridis(1) = #fde725 */
+	assert_memory_equal(rgb + 3 * (5 * pw + 7), facet_nan_grey, 3); /* not fitted */
+	uint8_t mid[3];
+	facet_viridis(0.5, mid);
+	assert_memory_equal(mid, "\x21\x91\x8c", 3);
+	/* the legend has black text and a colour bar */
+	int black = 0;
+	for (int y = 0; y < ph; y++)
+		for (int x = w; x < pw; x++)
+			black += !memcmp(rgb + 3 * (y * pw + x), "\0\0\0", 3);
+	assert_true(black > 100);
+	free(rgb);
+
+	/* automatic range p02..p98: the hottest 2% clamp to the top colour */
+	assert_int_equal(facet_preview_write(p, s, w, h, NAN, NAN, &err), 0);
+	rgb = read_rgb(p, &pw, &ph);
+	assert_memory_equal(rgb + 3 * 255, "\xfd\xe7\x25", 3);
+	assert_memory_equal(rgb + 3 * 1, "\x44\x01\x54", 3);
+	free(rgb);
+	free(s);
+
+	/* all NaN and tiny images still draw */
+	float nan1 = NAN;
+	assert_int_equal(facet_preview_write(p, &nan1, 1, 1, NAN, NAN, &err), 0);
+	assert_int_equal(facet_preview_write(p, &nan1, 0, 1, NAN, NAN, &err), -EINVAL);
+}
+
+int main(void)
+{
+	const struct CMUnitTest tests[] = {
+		cmocka_unit_test(test_stats_known),
+		cmocka_unit_test(test_stats_random),
+		cmocka_unit_test(test_report),
+		cmocka_unit_test(test_report_edge_cases),
+		cmocka_unit_test(test_preview),
+	};
+	return cmocka_run_group_tests(tests, setup, teardown);
+}

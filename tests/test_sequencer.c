@@ -1,0 +1,363 @@
+/* Sequencer + rig on the replay camera and sim lights: the recorded frame
+ * set must equal its source bit for bit although the camera emulates two
+ * frames of latency, dropped frames and timestamp jitter; with stale
+ * rejection off the same recording must come out wrong. */
+#include <errno.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <cmocka.h>
+
+#include "config/config.h"
+#include "core/rig.h"
+#include "core/sequencer.h"
+#include "drivers/light.h"
+#include "tests/helpers/acq_fixture.h"
+
+struct env {
+	char *tmp;
+	char src[4200], conf[4200], out[4200];
+	struct acq_fixture fx;
+};
+
+static int setup(void **state)
+{
+	struct env *e = calloc(1, sizeof(*e));
+	struct facet_err err;
+
+	assert_non_null(e);
+	e->tmp = acq_fixture_tmpdir();
+	assert_non_null(e->tmp);
+	acq_fixture_default(&e->fx);
+	snprintf(e->src, sizeof(e->src), "%s/src", e->tmp);
+	snprintf(e->conf, sizeof(e->conf), "%s/facet.conf", e->tmp);
+	snprintf(e->out, sizeof(e->out), "%s/rec", e->tmp);
+	if (acq_fixture_write_set(e->src, &e->fx, &err) < 0)
+		fail_msg("fixture: %s", err.msg);
+	*state = e;
+	return 0;
+}
+
+static int teardown(void **state)
+{
+	struct env *e = *state;
+	acq_fixture_rmtree(e->tmp);
+	free(e->tmp);
+	free(e);
+	return 0;
+}
+
+/* Loads a config replaying the source with the given camera options. */
+static struct facet_config *load(struct env *e, const char *opts, int settle_ms, const char *extra)
+{
+	struct facet_config_errors errs = { 0 };
+	struct facet_config *cfg = NULL;
+	struct facet_err err;
+	char dev[4400];
+
+	snprintf(dev, sizeof(dev), "%s%s%s", e->src, opts && *opts ? "?" : "", opts ? opts : "");
+	if (acq_fixture_write_conf(e->conf, &e->fx, "replay", dev, settle_ms, extra, &err) < 0)
+		fail_msg("%s", err.msg);
+	if (facet_config_load(e->conf, &cfg, &errs) < 0)
+		fail_msg("config: %s", errs.n ? errs.lines[0] : "?");
+	facet_config_errors_free(&errs);
+	return cfg;
+}
+
+static int record(struct env *e, const char *opts, const struct facet_seq_opts *so,
+		  const struct facet_acq_hooks *hooks, struct facet_acq_counters *c, struct facet_err *err)
+{
+	struct facet_config *cfg = load(e, opts, 2, NULL);
+	struct facet_rig *rig = NULL;
+	int r = facet_rig_open(cfg, &rig, err);
+
+	if (r == 0) {
+		assert_int_equal(facet_sim_lights_current(), -1);
+		facet_rig_set_seq_opts(rig, so);
+		r = facet_rig_record(rig, e->out, hooks, c, err);
+		/* Safety contract: all off after record, success or not. */
+		assert_int_equal(facet_sim_lights_current(), -1);
+		assert_int_equal(facet_rig_light_state(rig), -1);
+	}
+	facet_rig_close(rig);
+	facet_config_free(cfg);
+	assert_int_equal(facet_sim_lights_current(), -1);
+	return r;
+}
+
+/* Light switches + exposure changes of one sequence: each can leave
+ * `latency` frames of the old state in the pipeline. */
+static int changes(const struct acq_fixture *fx)
+{
+	int states = fx->n_lights + (fx->dark_frames ? 1 : 0);
+	return states * fx->n_exposures - 1;
+}
+
+static void test_latency_drops_jitter_bit_exact(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	unsigned long overlaps = facet_sim_lights_overlaps();
+	char why[512] = "";
+	size_t total;
+	int r;
+
+	r = record(e, "latency=2&drop=0.05&jitter_us=300&seed=7", NULL, NULL, &c, &err);
+	if (r < 0)
+		fail_msg("record: %s", err.msg);
+	r = acq_fixture_compare(e->src, e->out, why, sizeof(why));
+	if (r != 0)
+		fail_msg("recorded set differs from source: %s", why);
+	total = (size_t)(e->fx.n_lights + 1) * (size_t)e->fx.n_exposures;
+	assert_int_equal(c.kept, total);
+	/* Every change leaves 2 frames of the old state in flight; a drop
+	 * can swallow one of them, so at least one is rejected per change. */
+	assert_true(c.stale_rejected >= (uint64_t)changes(&e->fx));
+	assert_true(c.stale_rejected <= 2 * (uint64_t)changes(&e->fx) + 20);
+	assert_true(c.dropped >= 1);
+	assert_int_equal(c.captured, c.kept + c.stale_rejected + c.incomplete);
+	assert_int_equal(facet_sim_lights_overlaps(), overlaps);
+	print_message("kept %llu captured %llu dropped %llu stale %llu\n", (unsigned long long)c.kept,
+		      (unsigned long long)c.captured, (unsigned long long)c.dropped,
+		      (unsigned long long)c.stale_rejected);
+	/* The manifest keeps the light/exposure order of the sequence. */
+	assert_int_equal(acq_fixture_count_entries(e->out, "facet.conf"), 1);
+	assert_int_equal(acq_fixture_count_entries(e->tmp, ".rec.tmp-"), 0);
+}
+
+static void test_without_stale_rejection_result_is_wrong(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_seq_opts so;
+	struct facet_err err = { "" };
+	char why[512] = "";
+	int r;
+
+	facet_seq_opts_default(&so);
+	so.reject_stale = false;
+	r = record(e, "latency=2&drop=0.05&jitter_us=300&seed=7", &so, NULL, &c, &err);
+	if (r < 0)
+		fail_msg("record: %s", err.msg);
+	assert_int_equal(c.stale_rejected, 0);
+	r = acq_fixture_compare(e->src, e->out, why, sizeof(why));
+	assert_int_equal(r, 1);
+	print_message("without rejection, as expected: %s\n", why);
+}
+
+/* Frame counting instead of timestamps, no LED state in frames. */
+static void test_frame_count_path(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	char why[512] = "";
+
+	if (record(e, "latency=3&timestamps=0&light=0&seed=3", NULL, NULL, &c, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("differs: %s", why);
+	/* Exactly depth (3) frames discarded after each change and the first. */
+	assert_int_equal(c.stale_rejected, 3 * (uint64_t)(changes(&e->fx) + 1));
+}
+
+/* Timestamps alone (the driver does not report the LED state). */
+static void test_timestamp_path(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	char why[512] = "";
+
+	if (record(e, "latency=2&light=0&period_ms=1", NULL, NULL, &c, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("differs: %s", why);
+	assert_true(c.stale_rejected >= 2 * (uint64_t)changes(&e->fx));
+}
+
+/* Several frames per exposure: the k-th repeat of the source is the k-th
+ * kept frame, drops notwithstanding. */
+static void test_repeats(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	char why[512] = "";
+
+	acq_fixture_rmtree(e->src);
+	e->fx.frames_per_exposure = 3;
+	if (acq_fixture_write_set(e->src, &e->fx, &err) < 0)
+		fail_msg("%s", err.msg);
+	if (record(e, "latency=2&drop=0.05&seed=11", NULL, NULL, &c, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("differs: %s", why);
+	assert_int_equal(c.kept, 3 * 5 * 2);
+}
+
+static void test_incomplete_frames_are_retried(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	char why[512] = "";
+
+	if (record(e, "latency=1&incomplete=0.1&seed=5", NULL, NULL, &c, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("differs: %s", why);
+	assert_true(c.incomplete >= 1);
+	assert_int_equal(c.retried, c.incomplete);
+}
+
+static void assert_nothing_left(struct env *e)
+{
+	struct stat st;
+	assert_int_equal(stat(e->out, &st), -1);
+	assert_int_equal(acq_fixture_count_entries(e->tmp, ".rec.tmp-"), 0);
+}
+
+static void test_stall_fails_cleanly(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	struct timespec t0, t1;
+	double s;
+	int r;
+
+	clock_gettime(CLOCK_MONOTONIC, &t0);
+	r = record(e, "latency=2&stall_after=9", NULL, NULL, &c, &err);
+	clock_gettime(CLOCK_MONOTONIC, &t1);
+	s = (double)(t1.tv_sec - t0.tv_sec) + (double)(t1.tv_nsec - t0.tv_nsec) * 1e-9;
+	assert_int_equal(r, -ETIMEDOUT);
+	print_message("stalled: %s (%.2f s)\n", err.msg, s);
+	assert_non_null(strstr(err.msg, "4 timeouts in a row"));
+	/* max_retries (3) + 1 timeouts of 200 ms (+ exposure): ~1 s, not a hang. */
+	assert_true(s < 3.0);
+	assert_int_equal(c.timeouts, 4);
+	assert_nothing_left(e);
+}
+
+static int abort_after_three(size_t done, size_t total, void *user)
+{
+	(void)total;
+	(void)user;
+	return done >= 3;
+}
+
+static void test_abort_by_progress(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_hooks hooks = { .progress = abort_after_three };
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+
+	assert_int_equal(record(e, "latency=2", NULL, &hooks, &c, &err), -ECANCELED);
+	assert_int_equal(c.kept, 3);
+	assert_nothing_left(e);
+}
+
+static void test_abort_flag(void **state)
+{
+	struct env *e = *state;
+	static volatile int flag = 1;
+	struct facet_acq_hooks hooks = { .abort = &flag };
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+
+	assert_int_equal(record(e, "", NULL, &hooks, &c, &err), -ECANCELED);
+	assert_string_equal(err.msg, "interrupted");
+	assert_nothing_left(e);
+}
+
+static void test_existing_target_refused(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+
+	assert_int_equal(mkdir(e->out, 0755), 0);
+	assert_int_equal(record(e, "", NULL, NULL, &c, &err), -EEXIST);
+	assert_non_null(strstr(err.msg, "already exists"));
+	rmdir(e->out);
+}
+
+static void test_bad_replay_option(void **state)
+{
+	struct env *e = *state;
+	struct facet_config *cfg = load(e, "latency=two", 0, NULL);
+	struct facet_rig *rig = NULL;
+	struct facet_err err = { "" };
+
+	assert_int_equal(facet_rig_open(cfg, &rig, &err), -EINVAL);
+	assert_null(rig);
+	assert_non_null(strstr(err.msg, "latency=two"));
+	facet_config_free(cfg);
+	cfg = load(e, "lag=2", 0, NULL);
+	assert_int_equal(facet_rig_open(cfg, &rig, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "unknown replay option 'lag'"));
+	facet_config_free(cfg);
+}
+
+static void test_counters_json(void **state)
+{
+	struct facet_acq_counters c = { .captured = 12, .kept = 10, .dropped = 1, .stale_rejected = 2,
+					.drv_missing_packets = 5 };
+	char buf[512], small[16];
+
+	(void)state;
+	assert_int_equal(facet_acq_counters_json(&c, buf, sizeof(buf)), 0);
+	assert_non_null(strstr(buf, "\"captured\": 12, \"kept\": 10, \"dropped\": 1, \"stale_rejected\": 2"));
+	assert_non_null(strstr(buf, "\"missing_packets\": 5}}"));
+	assert_int_equal(facet_acq_counters_json(&c, small, sizeof(small)), -ENOSPC);
+}
+
+/* Alignment light: one on, then off; the rig reports it. */
+static void test_alignment_light(void **state)
+{
+	struct env *e = *state;
+	struct facet_config *cfg = load(e, "", 0, NULL);
+	struct facet_rig *rig = NULL;
+	struct facet_err err = { "" };
+
+	assert_int_equal(facet_rig_open(cfg, &rig, &err), 0);
+	assert_int_equal(facet_rig_light(rig, 2, &err), 0);
+	assert_int_equal(facet_sim_lights_current(), 2);
+	assert_int_equal(facet_rig_light_state(rig), 2);
+	assert_int_equal(facet_rig_light(rig, 4, &err), -EINVAL);
+	assert_non_null(strstr(facet_rig_describe(rig), "replay (frame set "));
+	facet_rig_close(rig);   /* closes with the light on: must switch off */
+	assert_int_equal(facet_sim_lights_current(), -1);
+	facet_config_free(cfg);
+}
+
+int main(void)
+{
+	const struct CMUnitTest tests[] = {
+		cmocka_unit_test_setup_teardown(test_latency_drops_jitter_bit_exact, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_without_stale_rejection_result_is_wrong, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_frame_count_path, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_timestamp_path, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_repeats, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_incomplete_frames_are_retried, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_stall_fails_cleanly, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_abort_by_progress, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_abort_flag, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_existing_target_refused, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_bad_replay_option, setup, teardown),
+		cmocka_unit_test(test_counters_json),
+		cmocka_unit_test_setup_teardown(test_alignment_light, setup, teardown),
+	};
+	return cmocka_run_group_tests(tests, NULL, NULL);
+}
