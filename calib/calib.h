@@ -174,7 +174,7 @@ int facet_conf_update(const char *path, const char *group, const struct facet_co
 /* Renders what camera c sees of a chessboard with cols x rows inner corners
  * (so cols+1 x rows+1 squares, corner square black), a white margin of one
  * square around it and mid grey beyond, into out[w*h] (values 0..1), with
- * ss x ss samples per pixel for anti-aliasing. The board lies in the plane
+ * ss*ss samples per pixel (n-rooks pattern) for anti-aliasing. The board lies in the plane
  * through O spanned by the unit vectors ex (along a row of corners) and ey
  * (down the columns): inner corner (c, r) is at O + s (c ex + r ey). */
 void facet_calib_render_board(const struct facet_calib_cam *c, const struct facet_calib_board *b,

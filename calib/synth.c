@@ -56,10 +56,6 @@ void facet_calib_render_board(const struct facet_calib_cam *c, const struct face
 	/* ss*ss samples in an n-rooks pattern (every sample has its own row
 	 * and column): an edge parallel to the pixel grid then moves the pixel
 	 * value in steps of 1/ss^2 of a pixel, not 1/ss, which would bias the
-	 * corners by up to 1/(2 ss) px. step is coprime with ns. */
-	/* ss*ss samples in an n-rooks pattern (every sample has its own row
-	 * and column): an edge parallel to the pixel grid then moves the pixel
-	 * value in steps of 1/ss^2 of a pixel, not 1/ss, which would bias the
 	 * corners by up to 1/(2 ss) px. */
 	int ns = ss * ss, step = coprime_step(ns);
 	if (!ray)

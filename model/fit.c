@@ -23,7 +23,6 @@
 #include <math.h>
 #include <pthread.h>
 #include <stdatomic.h>
-#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <unistd.h>
@@ -269,7 +268,6 @@ FK_INLINE void eval_t(int n, const struct scratch *s, double t, double SS, doubl
 	fk_nnls2(SS, SA, AA, &sums, sol);
 }
 
-unsigned long dbg_brent;
 /* Brent's method (zeroin) on g(u) = d chi2 / du with u = ln t, bracketed by
  * g(lo) < 0 < g(hi). In ln t the derivative is close to linear over a grid
  * cell, so interpolation steps are accepted from the start. */
@@ -334,7 +332,6 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
 		fb = sol.dchi2_dt * t;
 		have = 1;
-		__atomic_fetch_add(&dbg_brent, 1, __ATOMIC_RELAXED);
 		/* An interpolation step this small means superlinear convergence
 		 * has located the root to about the step: stop rather than spend
 		 * Brent's extra evaluations collapsing the bracket. */
@@ -347,7 +344,6 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 	return exp(b);
 }
 
-unsigned long dbg_golden, dbg_px;
 /* Golden-section minimisation of chi2 in [lo, hi] (log t), used only when
  * the derivative does not bracket a root (non-convex bracket). */
 FK_INLINE double golden_min(int n, struct scratch *s, double SS, double SA, double AA,
@@ -448,7 +444,6 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		return;
 	}
 	/* Bracket the root of d chi2/dt around the grid minimum. */
-	__atomic_fetch_add(&dbg_px, 1, __ATOMIC_RELAXED);
 	int lo = k, hi = k;
 	if (sol[k].dchi2_dt < 0)
 		hi = k + 1;
@@ -459,7 +454,7 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0)
 		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], sol[lo].dchi2_dt,
 			       job->grid_t[hi], sol[hi].dchi2_dt, &best);
-	else if ((__atomic_fetch_add(&dbg_golden, 1, __ATOMIC_RELAXED), 1))
+	else
 		t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
 			       job->grid_t[k < last ? k + 1 : last], &best);
 	if (best.chi2 > sol[k].chi2) {

@@ -9,4 +9,4 @@ mkdir -p "$work"
 echo "bench: $(nproc) CPUs: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //')"
 "$BUILD/tests/bench_fit" tests/data/bench.conf "$work" | tee "$work/bench.txt"
 rate=$(grep 'planar ' "$work/bench.txt" | grep -o '[0-9]* pixel fits/s' | head -1 | cut -d' ' -f1)
-python3 tests/ref/fit_numpy.py "$work/numpy.bin" "$rate"
+/usr/bin/python3 tests/ref/fit_numpy.py "$work/numpy.bin" "$rate"

@@ -15,11 +15,13 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <cmocka.h>
 
 #include "config/config.h"
+#include "config/keys.h" /* the key table, to check docs/config.md against it */
 
 #define CORPUS "tests/config-bad"
 
@@ -703,6 +705,191 @@ static void test_corpus_base_is_valid(void **state)
 	free(fixed);
 }
 
+
+/* ---- robustness -------------------------------------------------------- */
+
+static bool well_formed_error(const char *line, const char *name)
+{
+	size_t n = strlen(name);
+	/* "NAME:LINE: field: reason", one line */
+	if (strncmp(line, name, n) || line[n] != ':' || strchr(line, '\n'))
+		return false;
+	const char *p = line + n + 1;
+	if (*p < '0' || *p > '9')
+		return false;
+	while (*p >= '0' && *p <= '9')
+		p++;
+	return p[0] == ':' && p[1] == ' ' && strstr(p + 2, ": ") != NULL;
+}
+
+static void load_any(const char *text)
+{
+	struct facet_config_errors errs = { 0 };
+	struct facet_config *c = NULL;
+	int r = facet_config_load_string(text, "fuzz.conf", "/base", &c, &errs);
+
+	if (r == 0) {
+		assert_non_null(c);
+		assert_int_equal(errs.n, 0);
+	} else {
+		assert_int_equal(r, -EINVAL);
+		assert_null(c);
+		assert_true(errs.n > 0);
+		for (size_t i = 0; i < errs.n; i++)
+			if (!well_formed_error(errs.lines[i], "fuzz.conf")) {
+				print_error("malformed error line: '%s'\n", errs.lines[i]);
+				fail();
+			}
+	}
+	facet_config_free(c);
+	facet_config_errors_free(&errs);
+}
+
+static char *slurp(const char *path)
+{
+	FILE *f = fopen(path, "re");
+	char *buf;
+	long n;
+
+	assert_non_null(f);
+	assert_int_equal(fseek(f, 0, SEEK_END), 0);
+	n = ftell(f);
+	rewind(f);
+	buf = malloc((size_t)n + 1);
+	assert_non_null(buf);
+	assert_int_equal(fread(buf, 1, (size_t)n, f), (size_t)n);
+	buf[n] = 0;
+	fclose(f);
+	return buf;
+}
+
+/* Every prefix of an example (a file cut short anywhere), and random
+ * single-character damage: never a crash, always OK or well-formed errors. */
+static void test_truncated_and_damaged(void **state)
+{
+	static const char damage[] = "=[]#;, \t\n-0.e9xZ:\r";
+	char *text = slurp("config/examples/v4l2-webcam.conf");
+	size_t n = strlen(text);
+	uint64_t rng = 0x9E3779B97F4A7C15ull;
+	size_t ok = 0;
+
+	(void)state;
+	for (size_t cut = 0; cut <= n; cut++) {
+		char saved = text[cut];
+		text[cut] = 0;
+		load_any(text);
+		text[cut] = saved;
+	}
+	for (int i = 0; i < 3000; i++) {
+		rng ^= rng << 13;
+		rng ^= rng >> 7;
+		rng ^= rng << 17;
+		size_t at = (size_t)(rng % n);
+		char saved = text[at];
+		text[at] = damage[(rng >> 32) % (sizeof(damage) - 1)];
+		load_any(text);
+		ok += text[at] == saved;
+		text[at] = saved;
+	}
+	(void)ok;
+	free(text);
+}
+
+/* ---- docs and command line --------------------------------------------- */
+
+/* docs/config.md documents every key of the table, in its group's section,
+ * with the table's default. */
+static void test_docs_cover_every_key(void **state)
+{
+	char *doc = slurp("docs/config.md");
+	char *man = slurp("docs/man/facet.conf.5");
+
+	(void)state;
+	for (size_t i = 0; i < facet_cfg_n_keys; i++) {
+		const struct cfg_key *k = &facet_cfg_keys[i];
+		char head[64], row[96], def[160], manrow[96];
+		enum cfg_group g = k->group;
+		snprintf(head, sizeof(head), "### [%s]\n", g == G_LIGHT ? "light NAME" : facet_cfg_group_name(g));
+		const char *sec = strstr(doc, head);
+		assert_non_null(sec);
+		const char *end = strstr(sec + 1, "\n### ");
+		snprintf(row, sizeof(row), "\n| `%s` |", k->name);
+		const char *at = strstr(sec, row);
+		if (!at || (end && at > end)) {
+			print_error("docs/config.md: no row for %s.%s\n", facet_cfg_group_name(g), k->name);
+			fail();
+		}
+		const char *eol = strchr(at + 1, '\n');
+		if (k->flags & KF_REQUIRED)
+			snprintf(def, sizeof(def), "**required**");
+		else if (k->def)
+			snprintf(def, sizeof(def), "`%s`", k->def[0] ? k->def : "\"\"");
+		else
+			def[0] = 0;
+		if (def[0] && !memmem(at, (size_t)(eol - at), def, strlen(def))) {
+			print_error("docs/config.md: %s.%s does not show default %s\n",
+				    facet_cfg_group_name(g), k->name, def);
+			fail();
+		}
+		snprintf(manrow, sizeof(manrow), ".TP\n.B %s\n", k->name);
+		assert_non_null(strstr(man, manrow));
+	}
+	free(doc);
+	free(man);
+}
+
+static int run_facet(const char *facet, const char *args, char *out, size_t len)
+{
+	char cmd[1024];
+	FILE *p;
+	size_t n;
+	int st;
+
+	snprintf(cmd, sizeof(cmd), "'%s' config %s 2>&1", facet, args);
+	p = popen(cmd, "r");
+	assert_non_null(p);
+	n = fread(out, 1, len - 1, p);
+	out[n] = 0;
+	st = pclose(p);
+	return WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
+}
+
+static void test_cli(void **state)
+{
+	const char *b = getenv("FACET_BUILD");
+	char facet[PATH_MAX], out[1 << 16], args[PATH_MAX + 64];
+	struct facet_config *c, *from_file;
+	struct stat st;
+
+	(void)state;
+	snprintf(facet, sizeof(facet), "%s/facet", b && *b ? b : "build");
+	if (stat(facet, &st) != 0) {
+		print_message("skip: %s not built\n", facet);
+		skip();
+	}
+	assert_int_equal(run_facet(facet, "--check -c config/examples/replay.conf", out, sizeof(out)), 0);
+	assert_string_equal(out, "configuration OK\n");
+	assert_int_equal(run_facet(facet, "--check -c " CORPUS "/many-errors.conf", out, sizeof(out)), 1);
+	size_t lines = 0;
+	for (const char *p = out; *p; p++)
+		lines += *p == '\n';
+	assert_int_equal(lines, 10);
+	assert_memory_equal(out, CORPUS "/many-errors.conf:13: colour: ", strlen(CORPUS) + 26);
+	snprintf(args, sizeof(args), "--check -c %s/none.conf", tmpdir);
+	assert_int_equal(run_facet(facet, args, out, sizeof(out)), 1);
+	assert_non_null(strstr(out, "none.conf: cannot open: No such file or directory\n"));
+	assert_int_equal(run_facet(facet, "", out, sizeof(out)), 2);
+	assert_int_equal(run_facet(facet, "--dump --check", out, sizeof(out)), 2);
+	assert_int_equal(run_facet(facet, "--bogus", out, sizeof(out)), 2);
+	/* --dump reads back to the same configuration */
+	assert_int_equal(run_facet(facet, "--dump -c config/examples/gige-16.conf", out, sizeof(out)), 0);
+	c = load_ok(out, "/elsewhere");
+	from_file = load_file_ok("config/examples/gige-16.conf");
+	assert_true(facet_config_equal(c, from_file));
+	facet_config_free(c);
+	facet_config_free(from_file);
+}
+
 static int setup(void **state)
 {
 	const char *t = getenv("TMPDIR");
@@ -738,6 +925,9 @@ int main(void)
 		cmocka_unit_test(test_long_lines),
 		cmocka_unit_test(test_corpus),
 		cmocka_unit_test(test_corpus_base_is_valid),
+		cmocka_unit_test(test_truncated_and_damaged),
+		cmocka_unit_test(test_docs_cover_every_key),
+		cmocka_unit_test(test_cli),
 	};
 
 	return cmocka_run_group_tests(tests, setup, teardown);
