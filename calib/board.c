@@ -219,6 +219,109 @@ out:
 }
 
 #ifdef FACET_HAVE_OPENCV
+/* Inverts the symmetric positive 6x6 matrix A in place (Gauss-Jordan
+ * with partial pivoting); -EDOM when singular. */
+static int invert6(double A[36])
+{
+	double M[6][12];
+	for (int i = 0; i < 6; i++)
+		for (int j = 0; j < 12; j++)
+			M[i][j] = j < 6 ? A[6 * i + j] : (j - 6 == i);
+	for (int c = 0; c < 6; c++) {
+		int p = c;
+		for (int r = c + 1; r < 6; r++)
+			if (fabs(M[r][c]) > fabs(M[p][c]))
+				p = r;
+		if (fabs(M[p][c]) < 1e-300)
+			return -EDOM;
+		for (int j = 0; j < 12; j++) {
+			double t = M[c][j];
+			M[c][j] = M[p][j];
+			M[p][j] = t;
+		}
+		double d = M[c][c];
+		for (int j = 0; j < 12; j++)
+			M[c][j] /= d;
+		for (int r = 0; r < 6; r++)
+			if (r != c) {
+				double f = M[r][c];
+				for (int j = 0; j < 12; j++)
+					M[r][j] -= f * M[c][j];
+			}
+	}
+	for (int i = 0; i < 6; i++)
+		for (int j = 0; j < 6; j++)
+			A[6 * i + j] = M[i][j + 6];
+	return 0;
+}
+
+/* Projects object point X with pose (rvec, tvec) through K. */
+static void project_pose(const struct facet_calib_intrinsics *K, const double p[6], const double X[3],
+			 double *u, double *v)
+{
+	struct facet_calib_cam c;
+	memset(&c, 0, sizeof(c));
+	facet_calib_cam_init(&c, K, p, p + 3);
+	if (facet_calib_project(&c, X, u, v))
+		*u = *v = NAN;
+}
+
+/* Pose covariance sigma^2 (J^T J)^-1 with numerical J; reports the
+ * largest rotation sigma and the camera-centre sigma (propagated through
+ * C = -R^T t to first order). The residual of a good image is partly
+ * systematic, so read these as the scale of the error, not a bound. */
+static void pose_uncertainty(const struct facet_calib_intrinsics *K, const double rvec[3], const double tvec[3],
+			     const double *obj, int n, double rms, struct facet_calib_pose_result *out)
+{
+	double p0[6] = { rvec[0], rvec[1], rvec[2], tvec[0], tvec[1], tvec[2] }, JtJ[36] = { 0 };
+	const double h[6] = { 1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4 };
+	for (int i = 0; i < n; i++) {
+		double g[2][6], u0, v0;
+		project_pose(K, p0, obj + 3 * i, &u0, &v0);
+		for (int k = 0; k < 6; k++) {
+			double p[6], u, v;
+			memcpy(p, p0, sizeof(p));
+			p[k] += h[k];
+			project_pose(K, p, obj + 3 * i, &u, &v);
+			g[0][k] = (u - u0) / h[k];
+			g[1][k] = (v - v0) / h[k];
+		}
+		for (int a = 0; a < 6; a++)
+			for (int b = 0; b < 6; b++)
+				JtJ[6 * a + b] += g[0][a] * g[0][b] + g[1][a] * g[1][b];
+	}
+	out->rot_sigma_deg = out->centre_sigma_mm = NAN;
+	if (invert6(JtJ))
+		return;
+	double s2 = rms * rms / 2; /* per image coordinate */
+	double rmax = 0;
+	for (int k = 0; k < 3; k++)
+		rmax = fmax(rmax, JtJ[7 * k]);
+	out->rot_sigma_deg = sqrt(s2 * rmax) * 180 / 3.14159265358979323846;
+	/* centre C(p) = -R(r)^T t: var(C_i) = g_i^T Cov g_i */
+	double var = 0;
+	for (int i = 0; i < 3; i++) {
+		double gi[6], q = 0;
+		for (int k = 0; k < 6; k++) {
+			double p[6], R0[9], R1[9], c0 = 0, c1 = 0;
+			memcpy(p, p0, sizeof(p));
+			p[k] += h[k];
+			facet_calib_rodrigues(p0, R0);
+			facet_calib_rodrigues(p, R1);
+			for (int j = 0; j < 3; j++) {
+				c0 -= R0[3 * j + i] * p0[3 + j];
+				c1 -= R1[3 * j + i] * p[3 + j];
+			}
+			gi[k] = (c1 - c0) / h[k];
+		}
+		for (int a = 0; a < 6; a++)
+			for (int b = 0; b < 6; b++)
+				q += gi[a] * JtJ[6 * a + b] * gi[b];
+		var += q;
+	}
+	out->centre_sigma_mm = sqrt(s2 * var);
+}
+
 /* solvePnP's board frame has z into the board (away from a camera that sees
  * the corners in reading order); the sample frame has +z towards the camera.
  * Turning by 180 degrees about x maps one to the other; then the board top
@@ -264,6 +367,7 @@ int facet_calib_pose(const struct facet_calib_view *v, const struct facet_calib_
 		rc = facet_err_set(err, rc, "%s: solvePnP failed", v->name);
 		goto out;
 	}
+	pose_uncertainty(K, rvec, out->tvec, obj, npts, out->rms_px, out);
 	facet_calib_rodrigues(rvec, R);
 	board_to_sample(R, out->tvec, thickness_mm);
 	facet_calib_rodrigues_inv(R, out->rvec);

@@ -94,6 +94,11 @@ struct facet_calib_pose_result {
 	double rms_px;
 	double centre[3];             /* camera centre in world, mm */
 	double tilt_deg;              /* optical axis vs -z (0 = looking straight down) */
+	/* 1-sigma uncertainties from the reprojection residual (Gauss-Newton
+	 * covariance of the 6 pose parameters): largest rotation axis, deg,
+	 * and the camera centre, mm. Face-on views of a small board have a
+	 * large rotation/centre uncertainty: the figure says when. */
+	double rot_sigma_deg, centre_sigma_mm;
 };
 
 /* Board lying on the sample, top face at z = +thickness_mm. World origin at

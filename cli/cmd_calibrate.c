@@ -351,6 +351,11 @@ static int run_pose(const struct cal_opts *o, const struct facet_calib_board *b)
 	       b->cols, b->rows, v.name);
 	printf("camera centre %.2f, %.2f, %.2f mm; optical axis %.2f deg from straight down; reprojection RMS %.3f px\n",
 	       r.centre[0], r.centre[1], r.centre[2], r.tilt_deg, r.rms_px);
+	printf("uncertainty from the residual (1 sigma): rotation %.3f deg, camera centre %.2f mm\n", r.rot_sigma_deg,
+	       r.centre_sigma_mm);
+	if (r.rot_sigma_deg > 0.05)
+		printf("warning: the pose is poorly determined (board small in the image or seen face-on): use a bigger "
+		       "board that fills more of the image, or tilt the camera a little\n");
 	if (o->thickness_mm > 0)
 		printf("corrected for a %.3g mm thick board: z = 0 is the sample surface\n", o->thickness_mm);
 	if (r.rms_px > 0.5)

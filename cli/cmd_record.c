@@ -87,6 +87,11 @@ static int fit(const char *dir, const struct facet_config *cfg, const struct fac
 		fprintf(stderr, "facet record: fit: %s\n", r == -ECANCELED ? "interrupted" : err.msg);
 		return 1;
 	}
+	if (sum.fitted == 0) {
+		printf("fitted 0 of %zu pixels into %s: no pixel had enough usable samples (see report.json "
+		       "warnings)\n", sum.pixels, out);
+		return 0;
+	}
 	printf("fitted %zu of %zu pixels into %s: sigma_alpha median %.3f deg (p05 %.3f, p95 %.3f), "
 	       "residual_rel median %.4f\n", sum.fitted, sum.pixels, out, sum.sigma_deg.median,
 	       sum.sigma_deg.p05, sum.sigma_deg.p95, sum.residual_rel.median);

@@ -13,12 +13,12 @@
  * come from the table in config/keys.c. */
 #include "config/config.h"
 
-#include <ctype.h>
 #include <errno.h>
 #include <ini.h>
 #include <limits.h>
 #include <locale.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -34,7 +34,6 @@
 #define GROUP_SKIP (-2) /* inside a bad or unknown group: its keys are ignored */
 
 struct cfg_error {
-	int line;
 	char *msg;
 };
 
@@ -46,6 +45,8 @@ struct parser {
 	size_t raw_cap;
 	int line;
 	int read_errno;
+	size_t bytes;        /* read so far */
+	bool too_big;
 
 	struct facet_config *cfg;
 	int lights_cap;
@@ -123,7 +124,7 @@ static void add_error(struct parser *p, int line, const char *field, const char 
 		p->oom = true;
 		return;
 	}
-	p->errs[p->n_errs] = (struct cfg_error){ .line = line, .msg = msg };
+	p->errs[p->n_errs] = (struct cfg_error){ .msg = msg };
 	p->n_errs++;
 }
 
@@ -199,19 +200,62 @@ static bool read_text_line(struct parser *p)
 	return true;
 }
 
+/* Longest line and largest file read: a configuration is a few kB, so
+ * anything far larger is the wrong file, not a reason to use all memory. */
+#define MAX_LINE_BYTES (64 * 1024)
+#define MAX_FILE_BYTES (16 * 1024 * 1024)
+
+static bool put_char(struct parser *p, size_t n, char c)
+{
+	if (n + 1 >= p->raw_cap) {
+		size_t cap = p->raw_cap ? 2 * p->raw_cap : 256;
+		char *r = realloc(p->raw, cap);
+		if (!r) {
+			p->oom = true;
+			return false;
+		}
+		p->raw = r;
+		p->raw_cap = cap;
+	}
+	p->raw[n] = c;
+	return true;
+}
+
 static bool read_file_line(struct parser *p)
 {
-	ssize_t n;
+	size_t n = 0;
+	bool nul = false, too_long = false;
+	int c;
 
 	errno = 0;
-	n = getline(&p->raw, &p->raw_cap, p->f);
-	if (n < 0) {
-		if (ferror(p->f))
-			p->read_errno = errno ? errno : EIO;
+	while ((c = getc_unlocked(p->f)) != EOF) {
+		if (++p->bytes > MAX_FILE_BYTES) {
+			add_error(p, p->line + 1, "file", "larger than %d MiB: not a configuration file?",
+				  MAX_FILE_BYTES >> 20);
+			p->too_big = true;
+			return false;
+		}
+		if (c == '\n')
+			break;
+		nul |= c == 0;
+		if (n >= MAX_LINE_BYTES) {
+			too_long = true;
+			continue;
+		}
+		if (!put_char(p, n++, (char)c))
+			return false;
+	}
+	if (ferror(p->f)) {
+		p->read_errno = errno ? errno : EIO;
 		return false;
 	}
-	if ((size_t)n != strlen(p->raw)) {
-		add_error(p, p->line + 1, "syntax", "line contains a NUL byte (not a text file?)");
+	if (c == EOF && n == 0 && !too_long)
+		return false;
+	if (!put_char(p, n, 0))
+		return false;
+	if (nul || too_long) {
+		add_error(p, p->line + 1, "syntax", nul ? "line contains a NUL byte (not a text file?)"
+						      : "line longer than %d bytes", MAX_LINE_BYTES);
 		p->raw[0] = 0;
 	}
 	return true;
@@ -266,6 +310,12 @@ static char *strip_line(struct parser *p)
 
 /* ---- groups ------------------------------------------------------------ */
 
+/* ASCII only, whatever the locale (isalnum() would take 'é' in Latin-1). */
+static bool ascii_alnum(char c)
+{
+	return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9');
+}
+
 static bool valid_id(const char *id)
 {
 	size_t n = strlen(id);
@@ -273,7 +323,7 @@ static bool valid_id(const char *id)
 	if (n < 1 || n >= FACET_ID_MAX)
 		return false;
 	for (size_t i = 0; i < n; i++)
-		if (!isalnum((unsigned char)id[i]) && !strchr("_.-", id[i]))
+		if (!ascii_alnum(id[i]) && !strchr("_.-", id[i]))
 			return false;
 	return true;
 }
@@ -698,8 +748,8 @@ static void check_camera(struct parser *p)
 {
 	struct facet_camera_cfg *c = &p->cfg->camera;
 
-	if (ok_key(p, G_CAMERA, "driver") && !strcmp(c->driver, "replay") && !c->device[0] &&
-	    p->group_line[G_CAMERA])
+	if (ok_key(p, G_CAMERA, "driver") && ok_key(p, G_CAMERA, "device") && !strcmp(c->driver, "replay") &&
+	    !c->device[0] && p->group_line[G_CAMERA])
 		add_error(p, line_key(p, G_CAMERA, "device"), "camera.device",
 			  "required with driver = replay (the frame-set directory)");
 	check_levels(p);
@@ -1002,7 +1052,7 @@ static int parse(struct parser *p, const char *dir, struct facet_config **out,
 		add_error(p, rc, "syntax", "not understood");
 	if (p->read_errno)
 		add_error(p, p->line + 1, "file", "cannot read: %s", strerror(p->read_errno));
-	else
+	else if (!p->too_big)
 		validate(p); /* on a half-read file it would only add noise */
 	r = p->oom ? -ENOMEM : p->n_errs ? -EINVAL : 0;
 	hand_over_errors(p, errs);
@@ -1026,11 +1076,12 @@ static void dir_of(const char *path, char *dir, size_t len)
 		snprintf(dir, len, "%.*s", (int)(slash - path), path);
 }
 
-static int file_error(const char *path, int code, const char *what, struct facet_config_errors *errs)
+/* "FILE: cannot open: REASON" (reason NULL: the errno's text). */
+static int file_error(const char *path, int code, const char *reason, struct facet_config_errors *errs)
 {
 	char *msg;
 
-	if (errs && asprintf(&msg, "%s: %s: %s", path, what, strerror(-code)) >= 0 &&
+	if (errs && asprintf(&msg, "%s: cannot open: %s", path, reason ? reason : strerror(-code)) >= 0 &&
 	    errors_append(errs, msg) < 0)
 		free(msg);
 	return code;
@@ -1046,13 +1097,16 @@ int facet_config_load(const char *path, struct facet_config **out,
 
 	*out = NULL;
 	if (strlen(path) >= FACET_PATH_MAX)
-		return file_error(path, -ENAMETOOLONG, "cannot open", errs);
+		return file_error(path, -ENAMETOOLONG, NULL, errs);
 	p.f = fopen(path, "re");
 	if (!p.f)
-		return file_error(path, -errno, "cannot open", errs);
-	if (fstat(fileno(p.f), &st) == 0 && S_ISDIR(st.st_mode)) {
+		return file_error(path, -errno, NULL, errs);
+	if (fstat(fileno(p.f), &st) == 0 && !S_ISREG(st.st_mode) && !S_ISFIFO(st.st_mode)) {
 		fclose(p.f);
-		return file_error(path, -EISDIR, "cannot open", errs);
+		/* a directory, or a device such as /dev/zero that never ends */
+		if (S_ISDIR(st.st_mode))
+			return file_error(path, -EISDIR, NULL, errs);
+		return file_error(path, -EINVAL, "not a regular file", errs);
 	}
 	dir_of(path, dir, sizeof(dir));
 	r = parse(&p, dir, out, errs);
@@ -1127,12 +1181,18 @@ static int dump_keys(const struct facet_config *cfg, const struct facet_light_cf
 	return 0;
 }
 
+static locale_t c_loc;
+
+static void make_c_locale(void)
+{
+	c_loc = newlocale(LC_NUMERIC_MASK, "C", (locale_t)0);
+}
+
 static locale_t c_numeric(void)
 {
-	static locale_t loc;
-	if (!loc)
-		loc = newlocale(LC_NUMERIC_MASK, "C", (locale_t)0);
-	return loc;
+	static pthread_once_t once = PTHREAD_ONCE_INIT;
+	pthread_once(&once, make_c_locale);
+	return c_loc;
 }
 
 static int dump_all(const struct facet_config *cfg, FILE *f)

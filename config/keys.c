@@ -550,8 +550,13 @@ int facet_cfg_format_value(const struct cfg_key *k, const void *base, char *buf,
 		return fmt_double(*(const double *)field, buf, len);
 	case T_BOOL:
 		return fmt_checked(buf, len, "%s", *(const bool *)field ? "true" : "false");
-	case T_STRING:
 	case T_CHOICE:
+		for (idx = 0; k->choices[idx] && strcmp(k->choices[idx], field); idx++)
+			;
+		if (!k->choices[idx])
+			return -EINVAL; /* set in code to something the file cannot say */
+		return fmt_checked(buf, len, "%s", k->choices[idx]);
+	case T_STRING:
 		if (!writable_string(field))
 			return -EINVAL;
 		return fmt_checked(buf, len, "%s", (const char *)field);

@@ -3,9 +3,7 @@
  * Safety contract (core/rig.h): LEDs off whenever control leaves here. */
 #include <errno.h>
 #include <fcntl.h>
-#include <ftw.h>
 #include <inttypes.h>
-#include <libgen.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -14,6 +12,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "core/pipeline.h"
 #include "core/rig.h"
 #include "core/sequencer.h"
 #include "drivers/camera.h"
@@ -152,50 +151,6 @@ fail:
 	return r;
 }
 
-/* ---- atomic directory (same contract as core/pipeline.h's helpers) ---- */
-
-static int tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err)
-{
-	char a[FACET_PATH_MAX], b[FACET_PATH_MAX];
-
-	snprintf(a, sizeof(a), "%s", final_dir);
-	snprintf(b, sizeof(b), "%s", final_dir);
-	if (snprintf(tmp, len, "%s/.%s.tmp-XXXXXX", dirname(a), basename(b)) >= (int)len)
-		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
-	if (!mkdtemp(tmp))
-		return facet_err_set(err, -errno, "%s: cannot create a directory beside it: %s", final_dir,
-				     strerror(errno));
-	return 0;
-}
-
-static int rm_entry(const char *path, const struct stat *st, int type, struct FTW *ftw)
-{
-	(void)st;
-	(void)ftw;
-	return (type == FTW_DP ? rmdir(path) : unlink(path)) < 0 ? -1 : 0;
-}
-
-static void rmtree(const char *path)
-{
-	nftw(path, rm_entry, 16, FTW_DEPTH | FTW_PHYS);
-}
-
-static int tmpdir_commit(const char *tmp, const char *final_dir, struct facet_err *err)
-{
-	char a[FACET_PATH_MAX];
-	int fd;
-
-	if (renameat2(AT_FDCWD, tmp, AT_FDCWD, final_dir, RENAME_NOREPLACE) < 0)
-		return facet_err_set(err, -errno, "%s: %s", final_dir, strerror(errno));
-	snprintf(a, sizeof(a), "%s", final_dir);
-	fd = open(dirname(a), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-	if (fd >= 0) {
-		fsync(fd);
-		close(fd);
-	}
-	return 0;
-}
-
 /* ---- recording ---- */
 
 static int frame_to_writer(void *user, const char *light_id, double exposure_us, double gain_db,
@@ -278,23 +233,21 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 {
 	struct facet_acq_counters local;
 	char tmp[FACET_PATH_MAX];
-	struct stat st;
 	int r;
 
 	if (!counters)
 		counters = &local;
 	memset(counters, 0, sizeof(*counters));
-	if (lstat(dir, &st) == 0)
-		return facet_err_set(err, -EEXIST, "%s: already exists", dir);
-	r = tmpdir_create(dir, tmp, sizeof(tmp), err);
+	/* Refuses an existing dir; a missing parent is named. */
+	r = facet_tmpdir_create(dir, tmp, sizeof(tmp), err);
 	if (r < 0)
 		return r;
 	r = record_into(rig, tmp, hooks, counters, err);
 	facet_lights_set(rig->lights, -1, NULL);
 	if (r == 0)
-		r = tmpdir_commit(tmp, dir, err);
+		r = facet_tmpdir_commit(tmp, dir, err);
 	if (r < 0)
-		rmtree(tmp);
+		facet_rmtree(tmp);
 	return r;
 }
 

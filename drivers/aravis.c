@@ -445,20 +445,19 @@ static uint64_t unwrap_id(struct arv_cam *a, uint64_t raw)
 	return a->seq_base + raw;
 }
 
-static void unpack12(const uint8_t *src, uint16_t *dst, size_t n, bool pfnc)
+void facet_aravis_unpack12(const uint8_t *src, uint16_t *dst, size_t n, bool pfnc)
 {
+	/* 2 pixels in 3 bytes; an odd last pixel has only its 2 bytes. */
 	for (size_t i = 0; i < n; i += 2, src += 3) {
-		uint16_t p0, p1;
-		if (pfnc) {          /* Mono12p: LSB first */
-			p0 = (uint16_t)(src[0] | (src[1] & 0x0f) << 8);
-			p1 = (uint16_t)(src[1] >> 4 | src[2] << 4);
+		if (pfnc) {          /* PFNC Mono12p: LSB first */
+			dst[i] = (uint16_t)(src[0] | (src[1] & 0x0f) << 8);
+			if (i + 1 < n)
+				dst[i + 1] = (uint16_t)(src[1] >> 4 | src[2] << 4);
 		} else {             /* GigE Vision Mono12Packed */
-			p0 = (uint16_t)(src[0] << 4 | (src[1] & 0x0f));
-			p1 = (uint16_t)(src[2] << 4 | src[1] >> 4);
+			dst[i] = (uint16_t)(src[0] << 4 | (src[1] & 0x0f));
+			if (i + 1 < n)
+				dst[i + 1] = (uint16_t)(src[2] << 4 | src[1] >> 4);
 		}
-		dst[i] = p0;
-		if (i + 1 < n)
-			dst[i + 1] = p1;
 	}
 }
 
@@ -477,7 +476,7 @@ static bool convert(struct arv_cam *a, const uint8_t *data, size_t size)
 	if (a->pixfmt == (ArvPixelFormat)PFNC_MONO12P || a->pixfmt == ARV_PIXEL_FORMAT_MONO_12_PACKED) {
 		if (size < (n * 3 + 1) / 2)
 			return false;
-		unpack12(data, a->out, n, a->pixfmt == (ArvPixelFormat)PFNC_MONO12P);
+		facet_aravis_unpack12(data, a->out, n, a->pixfmt == (ArvPixelFormat)PFNC_MONO12P);
 		return true;
 	}
 	if (size < 2 * n)

@@ -8,11 +8,23 @@
 #include "drivers/camera.h"
 
 extern const struct facet_camera_ops facet_camera_replay_ops;
-/* Other engineers' drivers, each built only where its library exists:
- * weak, so the build links without them and the registry says so. */
-extern const struct facet_camera_ops facet_camera_v4l2_ops __attribute__((weak));
-extern const struct facet_camera_ops facet_camera_aravis_ops __attribute__((weak));
-extern const struct facet_camera_ops facet_camera_libcamera_ops __attribute__((weak));
+/* Drivers built only where their library exists are referenced under the
+ * same FACET_HAVE_* the Makefile sets when it compiles them. The
+ * reference must be strong: a weak one does not pull the driver's object
+ * out of libfacet.a, and the driver would be missing from every binary. */
+extern const struct facet_camera_ops facet_camera_v4l2_ops;
+#if defined(FACET_HAVE_ARAVIS)
+extern const struct facet_camera_ops facet_camera_aravis_ops;
+#define ARAVIS_OPS (&facet_camera_aravis_ops)
+#else
+#define ARAVIS_OPS NULL
+#endif
+#if defined(FACET_HAVE_LIBCAMERA)
+extern const struct facet_camera_ops facet_camera_libcamera_ops;
+#define LIBCAMERA_OPS (&facet_camera_libcamera_ops)
+#else
+#define LIBCAMERA_OPS NULL
+#endif
 
 enum cam_state { CAM_OPEN, CAM_CONFIGURED, CAM_STREAMING };
 
@@ -30,11 +42,11 @@ const struct facet_camera_ops *facet_camera_driver(const char *name)
 	if (!strcmp(name, "replay"))
 		return &facet_camera_replay_ops;
 	if (!strcmp(name, "v4l2"))
-		return &facet_camera_v4l2_ops ? &facet_camera_v4l2_ops : NULL;
+		return &facet_camera_v4l2_ops;
 	if (!strcmp(name, "aravis"))
-		return &facet_camera_aravis_ops ? &facet_camera_aravis_ops : NULL;
+		return ARAVIS_OPS;
 	if (!strcmp(name, "libcamera"))
-		return &facet_camera_libcamera_ops ? &facet_camera_libcamera_ops : NULL;
+		return LIBCAMERA_OPS;
 	return NULL;
 }
 

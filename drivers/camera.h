@@ -107,4 +107,8 @@ void facet_camera_stats(struct facet_camera *cam, uint64_t *completed, uint64_t 
 const struct facet_camera_settings *facet_camera_settings(const struct facet_camera *cam);
 bool facet_camera_is_streaming(const struct facet_camera *cam);
 
+/* Aravis driver internals exposed for its unit test: 12-bit unpacking of
+ * n pixels, PFNC Mono12p (pfnc, LSB first) or GigE Vision Mono12Packed. */
+void facet_aravis_unpack12(const uint8_t *src, uint16_t *dst, size_t n, bool pfnc);
+
 #endif

@@ -7,9 +7,15 @@
 #include "drivers/light.h"
 
 extern const struct facet_light_ops facet_light_sim_ops;
-/* Written by another engineer and only built with libgpiod: weak, so the
- * build links without it and the registry says "not built". */
-extern const struct facet_light_ops facet_light_gpiod_ops __attribute__((weak));
+/* Built only with libgpiod, under the FACET_HAVE_GPIOD the Makefile sets
+ * then. A strong reference: a weak one would not pull drivers/gpiod.o out
+ * of libfacet.a and the driver would be missing from every binary. */
+#if defined(FACET_HAVE_GPIOD)
+extern const struct facet_light_ops facet_light_gpiod_ops;
+#define GPIOD_OPS (&facet_light_gpiod_ops)
+#else
+#define GPIOD_OPS NULL
+#endif
 
 struct facet_lights {
 	const struct facet_light_ops *ops;
@@ -24,7 +30,7 @@ const struct facet_light_ops *facet_light_driver(enum facet_light_driver d)
 	case FACET_LIGHTS_SIM:
 		return &facet_light_sim_ops;
 	case FACET_LIGHTS_GPIOD:
-		return &facet_light_gpiod_ops ? &facet_light_gpiod_ops : NULL;
+		return GPIOD_OPS;
 	}
 	return NULL;
 }

@@ -782,3 +782,50 @@ const char *facet_image_type_name(enum facet_sample_type t)
 {
 	return type_name(t);
 }
+
+/* ---- result maps ---------------------------------------------------------- */
+
+/* Maps (SPEC §6) are float32 TIFFs with NaN where a pixel was not fitted,
+ * and normal.tiff has 3 samples; frames may have neither, so maps get their
+ * own reader instead of loosening the frame checks. */
+int facet_map_read(const char *path, struct facet_image *img, struct facet_err *err)
+{
+	struct tiff_ctx c = { "" };
+	uint32_t w = 0, h = 0;
+	uint16_t spp = 1, bps = 0, fmt = SAMPLEFORMAT_UINT, planar = PLANARCONFIG_CONTIG;
+	TIFF *tif;
+	int r = 0;
+
+	memset(img, 0, sizeof(*img));
+	tif = tiff_open(path, "r", &c, err);
+	if (!tif)
+		return -EINVAL;
+	TIFFGetField(tif, TIFFTAG_IMAGEWIDTH, &w);
+	TIFFGetField(tif, TIFFTAG_IMAGELENGTH, &h);
+	TIFFGetFieldDefaulted(tif, TIFFTAG_SAMPLESPERPIXEL, &spp);
+	TIFFGetFieldDefaulted(tif, TIFFTAG_BITSPERSAMPLE, &bps);
+	TIFFGetFieldDefaulted(tif, TIFFTAG_SAMPLEFORMAT, &fmt);
+	TIFFGetFieldDefaulted(tif, TIFFTAG_PLANARCONFIG, &planar);
+	if (w == 0 || h == 0 || w > 65535 || h > 65535 || bps != 32 || fmt != SAMPLEFORMAT_IEEEFP ||
+	    (spp != 1 && spp != 3) || planar != PLANARCONFIG_CONTIG || TIFFIsTiled(tif)) {
+		TIFFClose(tif);
+		return facet_err_set(err, -EINVAL, "%s: not a float32 map (1 or 3 samples, stripped)", path);
+	}
+	img->width = (int)w;
+	img->height = (int)h;
+	img->channels = spp;
+	img->type = FACET_SAMPLE_F32;
+	img->data = malloc((size_t)w * h * spp * sizeof(float));
+	if (!img->data) {
+		TIFFClose(tif);
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
+	}
+	for (uint32_t y = 0; y < h && r == 0; y++)
+		if (TIFFReadScanline(tif, (float *)img->data + (size_t)y * w * spp, y, 0) < 0)
+			r = facet_err_set(err, -EINVAL, "%s: truncated or corrupt TIFF: %s", path,
+					  c.msg[0] ? c.msg : "read error");
+	TIFFClose(tif);
+	if (r < 0)
+		facet_image_free(img);
+	return r;
+}

@@ -39,6 +39,10 @@ int facet_image_read_f32_ex(const char *path, int w, int h, float *dst, const ch
 /* Releases img->data (img itself is the caller's); NULL is fine. */
 void facet_image_free(struct facet_image *img);
 
+/* Reads a result map (SPEC §6): float32 TIFF with 1 or 3 samples; NaN is
+ * allowed (it marks pixels that were not fitted). */
+int facet_map_read(const char *path, struct facet_image *img, struct facet_err *err);
+
 /* "8-bit", "16-bit", "float" for messages. */
 const char *facet_image_type_name(enum facet_sample_type t);
 

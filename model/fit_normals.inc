@@ -11,7 +11,7 @@
  *    Samples with n.l <= 0 stay in the fit with I = 0: a dark sample is
  *    evidence about the normal too. */
 
-#define LM_MAX_ITER 40
+#define LM_MAX_ITER 25
 
 /* Orthonormal tangent basis (t1, t2) of unit n. */
 static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
@@ -178,7 +178,7 @@ static int peak_half_vector(int n, const struct scratch *s, const struct pixel_i
 
 /* Model bases for normal n with every gathered sample kept (I = 0 where
  * n.l <= 0 is part of the model). */
-static inline void bases_for_normal(const struct fit_job *job, struct scratch *s,
+FK_INLINE void bases_for_normal(const struct fit_job *job, struct scratch *s,
 				    struct pixel_in *px, const double n[3])
 {
 	px->n[0] = n[0];
@@ -187,17 +187,19 @@ static inline void bases_for_normal(const struct fit_job *job, struct scratch *s
 	model_bases(job->L.n, px, job->setup->eta_n, job->setup->eta_k, s);
 }
 
-static inline double chi2_at(int n, const struct scratch *s, const double *wall, double kd,
-			     double q, double t, double *pred)
+/* chi^2 over all gathered samples and the predictions (arrays padded to 4). */
+FK_INLINE double chi2_at(int n, const struct scratch *s, const double *wall, double kd,
+			 double q, double t, double *pred)
 {
-	double chi2 = 0;
-	for (int j = 0; j < n; j++) {
-		double I = kd * s->A[j] + q * s->B[j] * fk_exp_neg(-s->a[j] * t);
-		double r = s->S[j] - I;
-		pred[j] = I;
-		chi2 += wall[j] * r * r;
+	fk_v4d chi2 = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d I = kd * fk_load(s->A + j) +
+			   q * fk_load(s->B + j) * fk_exp_neg4(-fk_load(s->a + j) * t);
+		fk_v4d r = fk_load(s->S + j) - I;
+		*(fk_v4d *)__builtin_assume_aligned(pred + j, 32) = I;
+		chi2 += fk_load(wall + j) * r * r;
 	}
-	return chi2;
+	return fk_hsum(chi2);
 }
 
 static inline void normal_from_tilt(const double n0[3], const double t1[3], const double t2[3],
@@ -213,19 +215,24 @@ static inline void normal_from_tilt(const double n0[3], const double t1[3], cons
 }
 
 /* Levenberg–Marquardt on x = (kd, ks, sigma, p, q). */
-static void fit_one_normal(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
-			   int n_usable, struct pixel_out *o)
+FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
+			      int n_usable, struct pixel_out *o)
 {
 	const int n = job->L.n;
 	const struct facet_fit_setup *st = job->setup;
-	double wall[FACET_MAX_LIGHTS], Sall[FACET_MAX_LIGHTS], pred[FACET_MAX_LIGHTS];
-	double J[5][FACET_MAX_LIGHTS];
+	double wall[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
+	double Sall[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
+	double pred[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
+	double J[5][FACET_MAX_LIGHTS] __attribute__((aligned(32)));
 	double n0[3] = { 0, 0, 1 }, t1[3], t2[3], kd_ps = 0;
 	struct planar_result pr = { 0 };
 
 	(void)n_usable;
-	memcpy(wall, s->w, sizeof(double) * (size_t)n);
-	memcpy(Sall, s->S, sizeof(double) * (size_t)n);
+	/* Copies padded to a multiple of 4 with zero weight (the 4-lane loops
+	 * read the pads; scratch arrays are zero there already). */
+	const int n4 = (n + 3) & ~3;
+	memcpy(wall, s->w, sizeof(double) * (size_t)n4);
+	memcpy(Sall, s->S, sizeof(double) * (size_t)n4);
 
 	/* Starting normals: photometric stereo (good when some LEDs are far
 	 * from every specular direction), the half vector of the brightest
@@ -280,18 +287,15 @@ static void fit_one_normal(const struct fit_job *job, struct scratch *s, struct 
 			J[1][j] = c * s->B[j] * e;
 			J[2][j] = x[1] * s->B[j] * e * (dc + c * 2.0 * s->a[j] / (x[2] * x[2] * x[2]));
 		}
+		/* Forward differences for the two tilts (pred holds the model at x). */
 		const double h = 1e-6;
 		for (int d = 0; d < 2; d++) {
-			double np[3], nm[3], pp = x[3], qq = x[4];
-			double plus[FACET_MAX_LIGHTS];
-			normal_from_tilt(n0, t1, t2, pp + (d == 0 ? h : 0), qq + (d == 1 ? h : 0), np);
-			normal_from_tilt(n0, t1, t2, pp - (d == 0 ? h : 0), qq - (d == 1 ? h : 0), nm);
+			double np[3];
+			normal_from_tilt(n0, t1, t2, x[3] + (d == 0 ? h : 0), x[4] + (d == 1 ? h : 0), np);
 			bases_for_normal(job, s, px, np);
-			chi2_at(n, s, wall, x[0], x[1] * c, t, plus);
-			bases_for_normal(job, s, px, nm);
 			chi2_at(n, s, wall, x[0], x[1] * c, t, J[3 + d]);
 			for (int j = 0; j < n; j++)
-				J[3 + d][j] = (plus[j] - J[3 + d][j]) / (2 * h);
+				J[3 + d][j] = (J[3 + d][j] - pred[j]) / h;
 		}
 		bases_for_normal(job, s, px, nrm);
 
@@ -361,7 +365,7 @@ static void fit_one_normal(const struct fit_job *job, struct scratch *s, struct 
 			double nn[3];
 			normal_from_tilt(n0, t1, t2, xn[3], xn[4], nn);
 			bases_for_normal(job, s, px, nn);
-			double newpred[FACET_MAX_LIGHTS];
+			double newpred[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
 			double c2 = chi2_at(n, s, wall, xn[0], xn[1] * facet_c_norm(xn[2]),
 					    1.0 / (xn[2] * xn[2]), newpred);
 			if (c2 <= chi2) {
@@ -372,7 +376,7 @@ static void fit_one_normal(const struct fit_job *job, struct scratch *s, struct 
 				chi2 = c2;
 				lambda = fmax(lambda * 0.3, 1e-12);
 				accepted = 1;
-				if (rel < 1e-13)
+				if (rel < 1e-10)
 					iter = LM_MAX_ITER;
 			} else {
 				bases_for_normal(job, s, px, nrm);

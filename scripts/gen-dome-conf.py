@@ -2,11 +2,17 @@
 """Writes the bench configuration used by `make demo`, `make bench` and the
 round-trip tests: a camera tilted 40 deg from the sample normal and LEDs in
 rings around the mirror direction, dense where the narrow lobes are.
-usage: gen-dome-conf.py N_LIGHTS WIDTH HEIGHT FX [ortho] > file.conf"""
+usage: gen-dome-conf.py N_LIGHTS WIDTH HEIGHT FX [ortho] [group.key=value ...] > file.conf
+(group.key=value replaces or adds that key, e.g. camera.frames_per_exposure=4)"""
 import math, sys
 
 n_lights = int(sys.argv[1]); w = int(sys.argv[2]); h = int(sys.argv[3]); fx = float(sys.argv[4])
-ortho = len(sys.argv) > 5 and sys.argv[5] == "ortho"
+ortho = "ortho" in sys.argv[5:]
+overrides = dict(a.split("=", 1) for a in sys.argv[5:] if "=" in a)
+out = []
+_print = print
+def print(*args):
+    out.append(" ".join(str(a) for a in args))
 tilt = math.radians(40.0)
 cam = (0.0, -300.0 * math.sin(tilt), 300.0 * math.cos(tilt))
 mirror = (0.0, math.sin(tilt), math.cos(tilt))
@@ -45,7 +51,33 @@ for i, d in enumerate(dirs):
     j = 1.0e6 * (1.0 + 0.05 * math.sin(1.7 * i))
     print("\n[light L%d]" % (i + 1))
     if ortho:
+        # Distant sources: E = J, so J carries the 1/r^2 of a 400 mm dome.
+        j /= 400.0 ** 2
         print("direction = %.9f, %.9f, %.9f" % d)
     else:
         print("position = %.6f, %.6f, %.6f" % tuple(400.0 * c for c in d))
-    print("intensity = %.1f" % j)
+    print("intensity = %.9g" % j)
+
+# Apply group.key=value overrides, then emit.
+text = "\n".join(out).split("\n")
+group = None
+seen = set()
+result = []
+def flush_group(g):
+    for k, v in overrides.items():
+        gg, kk = k.split(".", 1)
+        if gg == g and k not in seen:
+            result.append("%s = %s" % (kk, v))
+            seen.add(k)
+for line in text:
+    if line.startswith("["):
+        flush_group(group)
+        group = line.strip("[]").split()[0]
+    elif "=" in line and group and not line.startswith("#"):
+        key = group + "." + line.split("=")[0].strip()
+        if key in overrides:
+            line = "%s = %s" % (line.split("=")[0].strip(), overrides[key])
+            seen.add(key)
+    result.append(line)
+flush_group(group)
+_print("\n".join(result))

@@ -43,6 +43,30 @@ check "abort: last result is aborted" [ "$(echo "$st" | jget last.aborted)" = tr
 check "abort: lights off (sim state)" [ "$(echo "$st" | jget lights)" = null ]
 check "abort: no result or temporary directory left" [ "$(ls -A "$T/big/results" | wc -l)" -eq "$nres" ]
 
+# Ctrl-C on a waiting `facet measure` asks the daemon to abort.
+nres=$(ls -A "$T/big/results" | wc -l)
+"$FACET" measure --sample CC --socket "$BS" >"$T/big/cc.txt" 2>&1 &
+cpid=$!
+for _ in $(seq 100); do
+	grep -qE '"state":"(measuring|fitting)"' <("$FACET" status --json --socket "$BS") && break; sleep 0.01
+done
+kill -INT $cpid
+wait $cpid; rc=$?
+check "Ctrl-C on facet measure: exit 1 saying aborted (rc $rc)" rc_and "$rc" 1 grep -q "measurement [0-9]* (sample CC) aborted" "$T/big/cc.txt"
+check "  no result left" [ "$(ls -A "$T/big/results" | wc -l)" -eq "$nres" ]
+
+# Reload during a measurement: validated now, applied after it.
+id=$("$FACET" measure --no-wait --json --sample RL --socket "$BS" | jget id)
+r=$($H req "$BS" '{"cmd":"reload"}')
+check "reload while measuring: deferred" [ "$(echo "$r" | jget applied)" = "after the running measurement" ]
+for _ in $(seq 200); do
+	[ "$("$FACET" status --json --socket "$BS" | jget last.id)" = "$id" ] && break; sleep 0.02
+done
+check "  the measurement was not disturbed" [ "$("$FACET" status --json --socket "$BS" | jget last.ok)" = true ]
+wait_state "$BS" idle
+check "  then applied (reload_pending false)" [ "$("$FACET" status --json --socket "$BS" | jget reload_pending)" = false ]
+check "  and logged" grep -q "configuration .* reloaded" "$T/big/facetd.log"
+
 "$FACET" measure --sample TERM --socket "$BS" >"$T/big/term_client.txt" 2>&1 &
 cpid=$!
 for _ in $(seq 100); do
@@ -59,6 +83,16 @@ check "  no partial result directory" [ -z "$(ls -A "$T/big/results" | grep -E '
 check "  LEDs off (sim state at exit)" grep -q "all lights off (sim bench: all off)" "$T/big/facetd.log"
 wait $cpid; rc=$?
 check "  the waiting client got a clear error (rc $rc)" rc_and "$rc" 1 grep -q "shutting down" "$T/big/term_client.txt"
+
+# SIGINT behaves like SIGTERM.
+start big facet.conf || exit 1
+big_pid=$dpid
+wait_state "$BS" idle
+"$FACET" measure --no-wait --sample INT --socket "$BS" >/dev/null
+sleep 0.2
+kill -INT $big_pid
+wait $big_pid; rc=$?
+check "SIGINT during a measurement: exit 0 (rc $rc), no result" rc_and "$rc" 0 [ -z "$(ls -A "$T/big/results" | grep INT)" ]
 
 # --- camera fault: missing frame set, back-off, recovery -------------------
 mv "$T/small/frames" "$T/small/frames.away"

@@ -334,9 +334,34 @@ static void test_camera_killed_free_running(void **state)
 	killed(need_camera(state), "127.0.0.1?trigger=off", 1, 4 * 0.31 + 0.5);
 }
 
+/* Byte layouts from the standards: PFNC Mono12p packs LSB first
+ * (p0 = b0 | (b1 & 0xf) << 8, p1 = b1 >> 4 | b2 << 4); GigE Vision
+ * Mono12Packed puts the high 8 bits in b0/b2 and both low nibbles in b1
+ * (p0 = b0 << 4 | (b1 & 0xf), p1 = b2 << 4 | b1 >> 4). */
+static void test_unpack12(void **state)
+{
+	const uint8_t src[] = { 0x21, 0x43, 0x65, 0xff, 0x0f, 0x00, 0xab, 0x0c };   /* 5 px = 8 bytes */
+	uint16_t p[5] = { 0 }, g[5] = { 0 };
+
+	(void)state;
+	facet_aravis_unpack12(src, p, 5, true);
+	assert_int_equal(p[0], 0x321);
+	assert_int_equal(p[1], 0x654);
+	assert_int_equal(p[2], 0xfff);
+	assert_int_equal(p[3], 0x000);
+	assert_int_equal(p[4], 0xcab);   /* odd tail: one pixel from 2 bytes */
+	facet_aravis_unpack12(src, g, 5, false);
+	assert_int_equal(g[0], 0x213);
+	assert_int_equal(g[1], 0x654);
+	assert_int_equal(g[2], 0xfff);
+	assert_int_equal(g[3], 0x000);
+	assert_int_equal(g[4], 0xabc);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
+		cmocka_unit_test(test_unpack12),
 		cmocka_unit_test_setup_teardown(test_16_led_measurement_triggered, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_free_running_rate, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_camera_killed_triggered, setup, teardown),

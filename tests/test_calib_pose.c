@@ -95,8 +95,11 @@ static void check_pose(const double pos[3], const double at[3], double roll, dou
 		dc = fmax(dc, fabs(r.centre[i] - c.centre[i]));
 	}
 	double da = rot_angle_deg(R, c.R);
-	printf("thickness %.1f: rotation error %.4f deg, tvec error %.4f mm, centre error %.4f mm, rms %.3f px, tilt %.1f deg\n",
-	       thickness, da, dt, dc, r.rms_px, r.tilt_deg);
+	printf("thickness %.1f: rotation error %.4f deg (sigma %.4f), tvec error %.4f mm, centre error %.4f mm (sigma %.4f), rms %.3f px, tilt %.1f deg\n",
+	       thickness, da, r.rot_sigma_deg, dt, dc, r.centre_sigma_mm, r.rms_px, r.tilt_deg);
+	/* the reported uncertainty must be of the size of the actual error */
+	assert_true(r.rot_sigma_deg > 0 && r.rot_sigma_deg < 0.1);
+	assert_true(da < 5 * r.rot_sigma_deg + 0.005);
 	assert_true(da < 0.1);
 	assert_true(dt < 0.2);
 	assert_true(r.rms_px < 0.2);

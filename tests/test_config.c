@@ -171,6 +171,40 @@ static void test_defaults_in_code(void **state)
 	assert_string_equal(c.path, "");
 }
 
+/* Every default in the table is a valid value of its key, and the keys
+ * without one are exactly those whose default is derived or absent. */
+static void test_table_defaults_parse(void **state)
+{
+	static const char *const no_default[] = {
+		"camera.saturation", "camera.rvec", "camera.tvec", "sample.roi", "light.position",
+		"light.direction", "light.aim", "acquisition.light_driver",
+	};
+	struct facet_config scratch;
+	struct facet_light_cfg light;
+	char why[256], name[64];
+
+	(void)state;
+	for (size_t i = 0; i < facet_cfg_n_keys; i++) {
+		const struct cfg_key *k = &facet_cfg_keys[i];
+		void *base = k->group == G_LIGHT ? (void *)&light : (void *)&scratch;
+		snprintf(name, sizeof(name), "%s.%s", facet_cfg_group_name(k->group), k->name);
+		if (!k->def) {
+			bool listed = false;
+			for (size_t j = 0; j < sizeof(no_default) / sizeof(no_default[0]); j++)
+				listed |= !strcmp(no_default[j], name);
+			if (!listed) {
+				print_error("%s has no default\n", name);
+				fail();
+			}
+			continue;
+		}
+		if (facet_cfg_parse_value(k, base, k->def, why, sizeof(why)) != 0) {
+			print_error("default of %s: %s\n", name, why);
+			fail();
+		}
+	}
+}
+
 static void test_defaults_of_minimal_file(void **state)
 {
 	struct facet_config *c = load_ok(minimal, "/base");
@@ -478,6 +512,10 @@ static void test_missing_file(void **state)
 	assert_int_equal(errs.n, 1);
 	assert_non_null(strstr(errs.lines[0], ": cannot open: Is a directory"));
 	facet_config_errors_free(&errs);
+	/* a device that never ends is refused before reading */
+	assert_int_equal(facet_config_load("/dev/zero", &c, &errs), -EINVAL);
+	assert_string_equal(errs.lines[0], "/dev/zero: cannot open: not a regular file");
+	facet_config_errors_free(&errs);
 	/* errs may be NULL */
 	assert_int_equal(facet_config_load(path, &c, NULL), -ENOENT);
 }
@@ -586,6 +624,33 @@ static void test_syntax_and_lines(void **state)
 	facet_config_free(c);
 	free(crlf);
 	free(text);
+}
+
+/* Binary junk and a line of 100 kB: one clear error each, no hang. */
+static void test_not_a_config(void **state)
+{
+	char path[PATH_MAX + 32];
+	struct facet_config_errors errs = { 0 };
+	struct facet_config *c = NULL;
+	FILE *f;
+
+	(void)state;
+	snprintf(path, sizeof(path), "%s/junk.conf", tmpdir);
+	f = fopen(path, "we");
+	assert_non_null(f);
+	fputs("[camera]\n", f);
+	fputc(0, f);
+	fputs("\x01\x02\n", f);
+	for (int i = 0; i < 100000; i++)
+		fputc('x', f);
+	fputs("\n", f);
+	fclose(f);
+	assert_int_equal(facet_config_load(path, &c, &errs), -EINVAL);
+	assert_true(errs.n >= 2);
+	assert_non_null(strstr(errs.lines[0], ":2: syntax: line contains a NUL byte"));
+	assert_non_null(strstr(errs.lines[1], ":3: syntax: line longer than 65536 bytes"));
+	facet_config_errors_free(&errs);
+	unlink(path);
 }
 
 static void test_long_lines(void **state)
@@ -791,7 +856,7 @@ static void test_truncated_and_damaged(void **state)
 		ok += text[at] == saved;
 		text[at] = saved;
 	}
-	(void)ok;
+	assert_true(ok < 3000); /* the damage did change the text */
 	free(text);
 }
 
@@ -909,6 +974,7 @@ int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_defaults_in_code),
+		cmocka_unit_test(test_table_defaults_parse),
 		cmocka_unit_test(test_defaults_of_minimal_file),
 		cmocka_unit_test(test_derived_defaults),
 		cmocka_unit_test(test_example_replay),
@@ -922,6 +988,7 @@ int main(void)
 		cmocka_unit_test(test_bounds_messages),
 		cmocka_unit_test(test_many_errors_one_pass),
 		cmocka_unit_test(test_syntax_and_lines),
+		cmocka_unit_test(test_not_a_config),
 		cmocka_unit_test(test_long_lines),
 		cmocka_unit_test(test_corpus),
 		cmocka_unit_test(test_corpus_base_is_valid),

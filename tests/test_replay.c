@@ -10,6 +10,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 #include <time.h>
 
 #include <cmocka.h>
@@ -178,27 +179,35 @@ static void test_incomplete_and_jitter(void **state)
 	struct env *e = *state;
 	struct facet_err err = { "" };
 	struct facet_frame f;
-	int incomplete = 0;
-	int64_t max_dev = 0;
+	int incomplete = 0, n = 0;
+	double max_dev = 0, sum2 = 0;
+	int64_t t0 = 0, t_last = 0;
 
 	assert_int_equal(open_cam(e, "incomplete=0.2&jitter_us=300&period_ms=1&seed=4", &err), 0);
-	get(e, &f);
-	int64_t t0 = f.ts_start_ns;
-	for (int i = 1; i <= 400; i++) {
+	for (int i = 0; i < 400; i++) {
 		get(e, &f);
 		incomplete += f.status == FACET_FRAME_INCOMPLETE;
-		/* Frame i was exposed at t0 + i ms (+ scheduling lateness);
-		 * reported = true + jitter, jitter in [-300, 300] us. */
-		int64_t d = f.ts_start_ns - (t0 + (int64_t)i * 1000000);
-		if (-d > max_dev)
-			max_dev = -d;
-		assert_true(f.ts_end_ns > f.ts_start_ns - 600000);
+		/* Start and end carry independent jitters in [-300, 300] us
+		 * around a true gap of exactly the exposure (1000 us): their
+		 * difference is triangular on [-600, 600] us, sd 245 us. This
+		 * holds however late the scheduler ran us. */
+		double d = (double)(f.ts_end_ns - f.ts_start_ns) / 1000 - 1000;
+		max_dev = fmax(max_dev, fabs(d));
+		sum2 += d * d;
+		n++;
+		if (i == 0)
+			t0 = f.ts_start_ns;
+		t_last = f.ts_start_ns;
 	}
-	print_message("%d incomplete of 400, earliest timestamp %.0f us before schedule\n", incomplete,
-		      (double)max_dev / 1000);
-	assert_true(incomplete > 50 && incomplete < 115);
-	assert_true(max_dev <= 600000);   /* two jitters, t0's and this one's */
-	assert_true(max_dev > 100000);    /* and jitter is really there */
+	double sd = sqrt(sum2 / n);
+	double period_ms = (double)(t_last - t0) / 399 / 1e6;
+	print_message("%d incomplete of 400; end-start-exposure: max %.0f us, sd %.0f us; period %.3f ms\n",
+		      incomplete, max_dev, sd, period_ms);
+	assert_true(incomplete > 50 && incomplete < 115);   /* binomial(400, 0.2): 80 +- 8 */
+	assert_true(max_dev <= 600);
+	assert_true(sd > 180 && sd < 310);
+	/* The frame period is a floor: never faster than 1 ms per frame. */
+	assert_true(period_ms >= 0.998);
 }
 
 static void test_stall(void **state)

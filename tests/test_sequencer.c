@@ -3,6 +3,7 @@
  * frames of latency, dropped frames and timestamp jitter; with stale
  * rejection off the same recording must come out wrong. */
 #include <errno.h>
+#include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
 #include <stddef.h>
@@ -12,11 +13,16 @@
 #include <string.h>
 #include <sys/stat.h>
 #include <time.h>
+#include <signal.h>
+#include <fcntl.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <cmocka.h>
 
 #include "config/config.h"
+#include "core/pipeline.h"
+#include "core/render.h"
 #include "core/rig.h"
 #include "core/sequencer.h"
 #include "drivers/light.h"
@@ -93,6 +99,17 @@ static int record(struct env *e, const char *opts, const struct facet_seq_opts *
 	return r;
 }
 
+/* Rewrites the source with n lights. */
+static void regen(struct env *e, int n_lights)
+{
+	struct facet_err err;
+
+	acq_fixture_rmtree(e->src);
+	e->fx.n_lights = n_lights;
+	if (acq_fixture_write_set(e->src, &e->fx, &err) < 0)
+		fail_msg("%s", err.msg);
+}
+
 /* Light switches + exposure changes of one sequence: each can leave
  * `latency` frames of the old state in the pipeline. */
 static int changes(const struct acq_fixture *fx)
@@ -111,6 +128,7 @@ static void test_latency_drops_jitter_bit_exact(void **state)
 	size_t total;
 	int r;
 
+	regen(e, 16);
 	r = record(e, "latency=2&drop=0.05&jitter_us=300&seed=7", NULL, NULL, &c, &err);
 	if (r < 0)
 		fail_msg("record: %s", err.msg);
@@ -122,7 +140,10 @@ static void test_latency_drops_jitter_bit_exact(void **state)
 	/* Every change leaves 2 frames of the old state in flight; a drop
 	 * can swallow one of them, so at least one is rejected per change. */
 	assert_true(c.stale_rejected >= (uint64_t)changes(&e->fx));
-	assert_true(c.stale_rejected <= 2 * (uint64_t)changes(&e->fx) + 20);
+	/* Upper bound: the 2 in flight per change, plus the first fresh frame
+	 * after a change when the timestamp jitter (+-300 us) puts it before
+	 * the settle bound it just passed (a false but harmless rejection). */
+	assert_true(c.stale_rejected <= 4 * (uint64_t)changes(&e->fx));
 	assert_true(c.dropped >= 1);
 	assert_int_equal(c.captured, c.kept + c.stale_rejected + c.incomplete);
 	assert_int_equal(facet_sim_lights_overlaps(), overlaps);
@@ -134,6 +155,53 @@ static void test_latency_drops_jitter_bit_exact(void **state)
 	assert_int_equal(acq_fixture_count_entries(e->tmp, ".rec.tmp-"), 0);
 }
 
+/* On a physically rendered source (16 LEDs, shot and read noise): the
+ * recording is bit-exact and fits to exactly the source's result. */
+static void test_fit_of_recording_equals_fit_of_source(void **state)
+{
+	struct env *e = *state;
+	const char *opts = "latency=2&drop=0.05&jitter_us=300&seed=7";
+	struct facet_render_opts ro;
+	struct facet_pipeline_summary a, b;
+	struct facet_acq_counters c;
+	struct facet_config *cfg;
+	struct facet_err err = { "" };
+	char why[512] = "", out_a[4300], out_b[4300];
+
+	e->fx.n_lights = 16;
+	cfg = load(e, opts, 2, NULL);
+	acq_fixture_rmtree(e->src);
+	facet_render_opts_defaults(&ro);
+	ro.sigma_deg = 8;
+	ro.noise = true;
+	if (facet_render_frameset(cfg, e->src, &ro, &err) < 0)
+		fail_msg("render: %s", err.msg);
+	if (record(e, opts, NULL, NULL, &c, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("recorded set differs from the rendered source: %s", why);
+	snprintf(out_a, sizeof(out_a), "%s/fit-src", e->tmp);
+	snprintf(out_b, sizeof(out_b), "%s/fit-rec", e->tmp);
+	memset(&a, 0, sizeof(a));
+	memset(&b, 0, sizeof(b));
+	if (facet_pipeline_fit(e->src, cfg, out_a, NULL, &a, &err) < 0 ||
+	    facet_pipeline_fit(e->out, cfg, out_b, NULL, &b, &err) < 0)
+		fail_msg("fit: %s", err.msg);
+	print_message("fit: %zu of %zu pixels, sigma median %.4f deg (source) vs %.4f (recording); "
+		      "dropped %llu, stale %llu\n", b.fitted, b.pixels, a.sigma_deg.median, b.sigma_deg.median,
+		      (unsigned long long)c.dropped, (unsigned long long)c.stale_rejected);
+	/* The toy bench (32x24, fx 100) leaves most pixels without enough
+	 * usable samples; what is fitted must be right and identical. */
+	assert_true(a.fitted >= 20);
+	assert_true(fabs(a.sigma_deg.median - 8) < 1);    /* the fit works at all */
+	assert_int_equal(a.fitted, b.fitted);
+	assert_memory_equal(&a.sigma_deg, &b.sigma_deg, sizeof(a.sigma_deg));
+	assert_memory_equal(&a.kd, &b.kd, sizeof(a.kd));
+	assert_memory_equal(&a.ks, &b.ks, sizeof(a.ks));
+	assert_memory_equal(&a.residual_rel, &b.residual_rel, sizeof(a.residual_rel));
+	facet_config_free(cfg);
+}
+
 static void test_without_stale_rejection_result_is_wrong(void **state)
 {
 	struct env *e = *state;
@@ -143,6 +211,7 @@ static void test_without_stale_rejection_result_is_wrong(void **state)
 	char why[512] = "";
 	int r;
 
+	regen(e, 16);
 	facet_seq_opts_default(&so);
 	so.reject_stale = false;
 	r = record(e, "latency=2&drop=0.05&jitter_us=300&seed=7", &so, NULL, &c, &err);
@@ -342,10 +411,108 @@ static void test_alignment_light(void **state)
 	facet_config_free(cfg);
 }
 
+/* ---- facet record, the command ---- */
+
+static const char *facet_bin(char *buf, size_t len)
+{
+	const char *b = getenv("FACET_BUILD");
+
+	snprintf(buf, len, "%s/facet", b && *b ? b : "build");
+	return access(buf, X_OK) == 0 ? buf : NULL;
+}
+
+/* Runs facet with args, stdout+stderr into log; SIGINT after sig_ms
+ * (0 = never). Returns the exit status, or 128 + signal. */
+static int run_facet(const char *bin, char *const args[], const char *log, int sig_ms)
+{
+	pid_t pid = fork();
+	int st = 0;
+
+	assert_true(pid >= 0);
+	if (pid == 0) {
+		int fd = open(log, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+		if (fd < 0 || dup2(fd, 1) < 0 || dup2(fd, 2) < 0)
+			_exit(127);
+		execv(bin, args);
+		_exit(127);
+	}
+	if (sig_ms > 0) {
+		struct timespec ts = { .tv_sec = sig_ms / 1000, .tv_nsec = (long)(sig_ms % 1000) * 1000000 };
+		nanosleep(&ts, NULL);
+		kill(pid, SIGINT);
+	}
+	assert_int_equal(waitpid(pid, &st, 0), pid);
+	return WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
+}
+
+static bool log_has(const char *log, const char *text)
+{
+	char buf[8192] = "";
+	FILE *f = fopen(log, "re");
+	size_t n;
+
+	if (!f)
+		return false;
+	n = fread(buf, 1, sizeof(buf) - 1, f);
+	buf[n] = '\0';
+	fclose(f);
+	if (!strstr(buf, text))
+		print_message("log %s: %s\n", log, buf);
+	return strstr(buf, text) != NULL;
+}
+
+static void test_cli_record(void **state)
+{
+	struct env *e = *state;
+	char bin[4200], log[4300], res[4400];
+	struct facet_config *cfg;
+	struct stat st;
+
+	if (!facet_bin(bin, sizeof(bin))) {
+		print_message("no facet binary in $FACET_BUILD\n");
+		skip();
+	}
+	snprintf(log, sizeof(log), "%s/log", e->tmp);
+	cfg = load(e, "latency=2", 2, NULL);    /* writes e->conf */
+	facet_config_free(cfg);
+	char *rec[] = { "facet", "record", "-c", e->conf, "-o", e->out, "--fit", NULL };
+	assert_int_equal(run_facet(bin, rec, log, 0), 0);
+	assert_true(log_has(log, "recorded 10 frames into"));
+	snprintf(res, sizeof(res), "%s/result/report.json", e->out);
+	assert_int_equal(stat(res, &st), 0);
+	/* Again into the same directory: refused, nothing touched. */
+	assert_int_equal(run_facet(bin, rec, log, 0), 1);
+	assert_true(log_has(log, "already exists"));
+	char *usage[] = { "facet", "record", "-c", e->conf, NULL };
+	assert_int_equal(run_facet(bin, usage, log, 0), 2);
+	assert_true(log_has(log, "usage: facet record"));
+}
+
+static void test_cli_record_interrupted(void **state)
+{
+	struct env *e = *state;
+	char bin[4200], log[4300];
+	struct facet_config *cfg;
+
+	if (!facet_bin(bin, sizeof(bin))) {
+		print_message("no facet binary in $FACET_BUILD\n");
+		skip();
+	}
+	snprintf(log, sizeof(log), "%s/log", e->tmp);
+	/* 100 ms per frame: the recording takes over 2 s; SIGINT at 0.6 s. */
+	cfg = load(e, "latency=2&period_ms=100", 2, NULL);
+	facet_config_free(cfg);
+	char *rec[] = { "facet", "record", "-c", e->conf, "-o", e->out, NULL };
+	assert_int_equal(run_facet(bin, rec, log, 600), 1);
+	assert_true(log_has(log, "facet record: interrupted"));
+	assert_nothing_left(e);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test_setup_teardown(test_latency_drops_jitter_bit_exact, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_fit_of_recording_equals_fit_of_source, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_without_stale_rejection_result_is_wrong, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_frame_count_path, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_timestamp_path, setup, teardown),
@@ -358,6 +525,8 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_bad_replay_option, setup, teardown),
 		cmocka_unit_test(test_counters_json),
 		cmocka_unit_test_setup_teardown(test_alignment_light, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_cli_record, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_cli_record_interrupted, setup, teardown),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);
 }

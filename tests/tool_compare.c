@@ -41,10 +41,8 @@ static float *load(const char *dir, const char *name, int *w, int *h, int channe
 	struct facet_image img;
 	struct facet_err err = { "" };
 	snprintf(path, sizeof(path), "%s/%s", dir, name);
-	if (facet_image_read(path, &img, &err) < 0) {
-		/* Single-channel reader refuses the 3-channel normal map. */
-		if (channels == 1)
-			fprintf(stderr, "tool_compare: %s\n", err.msg);
+	if (facet_map_read(path, &img, &err) < 0) {
+		fprintf(stderr, "tool_compare: %s\n", err.msg);
 		return NULL;
 	}
 	if (img.type != FACET_SAMPLE_F32 || img.channels != channels) {
@@ -58,12 +56,43 @@ static float *load(const char *dir, const char *name, int *w, int *h, int channe
 }
 
 struct limits {
-	double median, p90, kd, ks;
+	double median, p90, kd, ks, normal_deg, cap_deg;
 };
+
+/* Mean angle between fitted and true normals over fitted pixels whose true
+ * normal is tilted at most cap_deg from +z. Returns NAN when unavailable. */
+static double normal_error(const char *result, const char *frames, double cap_deg, size_t *count)
+{
+	int w, h, w2, h2;
+	float *n = load(result, "normal.tiff", &w, &h, 3);
+	float *t = load(frames, "truth_normal.tiff", &w2, &h2, 3);
+	double sum = 0, worst = 0;
+	*count = 0;
+	if (!n || !t || w != w2 || h != h2) {
+		free(n);
+		free(t);
+		return NAN;
+	}
+	for (size_t p = 0; p < (size_t)w * (size_t)h; p++) {
+		const float *a = n + 3 * p, *b = t + 3 * p;
+		if (!isfinite(a[0]) || !isfinite(b[0]) || acos(fmin(1.0, b[2])) > cap_deg * FACET_DEG)
+			continue;
+		double cx = a[1] * b[2] - a[2] * b[1], cy = a[2] * b[0] - a[0] * b[2], cz = a[0] * b[1] - a[1] * b[0];
+		double ang = atan2(sqrt(cx * cx + cy * cy + cz * cz), a[0] * b[0] + a[1] * b[1] + a[2] * b[2]);
+		sum += ang;
+		worst = fmax(worst, ang);
+		(*count)++;
+	}
+	free(n);
+	free(t);
+	printf("normals: %zu pixels (true tilt <= %.0f deg): mean angular error %.4f deg, worst %.4f deg\n",
+	       *count, cap_deg, *count ? sum / (double)*count / FACET_DEG : NAN, worst / FACET_DEG);
+	return *count ? sum / (double)*count / FACET_DEG : NAN;
+}
 
 int main(int argc, char **argv)
 {
-	struct limits lim = { INFINITY, INFINITY, INFINITY, INFINITY };
+	struct limits lim = { INFINITY, INFINITY, INFINITY, INFINITY, NAN, 90 };
 	long nreg;
 	int w, h, w2, h2, failed = 0;
 
@@ -83,6 +112,10 @@ int main(int argc, char **argv)
 			lim.kd = v;
 		else if (!strcmp(argv[i], "--max-ks"))
 			lim.ks = v;
+		else if (!strcmp(argv[i], "--max-normal-deg"))
+			lim.normal_deg = v;
+		else if (!strcmp(argv[i], "--cap-deg"))
+			lim.cap_deg = v;
 		else
 			return 2;
 	}
@@ -97,6 +130,11 @@ int main(int argc, char **argv)
 		return 1;
 	}
 	size_t npix = (size_t)w * (size_t)h;
+	/* With a cap, only pixels whose true normal is within it count (the
+	 * LED dome samples the specular lobe there). */
+	float *tnorm = NULL;
+	if (lim.cap_deg < 90)
+		tnorm = load(argv[2], "truth_normal.tiff", &w2, &h2, 3);
 	double *es = malloc(npix * sizeof(double)), *ed = malloc(npix * sizeof(double));
 	double *ek = malloc(npix * sizeof(double));
 	printf("region  true_sigma  fitted   median_fit  med|err|   p90|err|   kd_err     ks_err     (fraction)\n");
@@ -110,6 +148,8 @@ int main(int argc, char **argv)
 			for (int x = 0; x < w; x++) {
 				size_t p = (size_t)y * (size_t)w + (size_t)x;
 				if (x < x0 + 3 || x > x1 - 4 || !isfinite(tsig[p]))
+					continue;
+				if (tnorm && acos(fmin(1.0, tnorm[3 * p + 2])) > lim.cap_deg * FACET_DEG)
 					continue;
 				nall++;
 				truth = tsig[p];
@@ -132,6 +172,15 @@ int main(int argc, char **argv)
 		       100 * mks, bad ? "   <-- exceeds limit" : "");
 		failed |= bad;
 	}
+	if (!isnan(lim.normal_deg)) {
+		size_t cnt;
+		double ne = normal_error(argv[1], argv[2], lim.cap_deg, &cnt);
+		if (!(ne <= lim.normal_deg) || cnt == 0) {
+			printf("normals: exceed %.3f deg limit\n", lim.normal_deg);
+			failed = 1;
+		}
+	}
+	free(tnorm);
 	free(es);
 	free(ed);
 	free(ek);
