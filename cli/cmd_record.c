@@ -118,7 +118,9 @@ static int record(const char *conf, const char *dir, int with_fit)
 		r = facet_rig_record(rig, dir, &hooks, &c, &err);
 	}
 	facet_rig_close(rig);
-	if (r < 0 || stop_requested) {
+	/* A signal that came after the last frame does not undo a complete
+	 * recording; one during it gives -ECANCELED and nothing on disk. */
+	if (r < 0) {
 		fprintf(stderr, "facet record: %s\n", r == -ECANCELED || stop_requested ? "interrupted" : err.msg);
 		facet_config_free(cfg);
 		return 1;

@@ -34,7 +34,7 @@ static const struct subcommand subcommands[] = {
 	{ "abort", facet_cmd_abort, "abort" },
 	{ "lights", facet_cmd_lights, "lights [NAME|off]" },
 	{ "calibrate", facet_cmd_calibrate, "calibrate camera|pose|lights|intensity ..." },
-	{ "config", facet_cmd_config, "config --dump [-c FILE]" },
+	{ "config", facet_cmd_config, "config --dump|--check [-c FILE]" },
 };
 
 static void usage(FILE *f)

@@ -5,7 +5,8 @@
  *
  * Safety contract: every LED is off when facet_rig_open() returns, after
  * facet_rig_record() returns (success or error), and after facet_rig_close().
- * No function here logs. */
+ * No function here logs. A rig is used by one thread at a time; only the
+ * abort flag of struct facet_acq_hooks may be set from another. */
 #ifndef FACET_CORE_RIG_H
 #define FACET_CORE_RIG_H
 

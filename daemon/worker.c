@@ -110,7 +110,9 @@ static int fit_progress(const char *stage, size_t done, size_t total, void *user
 
 static bool is_device_loss(int r)
 {
-	return r == -ENODEV || r == -ENXIO || r == -EIO || r == -ESHUTDOWN;
+	/* A camera that stops delivering (unplugged GigE, hung USB) times out:
+	 * reopening is the only cure, as for a device that is gone. */
+	return r == -ENODEV || r == -ENXIO || r == -EIO || r == -ESHUTDOWN || r == -ETIMEDOUT;
 }
 
 static void run_open(struct facetd_worker *w)

@@ -330,9 +330,18 @@ static void describe_init(struct gpiod_lights *g)
 {
 	size_t len = (size_t)snprintf(g->desc, sizeof(g->desc), "gpiod (%s): %d line(s) on",
 				      g->be->version(), g->n_leds);
-	for (int i = 0; i < g->n_chips && len < sizeof(g->desc); i++)
-		len += (size_t)snprintf(g->desc + len, sizeof(g->desc) - len, " %s%s",
-					g->chips[i].info.name, i + 1 < g->n_chips ? "," : "");
+	/* the chips in use (a label search may have opened others) */
+	bool first = true;
+	for (int i = 0; i < g->n_chips && len < sizeof(g->desc); i++) {
+		bool used = false;
+		for (int k = 0; k < g->n_leds && !used; k++)
+			used = g->leds[k].chip == i;
+		if (!used)
+			continue;
+		len += (size_t)snprintf(g->desc + len, sizeof(g->desc) - len, "%s %s",
+					first ? "" : ",", g->chips[i].info.name);
+		first = false;
+	}
 }
 
 static int gpiod_open(const struct facet_config *cfg, void **priv, struct facet_err *err)

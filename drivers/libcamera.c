@@ -352,11 +352,24 @@ static void fill_frame(struct lc_cam *c, const struct facet_lc_frame *lf, struct
 	f->status = FACET_FRAME_OK;
 }
 
+/* Timed out. If every frame lacked ExposureTime metadata, waiting longer
+ * will not help: say why instead of timing out again and again. */
+static int no_metadata_error(const struct lc_cam *c, unsigned seen, unsigned no_metadata,
+			     struct facet_err *err)
+{
+	if (seen > 0 && no_metadata == seen)
+		return facet_err_set(err, -ENOTSUP, "libcamera %.200s: frames carry no ExposureTime "
+				     "metadata, so facet cannot tell which exposure they had",
+				     c->id);
+	return 0;   /* FACET_FRAME_TIMEOUT */
+}
+
 static int lc_get_frame(void *priv, int timeout_ms, struct facet_frame *f, struct facet_err *err)
 {
 	struct lc_cam *c = priv;
 	int64_t deadline = clock_ns(CLOCK_MONOTONIC) + (int64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000000;
 	char msg[256] = "";
+	unsigned no_metadata = 0, seen = 0;
 
 	memset(f, 0, sizeof(*f));
 	f->status = FACET_FRAME_TIMEOUT;
@@ -371,9 +384,12 @@ static int lc_get_frame(void *priv, int timeout_ms, struct facet_frame *f, struc
 		int r = c->so->wait(c->shim, left > 0 ? (int)((left + 999999) / 1000000) : 0, &lf, msg,
 				    sizeof(msg));
 		if (r == -ETIMEDOUT)
-			return 0;
+			return no_metadata_error(c, seen, no_metadata, err);
 		if (r < 0)
 			return shim_fail(c, r, msg, err);
+		seen++;
+		if (lf.ok && lf.exposure_us < 0)
+			no_metadata++;
 		bool use = !lf.ok || exposure_matches(c, &lf);
 		if (use)
 			fill_frame(c, &lf, f);
@@ -386,7 +402,7 @@ static int lc_get_frame(void *priv, int timeout_ms, struct facet_frame *f, struc
 		if (use)
 			return 0;
 		if (left <= 0)
-			return 0;   /* still TIMEOUT: nothing matching in time */
+			return no_metadata_error(c, seen, no_metadata, err);
 	}
 }
 

@@ -162,7 +162,7 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 	struct facet_signals *sig = NULL;
 	struct facet_err err = { "" };
 	struct facet_camera_model cam;
-	char sp[4096];
+	char sp[4200];
 	FILE *f;
 
 	if (!cfg || facet_frameset_read(set, &fs, &err) < 0 ||
@@ -171,7 +171,8 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 		fprintf(stderr, "bench: dump: %s\n", err.msg);
 		return -1;
 	}
-	snprintf(sp, sizeof(sp), "%s/sigma_alpha.tiff", result);
+	if ((size_t)snprintf(sp, sizeof(sp), "%s/sigma_alpha.tiff", result) >= sizeof(sp))
+		return -1;
 	struct facet_image simg;
 	if (facet_image_read(sp, &simg, &err) < 0) {
 		fprintf(stderr, "bench: %s\n", err.msg);
@@ -226,7 +227,7 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 
 int main(int argc, char **argv)
 {
-	char set[4096], out1[4096], out2[4096], dump[4096];
+	char set[4200], out1[4200], out2[4200], dump[4200];
 	struct facet_frameset *fs = NULL;
 	struct facet_err err = { "" };
 
@@ -234,10 +235,13 @@ int main(int argc, char **argv)
 		fprintf(stderr, "usage: bench_fit CONFIG WORKDIR\n");
 		return 2;
 	}
-	snprintf(set, sizeof(set), "%s/set", argv[2]);
-	snprintf(out1, sizeof(out1), "%s/planar", argv[2]);
-	snprintf(out2, sizeof(out2), "%s/normals", argv[2]);
-	snprintf(dump, sizeof(dump), "%s/numpy.bin", argv[2]);
+	if (strlen(argv[2]) > 4000)
+		return 2;
+	if (snprintf(set, sizeof(set), "%s/set", argv[2]) < 0 ||
+	    snprintf(out1, sizeof(out1), "%s/planar", argv[2]) < 0 ||
+	    snprintf(out2, sizeof(out2), "%s/normals", argv[2]) < 0 ||
+	    snprintf(dump, sizeof(dump), "%s/numpy.bin", argv[2]) < 0)
+		return 2;
 	mkdir(argv[2], 0755);
 	facet_rmtree(set);
 	facet_rmtree(out1);

@@ -113,6 +113,26 @@ check "  camera back within the back-off: idle again" [ "$("$FACET" status --jso
 check "  recovery logged" grep -q "camera back" "$T/small/facetd.log"
 stop $small_pid
 
+# --- camera stalls during a measurement (replay stall_after = a GigE cable
+# pulled): that measurement fails without a result, the rig is reopened.
+gen stall 32 24 6 100 || exit 1
+conf stall c.conf '\n'
+sed -i 's|^device = frames|device = frames?stall_after=12\ntimeout_ms = 100|; s|^dark_frames = true|dark_frames = true\nmax_retries = 1|' "$T/stall/c.conf"
+start stall c.conf || exit 1
+spid=$dpid
+SS=$T/stall/facetd.sock
+wait_state "$SS" idle
+check "stall: first measurement fine" "$FACET" measure --sample A --socket "$SS" >/dev/null
+err=$("$FACET" measure --sample B --socket "$SS" 2>&1); rc=$?
+check "stall: second fails, saying why (rc $rc)" rc_and "$rc" 1 grep -q "measurement 2 (sample B) failed: .*timeout" <<<"$err"
+st=$("$FACET" status --json --socket "$SS")
+check "  state fault" [ "$(echo "$st" | jget state)" = fault ]
+check "  lights off" [ "$(echo "$st" | jget lights)" = null ]
+check "  no result for B" [ -z "$(ls "$T/stall/results" | grep -- '-B$')" ]
+wait_state "$SS" idle 60
+check "  reopened after the back-off: measures again" "$FACET" measure --sample C --socket "$SS" >/dev/null
+stop $spid
+
 # --- socket activation: systemd-socket-activate plays facetd.socket ------
 if command -v systemd-socket-activate >/dev/null; then
 	AS=$T/small/activated.sock

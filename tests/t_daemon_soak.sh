@@ -10,6 +10,12 @@ gen tiny 32 24 6 100 || { echo "generator failed"; exit 1; }
 conf tiny soak.conf '\n'
 sed -i 's/^save_frames = true/save_frames = false\nkeep_last = 5/' "$T/tiny/soak.conf"
 sed -i 's/^min_samples = 4/min_samples = 4\nthreads = 1/' "$T/tiny/soak.conf"
+# Under ASan freed memory sits in a quarantine (256 MB by default), which
+# would read as growth: turn it off so RSS means what it says; LeakSanitizer
+# checks for leaks at exit.
+asan=0
+grep -q __asan_init "$FACETD" && asan=1
+[ $asan -eq 1 ] && export ASAN_OPTIONS="${ASAN_OPTIONS:-}:quarantine_size_mb=0:thread_local_quarantine_size_kb=0"
 start tiny soak.conf || exit 1
 S=$T/tiny/facetd.sock
 wait_state "$S" idle

@@ -272,6 +272,38 @@ static void test_free_running_rate(void **state)
 	assert_int_equal(miss, 0);
 }
 
+/* Free-running (no trigger): freshness only by counting pipeline_depth
+ * frames after each change; still every frame must match its LED. */
+static void test_16_led_measurement_free_running(void **state)
+{
+	struct env *e = need_camera(state);
+	struct facet_config *cfg;
+	struct facet_rig *rig = NULL;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	char why[512] = "";
+
+	e->fx.n_exposures = 1;
+	cfg = load(e, "127.0.0.1?trigger=off", 1000);
+	arv_fake_camera_write_register(e->fake, ARV_FAKE_CAMERA_REGISTER_ACQUISITION_FRAME_PERIOD_US, 10000);
+	if (acq_fixture_write_set(e->src, &e->fx, &err) < 0)
+		fail_msg("fixture: %s", err.msg);
+	if (facet_rig_open(cfg, &rig, &err) < 0)
+		fail_msg("open: %s", err.msg);
+	if (facet_rig_record(rig, e->out, NULL, &c, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	print_message("free-running, 17 states: kept %llu captured %llu stale %llu dropped %llu\n",
+		      (unsigned long long)c.kept, (unsigned long long)c.captured,
+		      (unsigned long long)c.stale_rejected, (unsigned long long)c.dropped);
+	facet_rig_close(rig);
+	facet_config_free(cfg);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("recorded set differs: %s", why);
+	assert_int_equal(c.kept, 17);
+	/* buffers (4) + 2 discarded after each of the 17 changes. */
+	assert_int_equal(c.stale_rejected, 17 * 6);
+}
+
 static int kill_camera(size_t done, size_t total, void *user)
 {
 	struct env *e = user;
@@ -364,6 +396,7 @@ int main(void)
 		cmocka_unit_test(test_unpack12),
 		cmocka_unit_test_setup_teardown(test_16_led_measurement_triggered, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_free_running_rate, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_16_led_measurement_free_running, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_camera_killed_triggered, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_camera_killed_free_running, setup, teardown),
 	};

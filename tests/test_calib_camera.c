@@ -1,7 +1,10 @@
 /* Camera calibration against synthetic chessboard views rendered with known
  * intrinsics, distortion and poses (calib/synth.c): calibrateCamera must
  * recover fx, fy, cx, cy within 0.2 %. Also: boards that are not there,
- * images of another size. */
+ * images of another size. The views carry a lens blur (Gaussian PSF,
+ * 0.8 px) and 1 DN of noise: cornerSubPix on perfectly sharp, box-filtered
+ * edges is biased by up to 0.14 px under strong perspective (0.10 px with
+ * the blur), which is what limits cx. */
 #include <setjmp.h>
 #include <stdarg.h>
 #include <stddef.h>
@@ -89,11 +92,36 @@ static void assert_board_inside(const struct facet_calib_cam *c)
 	}
 }
 
+/* The lens's blur: a separable Gaussian PSF of sigma 0.8 px. */
+static void blur(float *img)
+{
+	static float tmp[W * H];
+	double kw[7], ks = 0;
+	for (int k = -3; k <= 3; k++)
+		ks += kw[k + 3] = exp(-k * k / (2 * 0.8 * 0.8));
+	for (int pass = 0; pass < 2; pass++) {
+		const float *src = pass ? tmp : img;
+		float *dst = pass ? img : tmp;
+		for (int y = 0; y < H; y++)
+			for (int x = 0; x < W; x++) {
+				double a = 0;
+				for (int k = -3; k <= 3; k++) {
+					int xx = pass ? x : x + k, yy = pass ? y + k : y;
+					xx = xx < 0 ? 0 : xx >= W ? W - 1 : xx;
+					yy = yy < 0 ? 0 : yy >= H ? H - 1 : yy;
+					a += kw[k + 3] * src[yy * W + xx];
+				}
+				dst[y * W + x] = (float)(a / ks);
+			}
+	}
+}
+
 static void render_view(const struct facet_calib_cam *c, uint8_t *gray)
 {
 	static float img[W * H];
 	double O[3] = { 0, 0, 0 }, ex[3] = { 1, 0, 0 }, ey[3] = { 0, 1, 0 };
 	facet_calib_render_board(c, &board, O, ex, ey, 4, img);
+	blur(img);
 	for (int i = 0; i < W * H; i++) {
 		double g = 255 * img[i] + gauss();
 		gray[i] = (uint8_t)lround(fmin(255, fmax(0, g)));

@@ -964,9 +964,17 @@ static int setup(void **state)
 	return mkdtemp(tmpdir) ? 0 : -1;
 }
 
+/* Also after a failed test, which may leave its file behind. */
 static int teardown(void **state)
 {
+	static const char *const left[] = { "dump.conf", "junk.conf" };
+	char path[PATH_MAX + 32];
+
 	(void)state;
+	for (size_t i = 0; i < sizeof(left) / sizeof(left[0]); i++) {
+		snprintf(path, sizeof(path), "%s/%s", tmpdir, left[i]);
+		unlink(path);
+	}
 	return rmdir(tmpdir);
 }
 

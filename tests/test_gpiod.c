@@ -415,6 +415,7 @@ static void test_chip_by_label_line_by_name(void **state)
 	assert_true(F.chips[1].lines[5].active_low);
 	assert_true(F.chips[0].lines[7].requested);
 	assert_int_equal(F.chips[1].open_count, 1);
+	assert_string_equal(ops->describe(priv), "gpiod (fake libgpiod): 3 line(s) on gpiochip0, gpiochip1");
 	set_ok(priv, 0);
 	assert_int_equal(led(1, 6), 1);
 	set_ok(priv, 2);   /* across chips: still off before on */
@@ -443,6 +444,16 @@ static void test_missing_chip(void **state)
 	add_light("L1", "gpiochip9", "0", false);
 	expect_open_error(-ENODEV, "bench.conf:15: light L1: gpio_chip gpiochip9: no such GPIO chip "
 				   "(tried name, path and label)");
+}
+
+static void test_describe_only_chips_in_use(void **state)
+{
+	(void)state;
+	add_light("L0", "pinctrl-bcm2835", "5", false);   /* the search opens gpiochip0 too */
+	void *priv = open_ok();
+	assert_string_equal(ops->describe(priv), "gpiod (fake libgpiod): 1 line(s) on gpiochip1");
+	ops->close(priv);
+	assert_released();
 }
 
 static void test_missing_line(void **state)
@@ -533,6 +544,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_failed_off_never_switches_on, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_chip_by_label_line_by_name, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_missing_chip, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_describe_only_chips_in_use, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_missing_line, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_line_out_of_range, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_line_used_twice, setup, teardown),

@@ -53,6 +53,7 @@ static struct {
 	bool outstanding[N_REQ];  /* with the driver (waited, not requeued) */
 	struct ctl delay[2];      /* sensor pipeline */
 	bool ignore_controls;     /* a camera that never applies them */
+	bool no_metadata;         /* a pipeline that reports no ExposureTime */
 	uint64_t seq;
 	int wait_error_at;        /* frame number whose wait fails */
 	int error_code;
@@ -223,7 +224,7 @@ static int fake_wait(void *shim, int timeout_ms, struct facet_lc_frame *f, char 
 	f->ok = F.n_frames != F.bad_frame_at;
 	f->sequence = F.seq;
 	f->sensor_ts_ns = clock_ns(CLOCK_BOOTTIME);
-	f->exposure_us = quantise(applied.exposure_us);
+	f->exposure_us = F.no_metadata ? -1 : quantise(applied.exposure_us);
 	f->gain = applied.gain;
 	fill(req, F.seq);
 	f->data = F.data[req];
@@ -464,6 +465,18 @@ static void test_controls_never_applied_times_out(void **state)
 	close_checked(priv);
 }
 
+static void test_no_exposure_metadata(void **state)
+{
+	(void)state;
+	F.no_metadata = true;
+	void *priv = open_started(FACET_PIXFMT_MONO16, 12, 1000);
+	struct facet_frame f;
+	struct facet_err err = { "" };
+	assert_int_equal(ops->get_frame(priv, 20, &f, &err), -ENOTSUP);
+	assert_non_null(strstr(err.msg, "frames carry no ExposureTime metadata"));
+	close_checked(priv);
+}
+
 static void test_open_errors(void **state)
 {
 	(void)state;
@@ -527,6 +540,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_shim_error_reported, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_failed_buffer_incomplete, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_controls_never_applied_times_out, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_no_exposure_metadata, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_open_errors, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_wrong_kind_of_format, setup, teardown),
 	};
