@@ -9,6 +9,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <time.h>
 
 #include <systemd/sd-daemon.h>
@@ -66,13 +67,15 @@ static int on_lights_timeout(sd_event_source *src, uint64_t usec, void *user)
 {
 	struct facetd *d = user;
 	struct facet_err err = { "" };
+	int r;
 
 	(void)src;
 	(void)usec;
-	if (facetd_worker_light(d->worker, -1, &err) < 0 && !facetd_worker_busy(d->worker))
-		log_warn("alignment light auto-off failed: %s", err.msg);
-	else
+	r = facetd_worker_light(d->worker, -1, &err);
+	if (r == 0)
 		log_info("alignment light switched off after %d s", d->cfg->daemon.lights_timeout_s);
+	else if (r != -EBUSY)   /* busy: a measurement owns the lights now */
+		log_warn("alignment light auto-off failed: %s", err.msg);
 	return 0;
 }
 
@@ -283,6 +286,19 @@ static int on_hup(sd_event_source *src, const struct signalfd_siginfo *si, void 
 
 /* --- setup ------------------------------------------------------------- */
 
+/* Room for MAX_CLIENTS control connections plus the rig: the soft limit
+ * of open files is often 1024; raise it to the hard limit (capped). */
+static void raise_fd_limit(void)
+{
+	struct rlimit rl;
+
+	if (getrlimit(RLIMIT_NOFILE, &rl) < 0 || rl.rlim_cur >= 4096)
+		return;
+	rl.rlim_cur = rl.rlim_max < 4096 ? rl.rlim_max : 4096;
+	if (setrlimit(RLIMIT_NOFILE, &rl) < 0)
+		log_debug("setrlimit(RLIMIT_NOFILE): %s", strerror(errno));
+}
+
 static int setup_loop(struct facetd *d)
 {
 	sigset_t ss;
@@ -317,6 +333,7 @@ static int run(struct facetd *d)
 	uint64_t t_stop;
 	int r, n, before, sim_after;
 
+	raise_fd_limit();
 	if ((r = setup_loop(d)) < 0) {
 		log_err("event loop setup: %s", strerror(-r));
 		return 1;

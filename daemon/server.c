@@ -30,7 +30,7 @@ struct client {
 	int fd;
 	sd_event_source *io, *timer;
 	char *in;
-	size_t in_len;
+	size_t in_len, in_cap;     /* grows from 4 KiB up to MAX_REQUEST + 1 */
 	char *out;
 	size_t out_len, out_cap;
 	uint64_t wait_id;
@@ -46,6 +46,8 @@ struct facetd_server {
 	dev_t dev;
 	ino_t ino;
 	sd_event_source *listen_src;
+	sd_event_source *pause_timer;  /* out of fds: accept paused for a moment */
+	bool emfile_logged;
 	struct client *clients;
 	unsigned n_clients;
 	uint64_t idle_usec;
@@ -182,10 +184,30 @@ static void client_process(struct client *c)
 	}
 }
 
+/* Room for more input; false when out of memory. */
+static bool client_grow_input(struct client *c)
+{
+	size_t cap;
+	char *p;
+
+	if (c->in_len < c->in_cap)
+		return true;
+	cap = c->in_cap * 2 > MAX_REQUEST + 1 ? MAX_REQUEST + 1 : c->in_cap * 2;
+	p = realloc(c->in, cap);
+	if (!p)
+		return false;
+	c->in = p;
+	c->in_cap = cap;
+	return true;
+}
+
 static int client_read(struct client *c)
 {
 	while (!c->read_eof && c->in_len <= MAX_REQUEST) {
-		ssize_t n = recv(c->fd, c->in + c->in_len, MAX_REQUEST + 1 - c->in_len, MSG_DONTWAIT);
+		ssize_t n;
+		if (!client_grow_input(c))
+			return -ENOMEM;
+		n = recv(c->fd, c->in + c->in_len, c->in_cap - c->in_len, MSG_DONTWAIT);
 		if (n < 0) {
 			if (errno == EINTR)
 				continue;
@@ -280,8 +302,10 @@ static void accept_one(struct facetd_server *s, int fd)
 		return;
 	}
 	c = calloc(1, sizeof(*c));
-	if (c)
-		c->in = malloc(MAX_REQUEST + 1);
+	if (c) {
+		c->in_cap = 4096;
+		c->in = malloc(c->in_cap);
+	}
 	if (!c || !c->in ||
 	    sd_event_add_io(s->d->ev, &c->io, fd, EPOLLIN, on_client_io, c) < 0 ||
 	    sd_event_add_time_relative(s->d->ev, &c->timer, CLOCK_MONOTONIC, s->idle_usec, 0,
@@ -303,6 +327,35 @@ static void accept_one(struct facetd_server *s, int fd)
 	s->n_clients++;
 }
 
+static int on_accept_resume(sd_event_source *src, uint64_t usec, void *user)
+{
+	struct facetd_server *s = user;
+
+	(void)src;
+	(void)usec;
+	sd_event_source_set_enabled(s->listen_src, SD_EVENT_ON);
+	return 0;
+}
+
+/* Out of file descriptors: the pending connection stays queued and the
+ * socket stays readable, so accepting again at once would spin. Pause
+ * accepting for 200 ms (idle clients time out meanwhile); log it once. */
+static void pause_accept(struct facetd_server *s, int e)
+{
+	if (!s->emfile_logged)
+		log_warn("accept: %s: pausing new connections (%u clients)", strerror(e), s->n_clients);
+	s->emfile_logged = true;
+	sd_event_source_set_enabled(s->listen_src, SD_EVENT_OFF);
+	if (!s->pause_timer &&
+	    sd_event_add_time_relative(s->d->ev, &s->pause_timer, CLOCK_MONOTONIC, 200000, 0,
+				       on_accept_resume, s) < 0) {
+		sd_event_source_set_enabled(s->listen_src, SD_EVENT_ON);
+		return;
+	}
+	sd_event_source_set_time_relative(s->pause_timer, 200000);
+	sd_event_source_set_enabled(s->pause_timer, SD_EVENT_ONESHOT);
+}
+
 static int on_listen(sd_event_source *src, int fd, uint32_t revents, void *user)
 {
 	struct facetd_server *s = user;
@@ -312,10 +365,13 @@ static int on_listen(sd_event_source *src, int fd, uint32_t revents, void *user)
 	for (int i = 0; i < 256; i++) {   /* bounded: let clients run in between */
 		int cfd = accept4(fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
 		if (cfd < 0) {
-			if (errno != EAGAIN && errno != EINTR && errno != ECONNABORTED)
+			if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM)
+				pause_accept(s, errno);
+			else if (errno != EAGAIN && errno != EINTR && errno != ECONNABORTED)
 				log_warn("accept: %s", strerror(errno));
 			break;
 		}
+		s->emfile_logged = false;
 		accept_one(s, cfd);
 	}
 	return 0;
@@ -494,6 +550,7 @@ void facetd_server_free(struct facetd_server *s)
 		client_free(s->clients);
 	}
 	sd_event_source_disable_unref(s->listen_src);
+	sd_event_source_disable_unref(s->pause_timer);
 	if (s->fd >= 0)
 		close(s->fd);
 	/* Remove our socket file, not one a successor created meanwhile. */

@@ -16,7 +16,11 @@
  * timestamps are trustworthy. Free-running, host timestamps only say when
  * the first packet arrived, which bounds the exposure start from above,
  * not below: caps say untrustworthy and the sequencer counts
- * pipeline_depth = buffers + 2 frames (queued, in transfer, exposing). */
+ * pipeline_depth = buffers + 2 frames (queued, in transfer, exposing).
+ * Triggered, buffers that arrived since the last frame are flushed before
+ * each trigger, and after a timeout the driver waits 50 ms and flushes
+ * again, so a late frame is not taken for the next trigger's; one later
+ * than that would still be (frame ids are not matched to triggers). */
 #include <arv.h>
 #include <errno.h>
 #include <stdatomic.h>
@@ -152,6 +156,11 @@ static int parse_device(const char *device, struct arv_opts *o, struct facet_err
 	return 0;
 }
 
+static const char *nz(const char *s)
+{
+	return s ? s : "?";
+}
+
 static void on_control_lost(ArvDevice *device, gpointer user)
 {
 	struct arv_cam *a = user;
@@ -181,9 +190,9 @@ static int arv_open_cam(const struct facet_config *cfg, void **priv, struct face
 	a->lost_handler = g_signal_connect(arv_camera_get_device(a->camera), "control-lost",
 					   G_CALLBACK(on_control_lost), a);
 	snprintf(a->text, sizeof(a->text), "aravis %u.%u.%u %s %s %s (%s)", arv_get_major_version(),
-		 arv_get_minor_version(), arv_get_micro_version(), arv_camera_get_vendor_name(a->camera, NULL),
-		 arv_camera_get_model_name(a->camera, NULL), arv_camera_get_device_serial_number(a->camera, NULL),
-		 a->opt.id);
+		 arv_get_minor_version(), arv_get_micro_version(), nz(arv_camera_get_vendor_name(a->camera, NULL)),
+		 nz(arv_camera_get_model_name(a->camera, NULL)),
+		 nz(arv_camera_get_device_serial_number(a->camera, NULL)), a->opt.id);
 	*priv = a;
 	return 0;
 fail:
@@ -429,6 +438,14 @@ static int arv_trigger(void *priv, struct facet_err *err)
 	if (!a->triggered)
 		return 0;            /* free-running: nothing to do per frame */
 	flush_output(a);
+	if (a->last_timed_out) {
+		/* The frame of the last trigger may still be on its way; were it
+		 * to arrive during the next wait it would pass for the next
+		 * trigger's frame. Give it time to land, then drop it. */
+		struct timespec ts = { .tv_sec = 0, .tv_nsec = 50 * 1000000L };
+		nanosleep(&ts, NULL);
+		flush_output(a);
+	}
 	a->trigger_ns = mono_ns();
 	arv_camera_software_trigger(a->camera, &ge);
 	gerr(a, &ge, err, "TriggerSoftware", &rc);

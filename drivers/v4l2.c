@@ -8,6 +8,9 @@
  *   mono16        Y10, Y12 (16-bit little-endian, LSB-aligned), Y16
  *   bayer_rggb8   SRGGB8
  *   bayer_rggb16  SRGGB10, SRGGB12 (16-bit LE, LSB-aligned), SRGGB16
+ *   mono8 also from YUYV when the device has no GREY (most USB webcams):
+ *   its Y samples, 8-bit luma as the camera encodes it. Webcams apply a
+ *   tone curve, so such frames serve to check a bench, not to measure.
  * Bayer is converted to luminance with output size = input size: pixel
  * (x, y) is the mean of the 2x2 block whose top-left corner is (x, y)
  * (moved one left/up on the last column/row). Any 2x2 block of an RGGB
@@ -50,18 +53,21 @@ struct pixfmt {
 	int bit_depth;
 	int bytes_per_pixel;
 	bool bayer;
+	bool yuyv;                /* luma = every other byte */
 	const char *name;
 };
 
 static const struct pixfmt pixfmts[] = {
-	{ V4L2_PIX_FMT_GREY, FACET_PIXFMT_MONO8, 8, 1, false, "GREY" },
-	{ V4L2_PIX_FMT_Y10, FACET_PIXFMT_MONO16, 10, 2, false, "Y10" },
-	{ V4L2_PIX_FMT_Y12, FACET_PIXFMT_MONO16, 12, 2, false, "Y12" },
-	{ V4L2_PIX_FMT_Y16, FACET_PIXFMT_MONO16, 16, 2, false, "Y16" },
-	{ V4L2_PIX_FMT_SRGGB8, FACET_PIXFMT_BAYER_RGGB8, 8, 1, true, "SRGGB8" },
-	{ V4L2_PIX_FMT_SRGGB10, FACET_PIXFMT_BAYER_RGGB16, 10, 2, true, "SRGGB10" },
-	{ V4L2_PIX_FMT_SRGGB12, FACET_PIXFMT_BAYER_RGGB16, 12, 2, true, "SRGGB12" },
-	{ V4L2_PIX_FMT_SRGGB16, FACET_PIXFMT_BAYER_RGGB16, 16, 2, true, "SRGGB16" },
+	/* table order is preference order at equal depth: GREY before YUYV */
+	{ V4L2_PIX_FMT_GREY, FACET_PIXFMT_MONO8, 8, 1, false, false, "GREY" },
+	{ V4L2_PIX_FMT_Y10, FACET_PIXFMT_MONO16, 10, 2, false, false, "Y10" },
+	{ V4L2_PIX_FMT_Y12, FACET_PIXFMT_MONO16, 12, 2, false, false, "Y12" },
+	{ V4L2_PIX_FMT_Y16, FACET_PIXFMT_MONO16, 16, 2, false, false, "Y16" },
+	{ V4L2_PIX_FMT_SRGGB8, FACET_PIXFMT_BAYER_RGGB8, 8, 1, true, false, "SRGGB8" },
+	{ V4L2_PIX_FMT_SRGGB10, FACET_PIXFMT_BAYER_RGGB16, 10, 2, true, false, "SRGGB10" },
+	{ V4L2_PIX_FMT_SRGGB12, FACET_PIXFMT_BAYER_RGGB16, 12, 2, true, false, "SRGGB12" },
+	{ V4L2_PIX_FMT_SRGGB16, FACET_PIXFMT_BAYER_RGGB16, 16, 2, true, false, "SRGGB16" },
+	{ V4L2_PIX_FMT_YUYV, FACET_PIXFMT_MONO8, 8, 2, false, true, "YUYV" },
 };
 #define N_PIXFMTS (sizeof(pixfmts) / sizeof(pixfmts[0]))
 
@@ -436,7 +442,7 @@ static void offered_text(const struct v4l2_cam *c, char *out, size_t n)
 			len += (size_t)snprintf(out + len, len < n ? n - len : 0, "%s%s",
 						len ? " " : "", pixfmts[k].name);
 	if (!out[0])
-		snprintf(out, n, "none of GREY Y10 Y12 Y16 SRGGB8/10/12/16");
+		snprintf(out, n, "none of GREY Y10 Y12 Y16 SRGGB8/10/12/16 YUYV");
 }
 
 static int set_format(struct v4l2_cam *c, struct facet_camera_settings *s, struct facet_err *err)
@@ -783,10 +789,19 @@ static void bayer_to_luminance(const uint16_t *raw, int w, int h, uint16_t *dst)
 	}
 }
 
+static void copy_yuyv_luma(const uint8_t *src, uint32_t stride, int w, int h, uint16_t *dst)
+{
+	for (int y = 0; y < h; y++, src += stride)
+		for (int x = 0; x < w; x++)
+			*dst++ = src[2 * x];
+}
+
 static void convert(struct v4l2_cam *c, const uint8_t *src)
 {
 	uint16_t *out = c->pf->bayer ? c->raw : c->pixels;
-	if (c->pf->bytes_per_pixel == 1)
+	if (c->pf->yuyv)
+		copy_yuyv_luma(src, c->bytesperline, c->width, c->height, out);
+	else if (c->pf->bytes_per_pixel == 1)
 		copy_8(src, c->bytesperline, c->width, c->height, out);
 	else
 		copy_le16(src, c->bytesperline, c->width, c->height, c->pf->bit_depth, out);

@@ -50,7 +50,9 @@ struct light_soa {
 /* Per-thread scratch, allocated once (no per-pixel allocation). */
 struct scratch {
 	double *A, *B, *a, *w, *S, *e, *ek, *lx, *ly, *lz, *E, *F;
-	double grid_e[MAX_GRID];
+	double *gridE;            /* [MAX_GRID][stride]: e at each grid point */
+	size_t stride;
+	void *block;
 };
 
 struct fit_job {
@@ -118,7 +120,7 @@ static int light_soa_init(struct light_soa *L, const struct facet_light_model *l
 
 static void scratch_free(struct scratch *s)
 {
-	free(s->A);
+	free(s->block);
 	memset(s, 0, sizeof(*s));
 }
 
@@ -126,14 +128,18 @@ static int scratch_init(struct scratch *s, int n)
 {
 	/* Rounded up so each array starts 64-byte aligned. */
 	size_t stride = ((size_t)n + 7) & ~(size_t)7;
-	double *block = aligned_alloc(64, stride * 12 * sizeof(double));
+	size_t total = stride * (12 + MAX_GRID);
+	double *block = aligned_alloc(64, total * sizeof(double));
 	double **arrays[] = { &s->A, &s->B, &s->a, &s->w, &s->S, &s->e,
 			      &s->ek, &s->lx, &s->ly, &s->lz, &s->E, &s->F };
 	if (!block)
 		return -ENOMEM;
-	memset(block, 0, stride * 12 * sizeof(double));
+	memset(block, 0, total * sizeof(double));
 	for (size_t i = 0; i < sizeof(arrays) / sizeof(arrays[0]); i++)
 		*arrays[i] = block + i * stride;
+	s->gridE = block + 12 * stride;
+	s->stride = stride;
+	s->block = block;
 	return 0;
 }
 
@@ -188,7 +194,7 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 	const double cam = px->cam;
 	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
 	const double *restrict Ej = s->E;
-	double *restrict A = s->A, *restrict B = s->B, *restrict a = s->a, *restrict Fj = s->F;
+	double *restrict A = s->A, *restrict B = s->B, *restrict a = s->a;
 	for (int j = 0; j < nl_count; j++) {
 		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
 		double hx = lx + vx, hy = ly + vy, hz = lz + vz;
@@ -208,7 +214,6 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 		lh = lh > 0.0 ? (lh < 1.0 ? lh : 1.0) : 0.0;
 		F = fk_fresnel(lh, eta_n, eta_k);
 		alpha = fk_acos(nh);
-		Fj[j] = F;
 		a[j] = 0.5 * alpha * alpha;
 		lit = nl > 0 ? 1.0 : 0.0;
 		A[j] = lit * cam * Ej[j] * nl;
@@ -222,30 +227,40 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 FK_INLINE int gather_signal(const struct facet_signals *sig, size_t pix, struct scratch *s,
 			    int require_lit, int *usable_flags, const double *mask_T, const int *mask_N)
 {
-	int n = sig->n_lights, count = 0;
+	const int n = sig->n_lights;
+	double *restrict T = s->ek, *restrict N = s->F;   /* free until the search */
+	double *restrict Sj = s->S, *restrict w = s->w;
+	const double *restrict A = s->A;
+	int count = 0;
+
+	/* Scalar part: strided loads from the light planes and the mask tables.
+	 * An unusable sample gets T = 0, which zeroes its weight below. */
 	for (int j = 0; j < n; j++) {
 		size_t idx = (size_t)j * sig->npix + pix;
 		uint8_t used = sig->used[idx];
 		float S = sig->S[idx];
-		double T = 0;
-		int N;
-		if (!used || !isfinite(S) || (require_lit && s->A[j] <= 0)) {
-			s->w[j] = 0;
-			s->S[j] = 0;
-			usable_flags[j] = 0;
-			continue;
-		}
-		T = mask_T[used];
-		N = mask_N[used];
-		/* var(S) = (S T / g + N read_var) / T^2, with S floored at 0 so a
-		 * negative (dark-subtracted) sample does not lower the variance. */
-		double Sp = S > 0 ? (double)S : 0.0;
-		double var = (Sp * T / sig->electrons_per_dn +
-			      N * sig->read_var_dn2) / (T * T);
-		s->w[j] = var > 0 ? 1.0 / var : 0;
-		s->S[j] = S;
-		usable_flags[j] = 1;
-		count++;
+		int ok = used && isfinite(S) && (!require_lit || A[j] > 0);
+		usable_flags[j] = ok;
+		count += ok;
+		Sj[j] = ok ? S : 0.0;
+		T[j] = ok ? mask_T[used] : 0.0;
+		N[j] = ok ? mask_N[used] : 0.0;
+	}
+	/* var(S) = (S T / g + N read_var) / T^2, with S floored at 0 so a
+	 * negative (dark-subtracted) sample does not lower the variance;
+	 * vectorised (one division per sample). Pads have T = 0 -> w = 0. */
+	const double inv_g = 1.0 / sig->electrons_per_dn, rv = sig->read_var_dn2;
+	const fk_v4d zero = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d Tj = fk_load(T + j), S4 = fk_load(Sj + j);
+		fk_v4d Sp = (fk_v4d)((__typeof__(zero < S4))(S4 > zero) & (__typeof__(zero < S4))S4);
+		fk_v4d num = Tj * Tj, var_T2 = Sp * Tj * inv_g + fk_load(N + j) * rv;
+		fk_v4d valid = (fk_v4d)((Tj > zero) & (var_T2 > zero));
+		fk_v4d safe = (fk_v4d)(((__typeof__(zero < S4))valid & (__typeof__(zero < S4))var_T2) |
+				       (~(__typeof__(zero < S4))valid & (__typeof__(zero < S4))(zero + 1.0)));
+		fk_v4d wj = num / safe;
+		*(fk_v4d *)__builtin_assume_aligned(w + j, 32) =
+			(fk_v4d)((__typeof__(zero < S4))valid & (__typeof__(zero < S4))wj);
 	}
 	return count;
 }
@@ -256,6 +271,7 @@ FK_INLINE int gather_signal(const struct facet_signals *sig, size_t pix, struct 
 struct planar_result {
 	double kd, q, t, chi2;
 	double chi2_diffuse;       /* best chi2 with k_s = 0 */
+	int ek_valid;              /* scratch ek holds exp(-a t) at the solution */
 	int at_bound;              /* -1 at sigma_max, +1 at sigma_min */
 };
 
@@ -295,7 +311,7 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 			fc = fa;
 			have = 0;
 		}
-		tol = 1e-9;            /* in ln t: sigma to 5e-10 relative, far below any noise */
+		tol = 1e-7;            /* in ln t: sigma to 5e-8 relative, far below any noise */
 		m = 0.5 * (c - b);
 		if (fabs(m) <= tol || fb == 0)
 			break;
@@ -401,32 +417,42 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		AA = fk_hsum(vAA);
 	}
 	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
-	/* Grid: one exp per sample at t_min, then squaring. */
-	double *restrict e = s->e;
+	/* Grid: one exp per sample at t_min, then squaring. Only chi2 is
+	 * needed to rank the grid points; the derivative sums are computed
+	 * afterwards at the best point and its neighbours, from the stored e. */
 	const double *restrict a = s->a;
-	fk_exp_all(n, a, job->grid_t[0], e);
+	const size_t stride = s->stride;
+	fk_exp_all(n, a, job->grid_t[0], s->gridE);
 	for (int k = 0; k < job->n_grid; k++) {
+		double *restrict e = s->gridE + (size_t)k * stride;
 		struct fk_sums sums;
 		if (k == job->n_grid - 1 && job->grid_t[k] != job->grid_t[k - 1] * 2.0) {
 			fk_exp_all(n, a, job->grid_t[k], e);
 		} else if (k > 0) {
 			/* Squaring halves sigma^2; tiny values go to 0 before they
 			 * can become denormal. */
+			const double *restrict ep = e - stride;
 			const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
 			for (int j = 0; j < n; j += 4) {
-				fk_v4d e2 = fk_load(e + j) * fk_load(e + j);
+				fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
 				e2 = (fk_v4d)((__typeof__(tiny < e2))(e2 >= tiny) & (__typeof__(tiny < e2))e2);
 				*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
 			}
 		}
-		fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, e, &sums);
+		fk_accumulate_chi(n, s->A, s->B, s->w, s->S, e, &sums);
 		fk_nnls2(SS, SA, AA, &sums, &sol[k]);
 		if (sol[k].chi2 < sol[kbest].chi2)
 			kbest = k;
 	}
+	for (int k = kbest > 0 ? kbest - 1 : 0; k <= kbest + 1 && k < job->n_grid; k++) {
+		struct fk_sums sums;
+		fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, s->gridE + (size_t)k * stride, &sums);
+		fk_nnls2(SS, SA, AA, &sums, &sol[k]);
+	}
 
 	int k = kbest, last = job->n_grid - 1;
 	out->at_bound = 0;
+	out->ek_valid = 0;
 	if (k == 0 && sol[0].dchi2_dt >= 0) {
 		out->at_bound = -1;
 		out->t = job->grid_t[0];
@@ -451,16 +477,21 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		lo = k - 1;
 	struct fk_solution best = sol[k];
 	double t;
-	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0)
+	int ends_on_t = 0;
+	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0) {
 		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], sol[lo].dchi2_dt,
 			       job->grid_t[hi], sol[hi].dchi2_dt, &best);
-	else
+		ends_on_t = 1;     /* its last evaluation is at t */
+	} else {
 		t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
 			       job->grid_t[k < last ? k + 1 : last], &best);
+	}
+	out->ek_valid = ends_on_t;
 	if (best.chi2 > sol[k].chi2) {
 		/* Never worse than the grid point. */
 		best = sol[k];
 		t = job->grid_t[k];
+		out->ek_valid = 0;
 	}
 	out->t = t;
 	out->kd = best.kd;
@@ -559,8 +590,9 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 {
 	struct planar_result pr;
 	solve_planar(job, s, &pr);
-	/* Recompute e at the solution for the error and residual. */
-	fk_exp_all(job->L.n, s->a, pr.t, s->ek);
+	/* e at the solution for the error and residual. */
+	if (!pr.ek_valid)
+		fk_exp_all(job->L.n, s->a, pr.t, s->ek);
 	double sigma = 1.0 / sqrt(pr.t);
 	double ks = pr.q / facet_c_norm(sigma);
 	o->kd = (float)pr.kd;

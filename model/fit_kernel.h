@@ -198,6 +198,26 @@ FK_INLINE void fk_accumulate(int n, const double *restrict A, const double *rest
 	out->aSE = fk_hsum(aSE);
 }
 
+/* The three sums chi^2 needs (the a-weighted ones are left at 0, so the
+ * derivative from fk_nnls2 is meaningless after this). */
+FK_INLINE void fk_accumulate_chi(int n, const double *restrict A, const double *restrict B,
+				 const double *restrict w, const double *restrict S,
+				 const double *restrict e, struct fk_sums *out)
+{
+	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d E = fk_load(B + j) * fk_load(e + j);
+		fk_v4d wE = fk_load(w + j) * E;
+		AE += wE * fk_load(A + j);
+		EE += wE * E;
+		SE += wE * fk_load(S + j);
+	}
+	out->AE = fk_hsum(AE);
+	out->EE = fk_hsum(EE);
+	out->SE = fk_hsum(SE);
+	out->aAE = out->aEE = out->aSE = 0;
+}
+
 /* The 2x2 non-negative least squares for (kd, q) given the sums; returns
  * the objective chi^2 = SS - 2 kd SA - 2 q SE + kd^2 AA + 2 kd q AE + q^2 EE
  * and the derivative of chi^2 with respect to t at the optimum
@@ -214,8 +234,9 @@ FK_INLINE void fk_nnls2(double SS, double SA, double AA, const struct fk_sums *s
 	double best = INFINITY, bkd = 0, bq = 0;
 
 	if (det > 1e-14 * AA * s->EE) {
-		kd = (SA * s->EE - s->SE * s->AE) / det;
-		q = (AA * s->SE - s->AE * SA) / det;
+		double inv = 1.0 / det;   /* one division, not two */
+		kd = (SA * s->EE - s->SE * s->AE) * inv;
+		q = (AA * s->SE - s->AE * SA) * inv;
 	}
 	if (kd >= 0 && q >= 0) {
 		bkd = kd;

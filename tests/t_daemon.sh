@@ -58,6 +58,14 @@ done
 check "measure --no-wait returns an id that status then reports done" \
 	[ "$("$FACET" status --json --socket "$S" | jget last.ok)" = true ]
 
+check "client finds the socket through -c FILE ([daemon] socket)" "$FACET" status -c "$T/small/facet.conf" >/dev/null
+err=$("$FACET" status -c "$T/small/bad.conf" 2>&1); rc=$?
+check "client with a bad -c FILE: its errors, prefixed (rc $rc)" rc_and "$rc" 1 grep -q "^facet status: $T/small/bad.conf:[0-9]*: " <<<"$err"
+err=$("$FACET" status --bogus 2>&1); rc=$?
+check "client usage error: exit 2 (rc $rc)" rc_and "$rc" 2 grep -q "^usage: facet status" <<<"$err"
+human=$("$FACET" status --socket "$S")
+check "human status names state, rig and last result" grep -q "^state: *idle" <<<"$human"
+
 # --- lights ------------------------------------------------------------------
 "$FACET" lights L3 --socket "$S" >/dev/null
 check "lights L3: status shows L3 on" [ "$("$FACET" status --json --socket "$S" | jget lights)" = L3 ]
@@ -113,6 +121,61 @@ kill -9 $small_pid; wait $small_pid 2>/dev/null
 check "kill -9 leaves a stale socket file" [ -S "$S" ]
 start small keep.conf && small_pid=$dpid
 check "restart replaces the stale socket" grep -q "removed stale socket" "$T/small/facetd.log"
+
+# --- socket group, unknown group, unusable output directory ---------------
+grp=""
+if [ "$(id -u)" -eq 0 ]; then getent group daemon >/dev/null && grp=daemon
+else for g in $(id -Gn); do [ "$g" != "$(id -gn)" ] && grp=$g; done; fi
+stop $small_pid
+if [ -n "$grp" ]; then
+	sed "s/^lights_timeout_s = 60/lights_timeout_s = 60\nsocket_group = $grp/" "$T/small/keep.conf" >"$T/small/grp.conf"
+	start small grp.conf && gpid=$dpid
+	check "socket_group = $grp applied" [ "$(stat -c %G "$S")" = "$grp" ]
+	stop $gpid
+else
+	echo "SKIP socket_group: no second group to test with"
+fi
+sed "s/^lights_timeout_s = 60/lights_timeout_s = 60\nsocket_group = facet-no-such-group/" "$T/small/keep.conf" >"$T/small/nogrp.conf"
+"$FACETD" -c "$T/small/nogrp.conf" 2>"$T/small/nogrp.log"; rc=$?
+check "unknown socket_group: refuses to start, naming it (rc $rc)" rc_and "$rc" 1 grep -q "socket_group: facet-no-such-group: no such group" "$T/small/nogrp.log"
+check "  and leaves no socket behind" [ ! -e "$S" ]
+touch "$T/small/afile"
+sed "s|^directory = .*|directory = $T/small/afile/results|" "$T/small/keep.conf" >"$T/small/nodir.conf"
+start small nodir.conf && npid=$dpid
+err=$("$FACET" measure --socket "$S" 2>&1); rc=$?
+check "unusable output directory: measure fails with the path (rc $rc)" rc_and "$rc" 1 grep -q "$T/small/afile/results: cannot create" <<<"$err"
+check "  daemon still idle and serving" [ "$("$FACET" status --json --socket "$S" | jget state)" = idle ]
+stop $npid
+start small keep.conf && small_pid=$dpid
+
+# --- out of file descriptors: no busy loop, recovers ------------------------
+stop $small_pid
+(ulimit -n 40; FACETD_CLIENT_IDLE_MS=700 exec "$FACETD" -c "$T/small/keep.conf" 2>>"$T/small/facetd.log") &
+epid=$!
+pids+=("$epid")
+for _ in $(seq 100); do "$FACET" status --socket "$S" >/dev/null 2>&1 && break; sleep 0.05; done
+cpu0=$(awk '{print $14 + $15}' /proc/$epid/stat)
+$PY - "$S" <<'PYEOF' &
+import socket, sys, time
+held = []
+for i in range(60):
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(sys.argv[1])      # queued in the backlog once the daemon is out of fds
+    held.append(s)
+time.sleep(1.0)
+PYEOF
+hpid=$!
+sleep 1.2
+cpu1=$(awk '{print $14 + $15}' /proc/$epid/stat)
+wait $hpid
+check "out of fds (ulimit -n 40, 60 clients): no busy loop ($((cpu1 - cpu0)) ticks in 1.2 s)" [ $((cpu1 - cpu0)) -lt 30 ]
+n=$(grep -c "pausing new connections" "$T/small/facetd.log")
+check "  logged once ($n)" [ "$n" -eq 1 ]
+ok_after=0
+for _ in $(seq 40); do "$FACET" status --socket "$S" >/dev/null 2>&1 && { ok_after=1; break; }; sleep 0.1; done
+check "  serving again once the clients are gone" [ $ok_after -eq 1 ]
+stop $epid
+start small keep.conf && small_pid=$dpid
 
 # --- reload ------------------------------------------------------------------
 cp "$T/small/keep.conf" "$T/small/keep.conf.orig"

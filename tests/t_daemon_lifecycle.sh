@@ -152,7 +152,7 @@ fi
 
 # --- sd_notify: a test that plays systemd -------------------------------------
 N=$T/notify.sock
-$H notify-listen "$N" "$T/notify.txt" 3 &
+$H notify-listen "$N" "$T/notify.txt" 20 &
 lpid=$!
 pids+=("$lpid")
 sleep 0.3
@@ -164,7 +164,7 @@ sleep 1.5
 "$FACET" measure --sample N1 --socket "$S" >/dev/null
 sleep 0.5
 kill -TERM $npid; wait $npid; rc=$?
-wait $lpid
+sleep 0.2; kill $lpid 2>/dev/null; wait $lpid 2>/dev/null
 check "notify: facetd exited 0 under a watchdog" [ $rc -eq 0 ]
 check "notify: READY=1" grep -q "READY=1" "$T/notify.txt"
 check "notify: STATUS= sent" grep -q "STATUS=" "$T/notify.txt"

@@ -29,6 +29,10 @@ check "ExecStartPre= runs --check-config" grep -q "^ExecStartPre=$P/sbin/facetd 
 check "no @placeholders left" [ -z "$(grep -l '@[A-Z]*@' "$U"/* 2>/dev/null)" ]
 if [ -d "$top/config/examples" ]; then
 	check "example /etc/facet/facet.conf installed" [ -s "$D/etc/facet/facet.conf" ]
+	if [ -x "$B/facetd" ]; then
+		out=$("$B/facetd" --check-config -c "$D/etc/facet/facet.conf" 2>&1)
+		check "installed example passes facetd --check-config ($out)" [ "$out" = "configuration OK" ]
+	fi
 	echo "# local edit" >>"$D/etc/facet/facet.conf"
 	"$top/scripts/install-data.sh" "$D" "$P" >/dev/null 2>&1
 	check "reinstall keeps an edited /etc/facet/facet.conf" grep -q "^# local edit" "$D/etc/facet/facet.conf"

@@ -304,6 +304,32 @@ static void test_16_led_measurement_free_running(void **state)
 	assert_int_equal(c.stale_rejected, 17 * 6);
 }
 
+/* The rig checks [camera] against the camera's capabilities at open. */
+static void test_caps_checked_at_open(void **state)
+{
+	struct env *e = need_camera(state);
+	struct facet_config *cfg = load(e, "127.0.0.1", 1000);
+	struct facet_rig *rig = NULL;
+	struct facet_err err = { "" };
+
+	cfg->camera.width = 4096;           /* the fake's sensor is 2048 wide */
+	assert_int_equal(facet_rig_open(cfg, &rig, &err), -EINVAL);
+	print_message("%s\n", err.msg);
+	assert_non_null(strstr(err.msg, "4096x480 outside what aravis"));
+	cfg->camera.width = W;
+	cfg->camera.pixel_format = FACET_PIXFMT_BAYER_RGGB16;
+	assert_int_equal(facet_rig_open(cfg, &rig, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "pixel_format bayer_rggb16 not supported"));
+	cfg->camera.pixel_format = FACET_PIXFMT_MONO16;
+	cfg->camera.exposures_us[1] = 1e8;  /* 100 s */
+	assert_int_equal(facet_rig_open(cfg, &rig, &err), -ERANGE);
+	print_message("%s\n", err.msg);
+	assert_non_null(strstr(err.msg, "exposures_us: 1e+08 us outside the camera's range"));
+	assert_null(rig);
+	assert_int_equal(facet_sim_lights_current(), -1);
+	facet_config_free(cfg);
+}
+
 static int kill_camera(size_t done, size_t total, void *user)
 {
 	struct env *e = user;
@@ -397,6 +423,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_16_led_measurement_triggered, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_free_running_rate, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_16_led_measurement_free_running, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_caps_checked_at_open, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_camera_killed_triggered, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_camera_killed_free_running, setup, teardown),
 	};

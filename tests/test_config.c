@@ -311,13 +311,13 @@ static void test_example_replay(void **state)
 	assert_non_null(getcwd(cwd, sizeof(cwd)));
 	snprintf(want, sizeof(want), "%s/config/examples/frames", cwd);
 	assert_string_equal(c->camera.device, want);
-	snprintf(want, sizeof(want), "%s/config/examples/measurements", cwd);
-	assert_string_equal(c->output.directory, want);
+	/* Absolute in the example: it is installed as /etc/facet/facet.conf. */
+	assert_string_equal(c->output.directory, "/var/lib/facet/measurements");
 	snprintf(want, sizeof(want), "%s/config/examples", cwd);
 	assert_string_equal(c->dir, want);
 	assert_string_equal(c->path, "config/examples/replay.conf");
 	assert_string_equal(c->camera.driver, "replay");
-	assert_int_equal(c->n_lights, 8);
+	assert_int_equal(c->n_lights, 40);
 	assert_int_equal(c->camera.n_exposures, 2);
 	assert_double_equal(c->camera.exposures_us[1], 8000, 0);
 	assert_int_equal(c->acquisition.light_driver, FACET_LIGHTS_SIM);

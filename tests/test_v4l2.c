@@ -620,7 +620,28 @@ static void test_format_not_offered(void **state)
 	struct facet_err err = { "" };
 	assert_int_equal(ops->configure(priv, &s, &err), -ENOTSUP);
 	assert_non_null(strstr(err.msg, FAKE_PATH ": pixel_format bayer_rggb16: not offered"));
-	assert_non_null(strstr(err.msg, "offers GREY"));
+	assert_non_null(strstr(err.msg, "offers GREY YUYV"));
+	close_checked(priv);
+}
+
+/* A webcam with only YUYV: mono8 from its Y samples. */
+static void test_yuyv_luma(void **state)
+{
+	(void)state;
+	F.fourccs[0] = V4L2_PIX_FMT_YUYV;
+	F.n_fourccs = 1;
+	void *priv = open_ok();
+	struct facet_camera_caps caps;
+	assert_int_equal(ops->query(priv, &caps), 0);
+	assert_int_equal(caps.formats, 1u << FACET_PIXFMT_MONO8);
+	struct facet_camera_settings s = settings(64, 16, FACET_PIXFMT_MONO8, 8);
+	configure_ok(priv, &s);
+	assert_int_equal(F.fmt.pixelformat, V4L2_PIX_FMT_YUYV);
+	start_ok(priv);
+	struct facet_frame f;
+	frame_ok(priv, &f);
+	/* the fake writes 16-bit LE values: the Y byte is the low one */
+	check_mono(&f, 0, 8);
 	close_checked(priv);
 }
 
@@ -949,6 +970,7 @@ int main(void)
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test_setup_teardown(test_negotiation_adjusts_size, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_format_not_offered, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_yuyv_luma, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_stream_cycles_buffers, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_sequence_gap_is_visible, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_error_and_short_buffers_incomplete, setup, teardown),

@@ -84,10 +84,12 @@ def main():
         hi = np.where(left, u2, hi); lo = np.where(left, lo, u1)
         nu1 = np.where(left, hi - g * (hi - lo), u2)
         nu2 = np.where(left, u1, lo + g * (hi - lo))
-        nf = chi2(np.where(left, nu1, nu2))
+        nf = chi2(np.exp(np.where(left, nu1, nu2)))
         f1, f2 = np.where(left, nf, f2), np.where(left, f1, nf)
         u1, u2 = nu1, nu2
     t_best = np.exp(np.where(f1 <= f2, u1, u2))
+    global DEBUG
+    DEBUG = dict(chi2=chi2, sigma_c=sigma_c, grid=grid, vals=vals)
     sigma = 1 / np.sqrt(t_best)
     el = time.perf_counter() - t0
     rate = npx / el
@@ -99,4 +101,5 @@ def main():
     print("bench: C fit is %.0fx faster than numpy (C: all cores; per core %.0fx)"
           % (c_rate / rate, c_rate / rate / max(1, __import__('os').cpu_count())))
 
-main()
+if __name__ == "__main__":
+    main()

@@ -97,6 +97,7 @@ measure_record() {
 
 measure_daemon() {
 	rm -rf $M/out; mkdir -p $M/out
+	rm -f $M/facetd.sock
 	facetd -c $M/facet.conf > /tmp/facetd.log 2>&1 &
 	dpid=$!
 	i=0
@@ -135,12 +136,53 @@ measure_daemon() {
 	else pass measure-facetd; fi
 }
 
+# SIGTERM to facetd in the middle of a measurement's acquisition: facetd
+# exits 0, the LEDs are off, and no result directory (nor temporary) is left.
+measure_daemon_sigterm() {
+	rm -rf $M/out; mkdir -p $M/out
+	sed 's/^frames_per_exposure = 2/frames_per_exposure = 8/' $M/facet.conf > $M/long.conf
+	rm -f $M/facetd.sock
+	facetd -c $M/long.conf > /tmp/facetd.log 2>&1 &
+	dpid=$!
+	i=0
+	while [ ! -S $M/facetd.sock ] && [ $i -lt 100 ] && kill -0 $dpid 2>/dev/null; do
+		usleep 100000; i=$((i + 1))
+	done
+	rm -f /tmp/stop
+	# shellcheck disable=SC2086
+	vm_gpiowatch -p -o 0,1,2,3 -s /tmp/stop -t 200 $WATCH > /tmp/watch 2>&1 &
+	wpid=$!
+	usleep 200000
+	trace_start
+	facet measure -c $M/long.conf --sample vmterm > /tmp/out 2>&1 &
+	cpid=$!
+	# Wait until the second LED has come on (initial, L1 on, off, L2 on).
+	i=0
+	while [ "$(grep -c '^WATCH [0-9]' /tmp/watch)" -lt 4 ] && [ $i -lt 300 ]; do
+		usleep 100000; i=$((i + 1))
+	done
+	kill -TERM $dpid; wait $dpid; dr=$?
+	wait $cpid; cr=$?
+	watch_end
+	indent < /tmp/out
+	tail -4 /tmp/facetd.log | indent
+	n=$(ls -A $M/out | wc -l)
+	if [ $i -ge 300 ]; then fail measure-facetd-sigterm "the measurement never switched a second LED on"
+	elif [ $dr != 0 ]; then fail measure-facetd-sigterm "facetd exit $dr after SIGTERM, expected 0"
+	elif [ $cr = 0 ]; then fail measure-facetd-sigterm "facet measure exit 0 for an interrupted measurement"
+	elif [ "$n" != 0 ]; then ls -lA $M/out | indent; fail measure-facetd-sigterm "$n entries left in $M/out"
+	elif [ $w != 0 ]; then fail measure-facetd-sigterm "$(grep 'WATCH FAIL' /tmp/watch | head -1)"
+	elif [ $t != 0 ]; then fail measure-facetd-sigterm "$last"
+	else pass measure-facetd-sigterm; fi
+}
+
 if [ $HAVE_VIDEO = 0 ] || [ $HAVE_GPIO = 0 ]; then
 	skip measure-record "needs vivid and gpio-sim"; skip measure-facetd "needs vivid and gpio-sim"
+	skip measure-facetd-sigterm "needs vivid and gpio-sim"
 else
 	v4l2-ctl -d /dev/video0 -i 0 >/dev/null 2>&1
 	write_conf
 	if [ -x /vm/facet ]; then measure_record; else skip measure-record "no facet binary"; fi
-	if [ -x /vm/facet ] && [ -x /vm/facetd ]; then measure_daemon
-	else skip measure-facetd "no facetd or facet binary"; fi
+	if [ -x /vm/facet ] && [ -x /vm/facetd ]; then measure_daemon; measure_daemon_sigterm
+	else skip measure-facetd "no facetd or facet binary"; skip measure-facetd-sigterm "no facetd"; fi
 fi

@@ -110,7 +110,10 @@ build_gpio_sim() {
 	echo 'obj-m := irq_sim_mod.o gpio-sim.o' >"$m/Kbuild"
 	make -C "$hdr" M="$m" -j2 modules >"$WORK/kbuild.log" 2>&1 || { tail -5 "$WORK/kbuild.log"; return 1; }
 	mkdir -p "$MODDIR.tmp" && cp "$m/gpio-sim.ko" "$m/irq_sim_mod.ko" "$MODDIR.tmp/" &&
-		rm -rf "$MODDIR" && mv "$MODDIR.tmp" "$MODDIR"
+		rm -rf "$MODDIR" && mv "$MODDIR.tmp" "$MODDIR" || return 1
+	# The unpacked headers (85 MB) are only needed to build again; the
+	# packages stay in the cache.
+	rm -rf "$x"
 }
 HAVE_GPIOSIM=1
 if [ ! -f "$MODDIR/gpio-sim.ko" ]; then
