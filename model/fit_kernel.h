@@ -13,42 +13,6 @@
 
 #define FK_INLINE static inline __attribute__((always_inline))
 
-/* exp(x) for x <= 0, relative error < 1e-15; exp(x) = 0 below -300 so no
- * denormal ever reaches the accumulations (they would cost ~100 cycles
- * each on x86). Written without calls or branches so loops vectorise. */
-FK_INLINE double fk_exp_neg(double x)
-{
-	const double shift = 0x1.8p52;          /* rounds to an integer in the low mantissa bits */
-	const double ln2_hi = 0x1.62e42fefa3800p-1;
-	const double ln2_lo = 0x1.ef35793c76730p-45;
-	double xc = x < -300.0 ? -300.0 : x;
-	double kd = xc * 1.4426950408889634 + shift;
-	uint64_t kbits, sbits;
-	double k, r, p, s;
-
-	memcpy(&kbits, &kd, sizeof(kbits));
-	k = kd - shift;
-	r = xc - k * ln2_hi - k * ln2_lo;       /* |r| <= ln2/2 */
-	p = 1.0 / 479001600.0;                  /* Taylor to degree 12: 2e-16 on |r| <= 0.347 */
-	p = p * r + 1.0 / 39916800.0;
-	p = p * r + 1.0 / 3628800.0;
-	p = p * r + 1.0 / 362880.0;
-	p = p * r + 1.0 / 40320.0;
-	p = p * r + 1.0 / 5040.0;
-	p = p * r + 1.0 / 720.0;
-	p = p * r + 1.0 / 120.0;
-	p = p * r + 1.0 / 24.0;
-	p = p * r + 1.0 / 6.0;
-	p = p * r + 0.5;
-	p = p * r + 1.0;
-	p = p * r + 1.0;
-	/* The mantissa holds 2^51 + k; shifting by 52 drops everything above
-	 * k + 1023, which is the biased exponent of 2^k. */
-	sbits = (kbits + 1023) << 52;
-	memcpy(&s, &sbits, sizeof(s));
-	return x < -300.0 ? 0.0 : p * s;
-}
-
 /* Unpolarised Fresnel reflectance for incidence from air on n + ik at
  * cos(theta) = c, in real arithmetic (the a^2, b^2 form; valid for
  * dielectrics, k = 0, and conductors). The p term is multiplied through by
@@ -134,8 +98,12 @@ FK_INLINE fk_v4d fk_load(const double *p)
 	return *(const fk_v4d *)__builtin_assume_aligned(p, 32);
 }
 
-/* fk_exp_neg on four lanes at once, the same arithmetic written with
- * vector extensions so that it is 4-wide wherever the clone has AVX2. */
+/* exp(x) for x <= 0 on four lanes, relative error < 1e-15; exp(x) = 0
+ * below -300 so no denormal ever reaches the accumulations (they would
+ * cost ~100 cycles each on x86). Range reduction x = k ln2 + r with the
+ * round-to-integer shift trick, Taylor series to degree 12 on |r| <= ln2/2
+ * (2e-16), 2^k built in the exponent bits. Vector extensions make it
+ * 4-wide wherever the clone has AVX2. */
 typedef long long fk_v4i __attribute__((vector_size(32)));
 
 FK_INLINE fk_v4d fk_exp_neg4(fk_v4d x)

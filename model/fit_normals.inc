@@ -281,8 +281,9 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 		/* Jacobian at x (bases are for the current normal). */
 		double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
 		double t = 1.0 / (x[2] * x[2]);
+		fk_exp_all(n, s->a, t, s->ek);
 		for (int j = 0; j < n; j++) {
-			double e = fk_exp_neg(-s->a[j] * t);
+			double e = s->ek[j];
 			J[0][j] = s->A[j];
 			J[1][j] = c * s->B[j] * e;
 			J[2][j] = x[1] * s->B[j] * e * (dc + c * 2.0 * s->a[j] / (x[2] * x[2] * x[2]));
@@ -391,8 +392,7 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 	 * normal matrix as the planar case uses for 3. */
 	bases_for_normal(job, s, px, nrm);
 	double t = 1.0 / (x[2] * x[2]);
-	for (int j = 0; j < n; j++)
-		s->ek[j] = fk_exp_neg(-s->a[j] * t);
+	fk_exp_all(n, s->a, t, s->ek);
 	double q = x[1] * facet_c_norm(x[2]);
 	int m = 0;
 	for (int j = 0; j < n; j++)

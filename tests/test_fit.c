@@ -26,14 +26,14 @@ static void test_exp_kernel(void **state)
 	(void)state;
 	double worst = 0;
 	for (double x = -299.0; x <= 0.0; x += 0.0137) {
-		double rel = fabs(fk_exp_neg(x) - exp(x)) / exp(x);
+		fk_v4d v = fk_exp_neg4((fk_v4d){ x, x, x, x });
+		double rel = fabs(v[2] - exp(x)) / exp(x);
 		if (rel > worst)
 			worst = rel;
 	}
 	assert_true(worst < 1e-15);
-	assert_true(fk_exp_neg(-301.0) == 0.0);
-	assert_true(fk_exp_neg(-1e6) == 0.0);
-	assert_true(fk_exp_neg(0.0) == 1.0);
+	fk_v4d edge = fk_exp_neg4((fk_v4d){ -301.0, -1e6, 0.0, -299.0 });
+	assert_true(edge[0] == 0.0 && edge[1] == 0.0 && edge[2] == 1.0 && edge[3] > 0.0);
 }
 
 static void test_acos_kernel(void **state)

@@ -14,30 +14,16 @@
 
 #include <cmocka.h>
 
+#include "tests/helpers/tmpdir.h"
+
 #include "io/frameset.h"
 #include "io/image.h"
 
-static char tmpdir[256];
-
-static int setup(void **state)
-{
-	(void)state;
-	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-frameset-XXXXXX");
-	return mkdtemp(tmpdir) ? 0 : -1;
-}
-
-static int teardown(void **state)
-{
-	char cmd[300];
-	(void)state;
-	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
-	return system(cmd) == 0 ? 0 : -1;
-}
 
 static const char *subdir(const char *name)
 {
 	static char buf[512];
-	snprintf(buf, sizeof(buf), "%s/%s", tmpdir, name);
+	snprintf(buf, sizeof(buf), "%s/%s", facet_test_tmpdir, name);
 	mkdir(buf, 0755);
 	return buf;
 }
@@ -338,5 +324,5 @@ int main(void)
 		cmocka_unit_test(test_manifest_ok_and_missing),
 		cmocka_unit_test(test_check_config),
 	};
-	return cmocka_run_group_tests(tests, setup, teardown);
+	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }

@@ -13,35 +13,21 @@
 #include <unistd.h>
 
 #include <cmocka.h>
+
+#include "tests/helpers/tmpdir.h"
 #include <png.h>
 #include <tiffio.h>
 
 #include "io/image.h"
 
-static char tmpdir[256];
 
 static const char *tpath(const char *name)
 {
 	static char buf[4][512];
 	static int k;
 	k = (k + 1) % 4;
-	snprintf(buf[k], sizeof(buf[k]), "%s/%s", tmpdir, name);
+	snprintf(buf[k], sizeof(buf[k]), "%s/%s", facet_test_tmpdir, name);
 	return buf[k];
-}
-
-static int setup(void **state)
-{
-	(void)state;
-	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-image-XXXXXX");
-	return mkdtemp(tmpdir) ? 0 : -1;
-}
-
-static int teardown(void **state)
-{
-	char cmd[300];
-	(void)state;
-	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
-	return system(cmd) == 0 ? 0 : -1;
 }
 
 static struct facet_image make_u16(int w, int h)
@@ -418,5 +404,5 @@ int main(void)
 		cmocka_unit_test(test_unknown_and_missing),
 		cmocka_unit_test(test_f32_wrong_size),
 	};
-	return cmocka_run_group_tests(tests, setup, teardown);
+	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }

@@ -15,26 +15,12 @@
 
 #include <cmocka.h>
 
+#include "tests/helpers/tmpdir.h"
+
 #include "io/frameset.h"
 #include "io/image.h"
 #include "io/merge.h"
 
-static char tmpdir[256];
-
-static int setup(void **state)
-{
-	(void)state;
-	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-merge-XXXXXX");
-	return mkdtemp(tmpdir) ? 0 : -1;
-}
-
-static int teardown(void **state)
-{
-	char cmd[300];
-	(void)state;
-	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
-	return system(cmd) == 0 ? 0 : -1;
-}
 
 static const char *tpath(const char *a, const char *b)
 {
@@ -42,9 +28,9 @@ static const char *tpath(const char *a, const char *b)
 	static int k;
 	k = (k + 1) % 4;
 	if (b)
-		snprintf(buf[k], sizeof(buf[k]), "%s/%s/%s", tmpdir, a, b);
+		snprintf(buf[k], sizeof(buf[k]), "%s/%s/%s", facet_test_tmpdir, a, b);
 	else
-		snprintf(buf[k], sizeof(buf[k]), "%s/%s", tmpdir, a);
+		snprintf(buf[k], sizeof(buf[k]), "%s/%s", facet_test_tmpdir, a);
 	return buf[k];
 }
 
@@ -414,5 +400,5 @@ int main(void)
 		cmocka_unit_test(test_pixel_mask),
 		cmocka_unit_test(test_bench_size),
 	};
-	return cmocka_run_group_tests(tests, setup, teardown);
+	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }

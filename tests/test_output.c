@@ -14,6 +14,8 @@
 #include <unistd.h>
 
 #include <cmocka.h>
+
+#include "tests/helpers/tmpdir.h"
 #include <png.h>
 #include <tiffio.h>
 
@@ -22,29 +24,13 @@
 
 #define DEG (3.14159265358979323846 / 180.0)
 
-static char tmpdir[256];
-
-static int setup(void **state)
-{
-	(void)state;
-	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-output-XXXXXX");
-	return mkdtemp(tmpdir) ? 0 : -1;
-}
-
-static int teardown(void **state)
-{
-	char cmd[300];
-	(void)state;
-	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
-	return system(cmd) == 0 ? 0 : -1;
-}
 
 static const char *tpath(const char *name)
 {
 	static char buf[4][600];
 	static int k;
 	k = (k + 1) % 4;
-	snprintf(buf[k], sizeof(buf[k]), "%s/%s", tmpdir, name);
+	snprintf(buf[k], sizeof(buf[k]), "%s/%s", facet_test_tmpdir, name);
 	return buf[k];
 }
 
@@ -387,5 +373,5 @@ int main(void)
 		cmocka_unit_test(test_report_edge_cases),
 		cmocka_unit_test(test_preview),
 	};
-	return cmocka_run_group_tests(tests, setup, teardown);
+	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }

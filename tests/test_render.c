@@ -13,6 +13,8 @@
 #include <sys/stat.h>
 #include <unistd.h>
 #include <cmocka.h>
+
+#include "tests/helpers/tmpdir.h"
 #include <tiffio.h>
 
 #include "config/config.h"
@@ -22,22 +24,6 @@
 
 #define PI 3.14159265358979323846
 
-static char tmpdir[256];
-
-static int setup(void **state)
-{
-	(void)state;
-	snprintf(tmpdir, sizeof(tmpdir), "/tmp/facet-test-render-XXXXXX");
-	return mkdtemp(tmpdir) ? 0 : -1;
-}
-
-static int teardown(void **state)
-{
-	char cmd[512];
-	(void)state;
-	snprintf(cmd, sizeof(cmd), "rm -rf '%s'", tmpdir);
-	return system(cmd) == 0 ? 0 : -1;
-}
 
 /* 64 x 48 camera 300 mm above the origin looking straight down, three
  * point LEDs and two exposures. */
@@ -64,7 +50,7 @@ static struct facet_config *load_conf(const char *text)
 {
 	struct facet_config *cfg = NULL;
 	struct facet_config_errors errs = { 0 };
-	int r = facet_config_load_string(text, "test.conf", tmpdir, &cfg, &errs);
+	int r = facet_config_load_string(text, "test.conf", facet_test_tmpdir, &cfg, &errs);
 	for (size_t i = 0; i < errs.n; i++)
 		print_error("config: %s\n", errs.lines[i]);
 	facet_config_errors_free(&errs);
@@ -81,7 +67,7 @@ static struct facet_config *bench(int fpe, const char *extra_camera, bool dark)
 
 static void out_path(char *buf, size_t n, const char *name)
 {
-	snprintf(buf, n, "%s/%s", tmpdir, name);
+	snprintf(buf, n, "%s/%s", facet_test_tmpdir, name);
 }
 
 static void read_frame(const char *dir, const struct facet_frame_info *fi, struct facet_image *img)
@@ -506,5 +492,5 @@ int main(void)
 		cmocka_unit_test(test_config_copy_replays),
 		cmocka_unit_test(test_failures_leave_nothing),
 	};
-	return cmocka_run_group_tests(tests, setup, teardown);
+	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }
