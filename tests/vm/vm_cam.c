@@ -291,6 +291,16 @@ static int cmd_fps(double seconds, int w, int h, enum facet_pixel_format fmt, do
 		facet_camera_close(cam);
 		return 1;
 	}
+	/* Warm-up: vivid has been seen to hand out sequence 0 twice right
+	 * after new DV timings; the sustained rate is what is measured. */
+	for (int k = 0; k < 5; k++) {
+		struct facet_frame f;
+		if (facet_camera_get_frame(cam, 3000, &f, &err) < 0 || f.status != FACET_FRAME_OK) {
+			printf("VMCAM FAIL fps warm-up frame %d: %s\n", k, err.msg);
+			facet_camera_close(cam);
+			return 1;
+		}
+	}
 	t_start = mono_ns();
 	while ((double)(mono_ns() - t_start) < seconds * 1e9) {
 		struct facet_frame f;
