@@ -159,53 +159,30 @@ static int frame_to_writer(void *user, const char *light_id, double exposure_us,
 	return facet_frameset_writer_add(user, light_id, exposure_us, gain_db, timestamp_ns, f->pixels, err);
 }
 
-static int write_all(int fd, const char *buf, size_t n)
+/* The configuration in force, as facet_config_dump() writes it: defaults
+ * included and every path absolute, so the frame set fits (and replays)
+ * wherever it is moved to, and a later edit of the original file cannot
+ * make the copy lie about what was used. */
+static int write_config(const struct facet_config *cfg, const char *dir, struct facet_err *err)
 {
-	while (n > 0) {
-		ssize_t w = write(fd, buf, n);
-		if (w < 0 && errno == EINTR)
-			continue;
-		if (w < 0)
-			return -errno;
-		buf += w;
-		n -= (size_t)w;
-	}
-	return 0;
-}
-
-/* The configuration text as the user wrote it (comments included). */
-static int copy_config(const struct facet_config *cfg, const char *dir, struct facet_err *err)
-{
-	char dst[FACET_PATH_MAX + 32], buf[65536];
-	int in, out, r = 0;
-	ssize_t n;
+	char dst[FACET_PATH_MAX + 32];
+	FILE *f;
+	int fd;
 
 	snprintf(dst, sizeof(dst), "%s/%s", dir, FACET_FRAMESET_CONF);
-	out = open(dst, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-	if (out < 0)
+	fd = open(dst, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+	if (fd < 0)
 		return facet_err_set(err, -errno, "%s: %s", dst, strerror(errno));
-	if (!cfg->path[0]) {
-		FILE *f = fdopen(out, "w");
-		if (!f || facet_config_dump(cfg, f) < 0 || fclose(f) != 0)
-			return facet_err_set(err, -EIO, "%s: cannot write the configuration", dst);
-		return 0;
+	f = fdopen(fd, "w");
+	if (!f) {
+		close(fd);
+		return facet_err_set(err, -ENOMEM, "%s: cannot write the configuration", dst);
 	}
-	in = open(cfg->path, O_RDONLY | O_CLOEXEC);
-	if (in < 0)
-		r = facet_err_set(err, -errno, "%s: %s", cfg->path, strerror(errno));
-	while (r == 0 && (n = read(in, buf, sizeof(buf))) != 0) {
-		if (n < 0 && errno == EINTR)
-			continue;
-		if (n < 0)
-			r = facet_err_set(err, -errno, "%s: %s", cfg->path, strerror(errno));
-		else if ((r = write_all(out, buf, (size_t)n)) < 0)
-			facet_err_set(err, r, "%s: %s", dst, strerror(-r));
+	if (facet_config_dump(cfg, f) < 0 || fflush(f) != 0 || fsync(fd) != 0) {
+		fclose(f);
+		return facet_err_set(err, -EIO, "%s: cannot write the configuration", dst);
 	}
-	if (in >= 0)
-		close(in);
-	if (close(out) < 0 && r == 0)
-		r = facet_err_set(err, -EIO, "%s: %s", dst, strerror(errno));
-	return r;
+	return fclose(f) == 0 ? 0 : facet_err_set(err, -EIO, "%s: %s", dst, strerror(errno));
 }
 
 static int record_into(struct facet_rig *rig, const char *tmp, const struct facet_acq_hooks *hooks,
@@ -224,7 +201,7 @@ static int record_into(struct facet_rig *rig, const char *tmp, const struct face
 		r = facet_frameset_writer_finish(w, err);
 	facet_frameset_writer_free(w);
 	if (r == 0)
-		r = copy_config(rig->cfg, tmp, err);
+		r = write_config(rig->cfg, tmp, err);
 	return r;
 }
 
