@@ -114,6 +114,16 @@ static int configure_camera(struct facet_rig *rig, struct facet_err *err)
 		return facet_err_set(err, -EINVAL, "camera: %s adjusted %dx%d to %dx%d; set [camera] width "
 				     "and height to a size it supports", facet_camera_describe(rig->cam),
 				     c->width, c->height, s.width, s.height);
+	/* Samples deeper than [camera] bit_depth would exceed the frame set's
+	 * range and its saturation level: refuse. Shallower ones fit, but the
+	 * default saturation level would then be too high: say so. */
+	if (s.bit_depth > c->bit_depth)
+		return facet_err_set(err, -EINVAL, "camera: %s delivers %d-bit samples; set [camera] "
+				     "bit_depth = %d (and saturation)", facet_camera_describe(rig->cam),
+				     s.bit_depth, s.bit_depth);
+	if (s.bit_depth < c->bit_depth)
+		add_note(rig, "camera delivers %d-bit samples, [camera] bit_depth is %d: check saturation",
+			 s.bit_depth, c->bit_depth);
 	if (fabs(s.exposure_us - c->exposures_us[0]) > 1e-9 * c->exposures_us[0])
 		add_note(rig, "exposure %g us applied as %g us", c->exposures_us[0], s.exposure_us);
 	return 0;
