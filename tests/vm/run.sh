@@ -39,9 +39,9 @@ trap 'rm -rf "$WORK"' EXIT
 mkdir -p "$CACHE" "$OUT" || skip_all "cannot create $CACHE or $OUT"
 
 # ---- host packages ---------------------------------------------------------
-PKGS="qemu-system-x86 linux-image-amd64 busybox-static cpio kmod v4l-utils"
+PKGS="qemu-system-x86 linux-image-amd64 busybox-static cpio kmod v4l-utils xz-utils"
 need_install() {
-	command -v qemu-system-x86_64 >/dev/null && command -v cpio >/dev/null &&
+	command -v qemu-system-x86_64 >/dev/null && command -v cpio >/dev/null && command -v xz >/dev/null &&
 		command -v modprobe >/dev/null && command -v v4l2-ctl >/dev/null &&
 		[ -x /bin/busybox ] && file_static /bin/busybox && find_kernel >/dev/null
 }
