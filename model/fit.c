@@ -160,6 +160,7 @@ FK_INLINE void light_vectors(const struct light_soa *L, const double P[3], struc
 	double *restrict lx = s->lx, *restrict ly = s->ly, *restrict lz = s->lz, *restrict E = s->E;
 	const double P0 = P[0], P1 = P[1], P2 = P[2];
 	const int n = L->n;
+#pragma GCC ivdep
 	for (int j = 0; j < n; j++) {
 		double d = dist[j];
 		double dx = px[j] - (1.0 - d) * P0;
@@ -170,7 +171,7 @@ FK_INLINE void light_vectors(const struct light_soa *L, const double P[3], struc
 		lx[j] = dx * inv;
 		ly[j] = dy * inv;
 		lz[j] = dz * inv;
-		E[j] = J[j] * (d + (1.0 - d) / r2);
+		E[j] = J[j] * (d + (1.0 - d) * inv * inv);
 	}
 	if (L->any_exponent) {
 		for (int j = 0; j < L->n; j++) {
@@ -192,9 +193,12 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 	const double vx = px->v[0], vy = px->v[1], vz = px->v[2];
 	const double nv = nx * vx + ny * vy + nz * vz;
 	const double cam = px->cam;
+	const double cam_4nv = cam / (4.0 * nv);
 	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
 	const double *restrict Ej = s->E;
 	double *restrict A = s->A, *restrict B = s->B, *restrict a = s->a;
+	/* The scratch arrays never overlap (scratch_init): no alias checks. */
+#pragma GCC ivdep
 	for (int j = 0; j < nl_count; j++) {
 		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
 		double hx = lx + vx, hy = ly + vy, hz = lz + vz;
@@ -217,7 +221,7 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 		a[j] = 0.5 * alpha * alpha;
 		lit = nl > 0 ? 1.0 : 0.0;
 		A[j] = lit * cam * Ej[j] * nl;
-		B[j] = lit * cam * Ej[j] * F * g / (4.0 * nv);
+		B[j] = lit * cam_4nv * Ej[j] * F * g;
 	}
 }
 
@@ -311,7 +315,7 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 			fc = fa;
 			have = 0;
 		}
-		tol = 1e-7;            /* in ln t: sigma to 5e-8 relative, far below any noise */
+		tol = 1e-6;            /* in ln t: sigma to 5e-7 relative, 1000x below the best noise floor */
 		m = 0.5 * (c - b);
 		if (fabs(m) <= tol || fb == 0)
 			break;
