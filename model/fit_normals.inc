@@ -214,6 +214,95 @@ static inline void normal_from_tilt(const double n0[3], const double t1[3], cons
 	n[2] /= l;
 }
 
+/* Jacobian of the model at x = (kd, ks, sigma, p, q), analytic for the
+ * first three and forward differences for the tilts, and the weighted
+ * normal matrix M = J^T W J and gradient g = J^T W r. pred holds the model
+ * at x; on return the bases are those of the normal nrm (= tilt x[3], x[4]). */
+FK_INLINE void lm_normal_matrix(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
+				const double n0[3], const double t1[3], const double t2[3],
+				const double nrm[3], const double x[5], const double *wall,
+				const double *Sall, const double *pred, double J[5][FACET_MAX_LIGHTS],
+				double M[5][5], double g[5])
+{
+	const int n = job->L.n;
+	const double h = 1e-6;
+	double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
+	double t = 1.0 / (x[2] * x[2]);
+
+	fk_exp_all(n, s->a, t, s->ek);
+	for (int j = 0; j < n; j++) {
+		double e = s->ek[j];
+		J[0][j] = s->A[j];
+		J[1][j] = c * s->B[j] * e;
+		J[2][j] = x[1] * s->B[j] * e * (dc + c * 2.0 * s->a[j] / (x[2] * x[2] * x[2]));
+	}
+	for (int d = 0; d < 2; d++) {
+		double np[3];
+		normal_from_tilt(n0, t1, t2, x[3] + (d == 0 ? h : 0), x[4] + (d == 1 ? h : 0), np);
+		bases_for_normal(job, s, px, np);
+		chi2_at(n, s, wall, x[0], x[1] * c, t, J[3 + d]);
+		for (int j = 0; j < n; j++)
+			J[3 + d][j] = (J[3 + d][j] - pred[j]) / h;
+	}
+	bases_for_normal(job, s, px, nrm);
+	memset(M, 0, sizeof(double) * 25);
+	memset(g, 0, sizeof(double) * 5);
+	for (int j = 0; j < n; j++) {
+		double r = Sall[j] - pred[j];
+		for (int a = 0; a < 5; a++) {
+			g[a] += wall[j] * J[a][j] * r;
+			for (int b = a; b < 5; b++)
+				M[a][b] += wall[j] * J[a][j] * J[b][j];
+		}
+	}
+	for (int a = 0; a < 5; a++)
+		for (int b = 0; b < a; b++)
+			M[a][b] = M[b][a];
+}
+
+/* (M^-1)[k][k] for the parameters flagged in use[] (the others held fixed),
+ * by Gauss–Jordan on the reduced matrix. NAN when singular. */
+static inline double inverse_diag(const double M[5][5], const int use[5], int k)
+{
+	int idx[5], m = 0, kk = -1;
+	double A[5][10];
+	for (int i = 0; i < 5; i++)
+		if (use[i]) {
+			if (i == k)
+				kk = m;
+			idx[m++] = i;
+		}
+	if (kk < 0)
+		return NAN;
+	for (int r = 0; r < m; r++)
+		for (int c = 0; c < 2 * m; c++)
+			A[r][c] = c < m ? M[idx[r]][idx[c]] : (c - m == r);
+	for (int col = 0; col < m; col++) {
+		int piv = col;
+		for (int r = col + 1; r < m; r++)
+			if (fabs(A[r][col]) > fabs(A[piv][col]))
+				piv = r;
+		if (!(fabs(A[piv][col]) > 0))
+			return NAN;
+		for (int c = 0; c < 2 * m; c++) {
+			double tmp = A[col][c];
+			A[col][c] = A[piv][c];
+			A[piv][c] = tmp;
+		}
+		double d = A[col][col];
+		for (int c = 0; c < 2 * m; c++)
+			A[col][c] /= d;
+		for (int r = 0; r < m; r++) {
+			if (r == col)
+				continue;
+			double f = A[r][col];
+			for (int c = 0; c < 2 * m; c++)
+				A[r][c] -= f * A[col][c];
+		}
+	}
+	return A[kk][m + kk];
+}
+
 /* Levenberg–Marquardt on x = (kd, ks, sigma, p, q). */
 FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
 			      int n_usable, struct pixel_out *o)
@@ -278,40 +367,8 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 	double chi2 = chi2_at(n, s, wall, x[0], x[1] * facet_c_norm(x[2]), 1.0 / (x[2] * x[2]), pred);
 
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
-		/* Jacobian at x (bases are for the current normal). */
-		double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
-		double t = 1.0 / (x[2] * x[2]);
-		fk_exp_all(n, s->a, t, s->ek);
-		for (int j = 0; j < n; j++) {
-			double e = s->ek[j];
-			J[0][j] = s->A[j];
-			J[1][j] = c * s->B[j] * e;
-			J[2][j] = x[1] * s->B[j] * e * (dc + c * 2.0 * s->a[j] / (x[2] * x[2] * x[2]));
-		}
-		/* Forward differences for the two tilts (pred holds the model at x). */
-		const double h = 1e-6;
-		for (int d = 0; d < 2; d++) {
-			double np[3];
-			normal_from_tilt(n0, t1, t2, x[3] + (d == 0 ? h : 0), x[4] + (d == 1 ? h : 0), np);
-			bases_for_normal(job, s, px, np);
-			chi2_at(n, s, wall, x[0], x[1] * c, t, J[3 + d]);
-			for (int j = 0; j < n; j++)
-				J[3 + d][j] = (J[3 + d][j] - pred[j]) / h;
-		}
-		bases_for_normal(job, s, px, nrm);
-
-		double M[5][5] = { { 0 } }, g[5] = { 0 };
-		for (int j = 0; j < n; j++) {
-			double r = Sall[j] - pred[j];
-			for (int a = 0; a < 5; a++) {
-				g[a] += wall[j] * J[a][j] * r;
-				for (int b = a; b < 5; b++)
-					M[a][b] += wall[j] * J[a][j] * J[b][j];
-			}
-		}
-		for (int a = 0; a < 5; a++)
-			for (int b = 0; b < a; b++)
-				M[a][b] = M[b][a];
+		double M[5][5], g[5];
+		lm_normal_matrix(job, s, px, n0, t1, t2, nrm, x, wall, Sall, pred, J, M, g);
 
 		int accepted = 0;
 		for (int tries = 0; tries < 10 && !accepted; tries++) {
@@ -411,6 +468,17 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 	}
 	o->at_bound = x[2] <= st->sigma_min * (1 + 1e-9) || x[2] >= st->sigma_max * (1 - 1e-9);
 	o->sigma = (float)x[2];
-	o->sigma_err = (float)sigma_std_error(n, s, x[0], x[1], x[2], chi2, m > 2 ? m - 2 : 0);
+	/* Standard error of sigma from the full 5-parameter normal matrix
+	 * (the normal's uncertainty included), scaled by the reduced chi2;
+	 * k_d held when it sits on its bound. */
+	{
+		double M[5][5], g[5];
+		const int use[5] = { x[0] > 0, 1, 1, 1, 1 };
+		int p = 4 + use[0];
+		chi2_at(n, s, wall, x[0], q, t, pred);
+		lm_normal_matrix(job, s, px, n0, t1, t2, nrm, x, wall, Sall, pred, J, M, g);
+		double v = inverse_diag(M, use, 2);
+		o->sigma_err = m > p && v >= 0 ? (float)sqrt(v * chi2 / (m - p)) : NAN;
+	}
 	o->fitted = 1;
 }

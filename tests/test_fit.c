@@ -104,7 +104,7 @@ static char *conf_with_dome(const char *head, bool distant)
 			d[k] = cos(off) * m[k] + sin(off) * (cos(az) * u[k] + sin(az) * w[k]);
 		if (distant)
 			n += (size_t)snprintf(s + n, cap - n, "[light L%d]\ndirection = %.12f, %.12f, %.12f\nintensity = %g\n",
-					      i + 1, d[0], d[1], d[2], 1e6 * (1 + 0.05 * sin(i)));
+					      i + 1, d[0], d[1], d[2], 1e6 / (400.0 * 400.0) * (1 + 0.05 * sin(i)));
 		else
 			n += (size_t)snprintf(s + n, cap - n, "[light L%d]\nposition = %.9f, %.9f, %.9f\nintensity = %g\n",
 					      i + 1, 400 * d[0], 400 * d[1], 400 * d[2], 1e6 * (1 + 0.05 * sin(i)));
@@ -364,6 +364,44 @@ static void test_normals_tilted(void **state)
 	free(conf);
 }
 
+/* fit_normals with noise: the reported standard error of sigma (from the
+ * 5-parameter normal matrix) matches the actual scatter. */
+static void test_normals_standard_error(void **state)
+{
+	(void)state;
+	static const char *ortho =
+		"[camera]\ndriver = replay\ndevice = .\nwidth = 40\nheight = 30\n"
+		"pixel_format = mono16\nbit_depth = 12\nexposures_us = 1000, 8000\n"
+		"fx = 400\nfy = 400\ncx = 19.5\ncy = 14.5\nf_number = 4\nprojection = orthographic\npixel_mm = 0.1\n"
+		"position = 0, -192.8, 229.8\nlook_at = 0, 0, 0\nup = 0, 1, 0\n"
+		"[sample]\nrefractive_index = 1.5\nextinction = 0\n"
+		"[fit]\nsigma_min_deg = 0.5\nsigma_max_deg = 30\nmin_samples = 6\nfit_normals = true\n";
+	double n[3] = { sin(4 * FACET_DEG) * cos(2.0), sin(4 * FACET_DEG) * sin(2.0), cos(4 * FACET_DEG) };
+	struct synth sy = { .kd = 400000, .ks = 8000000 };
+	char *conf = conf_with_dome(ortho, true);
+	synth_make(&sy, conf, constant_8deg, n, 1.0);
+	struct facet_fit_maps *m = run_fit(&sy, NULL);
+	double sum2 = 0, err_mean = 0;
+	size_t k = 0;
+	for (size_t p = 0; p < sy.sig.npix; p++) {
+		if (!isfinite(m->sigma[p]) || !isfinite(m->sigma_err[p]))
+			continue;
+		double d = m->sigma[p] - 8 * FACET_DEG;
+		sum2 += d * d;
+		err_mean += m->sigma_err[p];
+		k++;
+	}
+	double rms = sqrt(sum2 / (double)k);
+	err_mean /= (double)k;
+	printf("normals with noise: rms sigma error %.3e rad, mean reported std error %.3e rad (n=%zu)\n",
+	       rms, err_mean, k);
+	assert_true(k > sy.sig.npix * 99 / 100);
+	assert_true(err_mean > 0.75 * rms && err_mean < 1.33 * rms);
+	facet_fit_maps_free(m);
+	synth_free(&sy);
+	free(conf);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -375,6 +413,7 @@ int main(void)
 		cmocka_unit_test(test_min_samples_mask_and_bounds),
 		cmocka_unit_test(test_pure_diffuse),
 		cmocka_unit_test(test_normals_tilted),
+		cmocka_unit_test(test_normals_standard_error),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);
 }
