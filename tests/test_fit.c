@@ -329,18 +329,27 @@ static void test_pure_diffuse(void **state)
 	free(conf);
 }
 
+/* Orthographic camera (telecentric lens) for the fit_normals tests; the
+ * distant LEDs come from conf_with_dome(..., true). */
+static void ortho_head(char *buf, size_t len, int w, int h)
+{
+	snprintf(buf, len,
+		 "[camera]\ndriver = replay\ndevice = .\nwidth = %d\nheight = %d\n"
+		 "pixel_format = mono16\nbit_depth = 12\nexposures_us = 1000, 8000\n"
+		 "fx = 400\nfy = 400\ncx = %g\ncy = %g\nf_number = 4\nprojection = orthographic\npixel_mm = 0.1\n"
+		 "position = 0, -192.8, 229.8\nlook_at = 0, 0, 0\nup = 0, 1, 0\n"
+		 "[sample]\nrefractive_index = 1.5\nextinction = 0\n"
+		 "[fit]\nsigma_min_deg = 0.5\nsigma_max_deg = 30\nmin_samples = 6\nfit_normals = true\n",
+		 w, h, (w - 1) / 2.0, (h - 1) / 2.0);
+}
+
 /* fit_normals on a tilted plane seen by an orthographic camera with
  * distant lights: normal and roughness recovered. */
 static void test_normals_tilted(void **state)
 {
 	(void)state;
-	static const char *ortho =
-		"[camera]\ndriver = replay\ndevice = .\nwidth = 12\nheight = 10\n"
-		"pixel_format = mono16\nbit_depth = 12\nexposures_us = 1000, 8000\n"
-		"fx = 400\nfy = 400\ncx = 5.5\ncy = 4.5\nf_number = 4\nprojection = orthographic\npixel_mm = 0.1\n"
-		"position = 0, -192.8, 229.8\nlook_at = 0, 0, 0\nup = 0, 1, 0\n"
-		"[sample]\nrefractive_index = 1.5\nextinction = 0\n"
-		"[fit]\nsigma_min_deg = 0.5\nsigma_max_deg = 30\nmin_samples = 6\nfit_normals = true\n";
+	char ortho[1024];
+	ortho_head(ortho, sizeof(ortho), 12, 10);
 	double n[3] = { sin(6 * FACET_DEG) * cos(0.7), sin(6 * FACET_DEG) * sin(0.7), cos(6 * FACET_DEG) };
 	struct synth sy = { .kd = 400000, .ks = 8000000 };
 	char *conf = conf_with_dome(ortho, true);
@@ -369,13 +378,8 @@ static void test_normals_tilted(void **state)
 static void test_normals_standard_error(void **state)
 {
 	(void)state;
-	static const char *ortho =
-		"[camera]\ndriver = replay\ndevice = .\nwidth = 40\nheight = 30\n"
-		"pixel_format = mono16\nbit_depth = 12\nexposures_us = 1000, 8000\n"
-		"fx = 400\nfy = 400\ncx = 19.5\ncy = 14.5\nf_number = 4\nprojection = orthographic\npixel_mm = 0.1\n"
-		"position = 0, -192.8, 229.8\nlook_at = 0, 0, 0\nup = 0, 1, 0\n"
-		"[sample]\nrefractive_index = 1.5\nextinction = 0\n"
-		"[fit]\nsigma_min_deg = 0.5\nsigma_max_deg = 30\nmin_samples = 6\nfit_normals = true\n";
+	char ortho[1024];
+	ortho_head(ortho, sizeof(ortho), 40, 30);
 	double n[3] = { sin(4 * FACET_DEG) * cos(2.0), sin(4 * FACET_DEG) * sin(2.0), cos(4 * FACET_DEG) };
 	struct synth sy = { .kd = 400000, .ks = 8000000 };
 	char *conf = conf_with_dome(ortho, true);
