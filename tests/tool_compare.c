@@ -66,9 +66,9 @@ static double normal_error(const char *result, const char *frames, double cap_de
 	int w, h, w2, h2;
 	float *n = load(result, "normal.tiff", &w, &h, 3);
 	float *t = load(frames, "truth_normal.tiff", &w2, &h2, 3);
-	double sum = 0, worst = 0;
+	double sum = 0, worst = 0, *angles;
 	*count = 0;
-	if (!n || !t || w != w2 || h != h2) {
+	if (!n || !t || w != w2 || h != h2 || !(angles = malloc(sizeof(double) * (size_t)w * (size_t)h))) {
 		free(n);
 		free(t);
 		return NAN;
@@ -81,12 +81,15 @@ static double normal_error(const char *result, const char *frames, double cap_de
 		double ang = atan2(sqrt(cx * cx + cy * cy + cz * cz), a[0] * b[0] + a[1] * b[1] + a[2] * b[2]);
 		sum += ang;
 		worst = fmax(worst, ang);
-		(*count)++;
+		angles[(*count)++] = ang;
 	}
 	free(n);
 	free(t);
-	printf("normals: %zu pixels (true tilt <= %.0f deg): mean angular error %.4f deg, worst %.4f deg\n",
-	       *count, cap_deg, *count ? sum / (double)*count / FACET_DEG : NAN, worst / FACET_DEG);
+	double p99 = quantile(angles, *count, 0.99);
+	free(angles);
+	printf("normals: %zu pixels (true tilt <= %.0f deg): mean angular error %.4f deg, p99 %.4f deg, worst %.4f deg\n",
+	       *count, cap_deg, *count ? sum / (double)*count / FACET_DEG : NAN, p99 / FACET_DEG,
+	       worst / FACET_DEG);
 	return *count ? sum / (double)*count / FACET_DEG : NAN;
 }
 
