@@ -10,12 +10,22 @@ else
 BUILD    ?= build
 endif
 
+# make V=1 shows the full command lines.
+V        ?= 0
+ifeq ($(V),0)
+Q        := @
+msg       = @printf '  %-7s %s\n' $(1) $(2)
+else
+Q        :=
+msg       =
+endif
+
 CC       ?= gcc
 CXX      ?= g++
 PKG_CONFIG ?= pkg-config
 
 WARN     := -Wall -Wextra -Werror -Wshadow -Wpointer-arith -Wstrict-prototypes \
-            -Wmissing-prototypes -Wformat=2 -Wundef -Wvla
+            -Wmissing-prototypes -Wformat=2 -Wundef -Wvla -Wno-psabi
 OPT      ?= -O2
 CPPFLAGS += -I. -D_GNU_SOURCE -MMD -MP
 CFLAGS   += -std=c17 $(OPT) -g -pthread $(WARN) -fno-strict-aliasing
@@ -83,16 +93,21 @@ LIBS := $(PKG_LIBS) -lm
 
 BINS := $(BUILD)/facet $(BUILD)/facetd
 
+# Keep intermediate objects (test programs' .o files): no rebuild, no "rm" noise.
+.SECONDARY:
+
 .PHONY: all tests check check-plain check-san bench demo install clean deps check-vm
 all: $(BINS)
 
 $(BUILD)/%.o: %.c
 	@mkdir -p $(dir $@)
-	$(CC) $(CPPFLAGS) $(PKG_CFLAGS) $(CFLAGS) -c $< -o $@
+	$(call msg,CC,$@)
+	$(Q)$(CC) $(CPPFLAGS) $(PKG_CFLAGS) $(CFLAGS) -c $< -o $@
 
 $(BUILD)/%.o: %.cpp
 	@mkdir -p $(dir $@)
-	$(CXX) $(CPPFLAGS) $(LIBCAMERA_CFLAGS) $(OPENCV_CFLAGS) $(CXXFLAGS) -c $< -o $@
+	$(call msg,CXX,$@)
+	$(Q)$(CXX) $(CPPFLAGS) $(LIBCAMERA_CFLAGS) $(OPENCV_CFLAGS) $(CXXFLAGS) -c $< -o $@
 
 # The fit's hot loop: -O3 for vectorisation (model/fit.c picks AVX2/FMA
 # clones at run time where the CPU has them).
@@ -104,19 +119,23 @@ $(BUILD)/model/fit.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contrac
 
 $(BUILD)/libfacet.a: $(LIB_OBJS)
 	@mkdir -p $(dir $@)
-	rm -f $@
-	ar rcs $@ $^
+	$(call msg,AR,$@)
+	$(Q)rm -f $@
+	$(Q)ar rcs $@ $^
 
 # Linked with the C++ driver so the libcamera/OpenCV shims' runtime comes
 # along; --as-needed drops every library a binary does not use.
 $(BUILD)/facet: $(CLI_OBJS) $(BUILD)/libfacet.a
-	$(CXX) $(LDFLAGS) -o $@ $(CLI_OBJS) $(BUILD)/libfacet.a $(LIBS)
+	$(call msg,LINK,$@)
+	$(Q)$(CXX) $(LDFLAGS) -o $@ $(CLI_OBJS) $(BUILD)/libfacet.a $(LIBS)
 
 $(BUILD)/facetd: $(DAEMON_OBJS) $(BUILD)/libfacet.a
-	$(CXX) $(LDFLAGS) -o $@ $(DAEMON_OBJS) $(BUILD)/libfacet.a $(LIBS)
+	$(call msg,LINK,$@)
+	$(Q)$(CXX) $(LDFLAGS) -o $@ $(DAEMON_OBJS) $(BUILD)/libfacet.a $(LIBS)
 
 $(BUILD)/tests/%: $(BUILD)/tests/%.o $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a
-	$(CXX) $(LDFLAGS) -o $@ $< $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a $(LIBS) -lcmocka
+	$(call msg,LINK,$@)
+	$(Q)$(CXX) $(LDFLAGS) -o $@ $< $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a $(LIBS) -lcmocka
 
 tests: $(BINS) $(TEST_BINS) $(BENCH_BINS)
 

@@ -13,6 +13,10 @@
 
 #define FK_INLINE static inline __attribute__((always_inline))
 
+/* These helpers are always inlined, so no 32-byte vector ever crosses a
+ * call boundary: the Makefile's -Wno-psabi silences GCC's note about AVX
+ * argument passing (a pragma cannot). */
+
 /* Unpolarised Fresnel reflectance for incidence from air on n + ik at
  * cos(theta) = c, in real arithmetic (the a^2, b^2 form; valid for
  * dielectrics, k = 0, and conductors). The p term is multiplied through by
@@ -84,9 +88,7 @@ struct fk_sums {
  * reduction, so it would never vectorise one. The arrays are padded to a
  * multiple of 4 with zero weights and 64-byte aligned (see scratch_init). */
 typedef double fk_v4d __attribute__((vector_size(32)));
-/* These helpers are always inlined, so no 32-byte vector ever crosses a
- * call boundary and the psABI note about AVX argument passing is moot. */
-#pragma GCC diagnostic ignored "-Wpsabi"
+
 
 FK_INLINE double fk_hsum(fk_v4d v)
 {
