@@ -242,6 +242,29 @@ static void test_planar_noise_free(void **state)
 	free(conf);
 }
 
+/* Scatter of the fitted sigma about the truth over the pixels with a
+ * sigma and a standard error: rms, mean error (bias) and the mean reported
+ * standard error. Returns the number of such pixels. */
+static size_t sigma_scatter(const struct synth *sy, const struct facet_fit_maps *m, double *rms,
+			    double *bias, double *err_mean)
+{
+	double sum = 0, sum2 = 0, err = 0;
+	size_t n = 0;
+	for (size_t p = 0; p < sy->sig.npix; p++) {
+		if (!isfinite(m->sigma[p]) || !isfinite(m->sigma_err[p]))
+			continue;
+		double d = m->sigma[p] - sy->truth_sigma[p];
+		sum += d;
+		sum2 += d * d;
+		err += m->sigma_err[p];
+		n++;
+	}
+	*rms = n ? sqrt(sum2 / (double)n) : NAN;
+	*bias = n ? sum / (double)n : NAN;
+	*err_mean = n ? err / (double)n : NAN;
+	return n;
+}
+
 /* With noise: the reported standard error matches the actual scatter. */
 static void test_standard_error_is_honest(void **state)
 {
@@ -251,19 +274,8 @@ static void test_standard_error_is_honest(void **state)
 	char *conf = conf_with_dome(planar_conf, false);
 	synth_make(&sy, conf, constant_8deg, up, 1.0);
 	struct facet_fit_maps *m = run_fit(&sy, NULL);
-	double sum = 0, sum2 = 0, err_mean = 0;
-	size_t n = 0;
-	for (size_t p = 0; p < sy.sig.npix; p++) {
-		if (!isfinite(m->sigma[p]))
-			continue;
-		double d = m->sigma[p] - sy.truth_sigma[p];
-		sum += d;
-		sum2 += d * d;
-		err_mean += m->sigma_err[p];
-		n++;
-	}
-	double rms = sqrt(sum2 / (double)n), bias = sum / (double)n;
-	err_mean /= (double)n;
+	double rms, bias, err_mean;
+	size_t n = sigma_scatter(&sy, m, &rms, &bias, &err_mean);
 	printf("sigma 8 deg with noise: rms error %.3e rad, mean reported std error %.3e rad, bias %.2e rad (n=%zu)\n",
 	       rms, err_mean, bias, n);
 	assert_true(n > sy.sig.npix * 99 / 100);
@@ -385,18 +397,8 @@ static void test_normals_standard_error(void **state)
 	char *conf = conf_with_dome(ortho, true);
 	synth_make(&sy, conf, constant_8deg, n, 1.0);
 	struct facet_fit_maps *m = run_fit(&sy, NULL);
-	double sum2 = 0, err_mean = 0;
-	size_t k = 0;
-	for (size_t p = 0; p < sy.sig.npix; p++) {
-		if (!isfinite(m->sigma[p]) || !isfinite(m->sigma_err[p]))
-			continue;
-		double d = m->sigma[p] - 8 * FACET_DEG;
-		sum2 += d * d;
-		err_mean += m->sigma_err[p];
-		k++;
-	}
-	double rms = sqrt(sum2 / (double)k);
-	err_mean /= (double)k;
+	double rms, bias, err_mean;
+	size_t k = sigma_scatter(&sy, m, &rms, &bias, &err_mean);
 	printf("normals with noise: rms sigma error %.3e rad, mean reported std error %.3e rad (n=%zu)\n",
 	       rms, err_mean, k);
 	assert_true(k > sy.sig.npix * 99 / 100);

@@ -95,15 +95,21 @@ measure_record() {
 	else pass measure-record; fi
 }
 
-measure_daemon() {
-	rm -rf $M/out; mkdir -p $M/out
+# start_facetd CONF: facetd in the background (pid in $dpid), waiting up to
+# 10 s for its control socket.
+start_facetd() {
 	rm -f $M/facetd.sock
-	facetd -c $M/facet.conf > /tmp/facetd.log 2>&1 &
+	facetd -c "$1" > /tmp/facetd.log 2>&1 &
 	dpid=$!
 	i=0
 	while [ ! -S $M/facetd.sock ] && [ $i -lt 100 ] && kill -0 $dpid 2>/dev/null; do
 		usleep 100000; i=$((i + 1))
 	done
+}
+
+measure_daemon() {
+	rm -rf $M/out; mkdir -p $M/out
+	start_facetd $M/facet.conf
 	if [ ! -S $M/facetd.sock ]; then
 		indent < /tmp/facetd.log
 		fail measure-facetd "facetd did not open its socket"
@@ -141,13 +147,7 @@ measure_daemon() {
 measure_daemon_sigterm() {
 	rm -rf $M/out; mkdir -p $M/out
 	sed 's/^frames_per_exposure = 2/frames_per_exposure = 8/' $M/facet.conf > $M/long.conf
-	rm -f $M/facetd.sock
-	facetd -c $M/long.conf > /tmp/facetd.log 2>&1 &
-	dpid=$!
-	i=0
-	while [ ! -S $M/facetd.sock ] && [ $i -lt 100 ] && kill -0 $dpid 2>/dev/null; do
-		usleep 100000; i=$((i + 1))
-	done
+	start_facetd $M/long.conf
 	rm -f /tmp/stop
 	# shellcheck disable=SC2086
 	vm_gpiowatch -p -o 0,1,2,3 -s /tmp/stop -t 200 $WATCH > /tmp/watch 2>&1 &
