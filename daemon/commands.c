@@ -9,6 +9,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "daemon/commands.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
 
@@ -32,14 +33,6 @@ static json_t *num(double v)
 static json_t *str_or_null(const char *s)
 {
 	return s && *s ? json_string(s) : json_null();
-}
-
-static uint64_t mono_usec(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (uint64_t)ts.tv_sec * 1000000ULL + (uint64_t)ts.tv_nsec / 1000;
 }
 
 json_t *facetd_result_json(const struct facetd_result *r)
@@ -70,11 +63,21 @@ json_t *facetd_result_json(const struct facetd_result *r)
 	return o;
 }
 
-static json_t *light_name(const struct facetd *d, bool known, int index)
+json_t *facetd_result_reply(const struct facetd_result *r)
 {
-	if (!known || index < 0 || index >= d->cfg->n_lights)
+	json_t *wrap = json_pack("{s:b, s:I, s:o}", "ok", r->ok, "id", (json_int_t)r->id, "result",
+				 facetd_result_json(r));
+
+	if (!r->ok)
+		json_object_set_new(wrap, "error", json_string(r->error));
+	return wrap;
+}
+
+static json_t *light_name(const struct facet_config *cfg, bool known, int index)
+{
+	if (!known || index < 0 || index >= cfg->n_lights)
 		return json_null();
-	return json_string(d->cfg->lights[index].id);
+	return json_string(cfg->lights[index].id);
 }
 
 static json_t *measurement_json(const struct facetd_snapshot *s)
@@ -86,34 +89,31 @@ static json_t *measurement_json(const struct facetd_snapshot *s)
 			 "total", (json_int_t)s->total, "progress", num(s->progress));
 }
 
-json_t *facetd_status_json(struct facetd *d)
+json_t *facetd_status_json(struct facetd_ctl *d)
 {
 	struct facetd_snapshot s;
 	json_t *o, *counters;
 
-	facetd_worker_snapshot(d->worker, &s);
+	facetd_ctl_snapshot(d, &s);
 	o = json_pack("{s:b, s:s, s:s, s:i, s:f, s:s}", "ok", 1, "state", facetd_state_name(s.state),
 		      "version", FACETD_VERSION, "pid", (int)getpid(), "uptime_s",
-		      (double)(mono_usec() - d->started_usec) / 1e6, "config", d->config_path);
+		      facetd_ctl_uptime_s(d), "config", facetd_ctl_config_path(d));
 	json_object_set_new(o, "drivers", str_or_null(s.describe));
 	json_object_set_new(o, "fault", s.state == FACETD_FAULT ? json_string(s.fault) : json_null());
 	/* "lights" is left out while a measurement sequences hardware LEDs
 	 * (the loop cannot read them without racing the worker). */
 	if (s.lights_known)
-		json_object_set_new(o, "lights", light_name(d, true, s.light));
+		json_object_set_new(o, "lights", light_name(facetd_ctl_config(d), true, s.light));
 	json_object_set_new(o, "measurement", measurement_json(&s));
 	json_object_set_new(o, "last", s.last.id ? facetd_result_json(&s.last) : json_null());
-	counters = json_pack("{s:I, s:I, s:I, s:I, s:I, s:I, s:I, s:I}",
+	counters = json_pack("{s:I, s:I, s:I}",
 			     "measurements_ok", (json_int_t)s.n_ok,
 			     "measurements_failed", (json_int_t)s.n_failed,
-			     "measurements_aborted", (json_int_t)s.n_aborted,
-			     "connections", (json_int_t)d->counters.connections,
-			     "clients", (json_int_t)facetd_server_clients(d->server),
-			     "requests", (json_int_t)d->counters.requests,
-			     "bad_requests", (json_int_t)d->counters.bad_requests,
-			     "rejected_clients", (json_int_t)d->counters.rejected_clients);
+			     "measurements_aborted", (json_int_t)s.n_aborted);
+	/* The front ends' own counters (connections, requests, ...). */
+	facetd_ctl_counters_json(d, counters);
 	json_object_set_new(o, "counters", counters);
-	json_object_set_new(o, "reload_pending", json_boolean(d->pending_cfg != NULL));
+	json_object_set_new(o, "reload_pending", json_boolean(facetd_ctl_reload_pending(d)));
 	return o;
 }
 
@@ -129,7 +129,7 @@ static bool sample_ok(const char *s)
 	return true;
 }
 
-static json_t *cmd_measure(struct facetd *d, json_t *req, uint64_t *wait_id)
+static json_t *cmd_measure(struct facetd_ctl *d, json_t *req, uint64_t *wait_id, int *rc)
 {
 	json_t *js = json_object_get(req, "sample"), *jw = json_object_get(req, "wait");
 	const char *sample = NULL;
@@ -137,6 +137,7 @@ static json_t *cmd_measure(struct facetd *d, json_t *req, uint64_t *wait_id)
 	uint64_t id = 0;
 	bool wait = true;
 
+	*rc = -EINVAL;
 	if (js && !json_is_null(js)) {
 		if (!json_is_string(js))
 			return facetd_error_reply("\"sample\" must be a string");
@@ -150,12 +151,8 @@ static json_t *cmd_measure(struct facetd *d, json_t *req, uint64_t *wait_id)
 			return facetd_error_reply("\"wait\" must be true or false");
 		wait = json_is_true(jw);
 	}
-	if (d->quitting)
-		return facetd_error_reply("facetd is shutting down");
-	if (facetd_worker_measure(d->worker, sample, &id, &err) < 0)
+	if ((*rc = facetd_ctl_measure(d, sample, &id, &err)) < 0)
 		return facetd_error_reply("%s", err.msg);
-	/* The measurement switches the lights itself. */
-	sd_event_source_set_enabled(d->lights_timer, SD_EVENT_OFF);
 	if (wait) {
 		*wait_id = id;
 		return NULL;
@@ -163,31 +160,31 @@ static json_t *cmd_measure(struct facetd *d, json_t *req, uint64_t *wait_id)
 	return json_pack("{s:b, s:I, s:s}", "ok", 1, "id", (json_int_t)id, "state", "measuring");
 }
 
-static json_t *cmd_abort(struct facetd *d)
+static json_t *cmd_abort(struct facetd_ctl *d, const char *who)
 {
-	bool running = facetd_worker_abort(d->worker);
+	bool running = facetd_ctl_abort(d, who);
 
-	if (running)
-		log_notice("abort requested over the control socket");
 	return json_pack("{s:b, s:b}", "ok", 1, "aborted", running);
 }
 
-static json_t *lights_reply(struct facetd *d)
+static json_t *lights_reply(struct facetd_ctl *d)
 {
+	const struct facet_config *cfg = facetd_ctl_config(d);
 	struct facetd_snapshot s;
 	json_t *o, *avail = json_array();
 
-	facetd_worker_snapshot(d->worker, &s);
-	for (int i = 0; i < d->cfg->n_lights; i++)
-		json_array_append_new(avail, json_string(d->cfg->lights[i].id));
-	o = json_pack("{s:b, s:o, s:i, s:o}", "ok", 1, "lights", light_name(d, s.lights_known, s.light),
-		      "auto_off_s", d->cfg->daemon.lights_timeout_s, "available", avail);
+	facetd_ctl_snapshot(d, &s);
+	for (int i = 0; i < cfg->n_lights; i++)
+		json_array_append_new(avail, json_string(cfg->lights[i].id));
+	o = json_pack("{s:b, s:o, s:i, s:o}", "ok", 1, "lights",
+		      light_name(cfg, s.lights_known, s.light), "auto_off_s",
+		      cfg->daemon.lights_timeout_s, "available", avail);
 	if (!s.lights_known)
 		json_object_set_new(o, "sequencing", json_true());
 	return o;
 }
 
-static json_t *cmd_lights(struct facetd *d, json_t *req)
+static json_t *cmd_lights(struct facetd_ctl *d, json_t *req, int *rc)
 {
 	json_t *on;
 	struct facet_err err = { "" };
@@ -200,21 +197,21 @@ static json_t *cmd_lights(struct facetd *d, json_t *req)
 		const char *name = json_string_value(on);
 		if (!strcmp(name, "off"))
 			index = -1;
-		else if ((index = facet_config_light_index(d->cfg, name)) < 0)
-			return facetd_error_reply("no light named \"%s\" in %s", name,
-						  d->config_path);
+		else if ((index = facet_config_light_index(facetd_ctl_config(d), name)) < 0)
+			return *rc = -ENOENT, facetd_error_reply("no light named \"%s\" in %s", name,
+								 facetd_ctl_config_path(d));
 	} else if (!json_is_null(on)) {
-		return facetd_error_reply("\"on\" must be a light name or null");
+		return *rc = -EINVAL, facetd_error_reply("\"on\" must be a light name or null");
 	}
-	if (facetd_lights_set(d, index, &err) < 0)
+	if ((*rc = facetd_ctl_lights_set(d, index, &err)) < 0)
 		return facetd_error_reply("%s", err.msg);
 	return lights_reply(d);
 }
 
-static json_t *cmd_reload(struct facetd *d)
+static json_t *cmd_reload(struct facetd_ctl *d, int *rc)
 {
 	json_t *errors = NULL;
-	int r = facetd_reload(d, &errors);
+	int r = *rc = facetd_ctl_reload(d, &errors);
 
 	if (r == -EINVAL) {
 		json_t *o = facetd_error_reply("the new configuration has %zu error%s; the "
@@ -228,14 +225,41 @@ static json_t *cmd_reload(struct facetd *d)
 	if (r < 0)
 		return facetd_error_reply("%s", strerror(-r));
 	return json_pack("{s:b, s:s}", "ok", 1, "applied",
-			 d->pending_cfg ? "after the running measurement" : "now");
+			 facetd_ctl_reload_pending(d) ? "after the running measurement" : "now");
 }
 
-json_t *facetd_handle_request(struct facetd *d, const char *line, size_t len, uint64_t *wait_id)
+json_t *facetd_command(struct facetd_ctl *d, json_t *req, const char *who, uint64_t *wait_id,
+		       int *rc)
+{
+	const char *cmd = json_string_value(json_object_get(req, "cmd"));
+	json_t *reply;
+
+	*rc = 0;
+	if (!cmd)
+		reply = facetd_error_reply("bad request: \"cmd\" (a string) is missing");
+	else if (!strcmp(cmd, "status"))
+		reply = facetd_status_json(d);
+	else if (!strcmp(cmd, "measure"))
+		reply = cmd_measure(d, req, wait_id, rc);
+	else if (!strcmp(cmd, "abort"))
+		reply = cmd_abort(d, who);
+	else if (!strcmp(cmd, "lights"))
+		reply = cmd_lights(d, req, rc);
+	else if (!strcmp(cmd, "reload"))
+		reply = cmd_reload(d, rc);
+	else
+		reply = facetd_error_reply("bad request: unknown cmd \"%.64s\" (status, measure, "
+					   "abort, lights, reload)", cmd);
+	if (!cmd || (reply && json_is_false(json_object_get(reply, "ok")) && *rc == 0))
+		*rc = -EINVAL;
+	return reply;
+}
+
+json_t *facetd_handle_request(void *ctl, const char *line, size_t len, uint64_t *wait_id)
 {
 	json_error_t jerr;
 	json_t *req = json_loadb(line, len, JSON_REJECT_DUPLICATES, &jerr), *reply;
-	const char *cmd;
+	int rc;
 
 	if (!req)
 		return facetd_error_reply("bad request: not JSON: %s (column %d)", jerr.text,
@@ -244,22 +268,7 @@ json_t *facetd_handle_request(struct facetd *d, const char *line, size_t len, ui
 		json_decref(req);
 		return facetd_error_reply("bad request: expected a JSON object");
 	}
-	cmd = json_string_value(json_object_get(req, "cmd"));
-	if (!cmd)
-		reply = facetd_error_reply("bad request: \"cmd\" (a string) is missing");
-	else if (!strcmp(cmd, "status"))
-		reply = facetd_status_json(d);
-	else if (!strcmp(cmd, "measure"))
-		reply = cmd_measure(d, req, wait_id);
-	else if (!strcmp(cmd, "abort"))
-		reply = cmd_abort(d);
-	else if (!strcmp(cmd, "lights"))
-		reply = cmd_lights(d, req);
-	else if (!strcmp(cmd, "reload"))
-		reply = cmd_reload(d);
-	else
-		reply = facetd_error_reply("bad request: unknown cmd \"%.64s\" (status, measure, "
-					   "abort, lights, reload)", cmd);
+	reply = facetd_command(ctl, req, "the control socket", wait_id, &rc);
 	json_decref(req);
 	return reply;
 }

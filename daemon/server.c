@@ -1,7 +1,6 @@
-/* The control socket: a listening Unix stream socket (ours, or passed by
- * systemd socket activation) and its clients. Requests are lines of JSON;
- * each client has bounded input and output buffers, an idle timeout, and
- * never blocks the loop: all sockets are non-blocking. */
+/* The control socket's connections (daemon/server.h). Requests are lines
+ * of JSON; each client has bounded input and output buffers, an idle
+ * timeout, and never blocks the loop: all sockets are non-blocking. */
 #include <errno.h>
 #include <fcntl.h>
 #include <grp.h>
@@ -16,7 +15,9 @@
 
 #include <systemd/sd-daemon.h>
 
-#include "daemon/facetd.h"
+#include "daemon/server.h"
+
+#include "daemon/commands.h"
 #include "daemon/log.h"
 #include "daemon/results.h"
 
@@ -39,7 +40,10 @@ struct client {
 };
 
 struct facetd_server {
-	struct facetd *d;
+	sd_event *ev;
+	facetd_request_fn *handler;
+	void *user;
+	struct facetd_server_counters counters;
 	int fd;
 	bool activated;            /* fd came from systemd */
 	char path[sizeof(((struct sockaddr_un *)0)->sun_path)];
@@ -137,7 +141,7 @@ static int client_send(struct client *c, json_t *reply)
 
 static void handle_line(struct client *c, char *line, size_t len)
 {
-	struct facetd *d = c->srv->d;
+	struct facetd_server *s = c->srv;
 	uint64_t wait_id = 0;
 	json_t *reply;
 
@@ -145,15 +149,15 @@ static void handle_line(struct client *c, char *line, size_t len)
 		len--;
 	if (len == 0)
 		return;   /* blank lines are keep-alives */
-	d->counters.requests++;
-	reply = facetd_handle_request(d, line, len, &wait_id);
+	s->counters.requests++;
+	reply = s->handler(s->user, line, len, &wait_id);
 	if (!reply) {
 		c->waiting = true;
 		c->wait_id = wait_id;
 		return;
 	}
 	if (json_is_false(json_object_get(reply, "ok")))
-		d->counters.bad_requests++;
+		s->counters.bad_requests++;
 	if (client_send(c, reply) < 0)
 		c->closing = true;
 }
@@ -166,8 +170,8 @@ static void client_process(struct client *c)
 		size_t n;
 		if (!nl && !c->read_eof) {
 			if (c->in_len > MAX_REQUEST) {
-				c->srv->d->counters.requests++;
-				c->srv->d->counters.bad_requests++;
+				c->srv->counters.requests++;
+				c->srv->counters.bad_requests++;
 				client_send(c, facetd_error_reply("request too long (more than %d bytes "
 								  "without a newline); closing",
 								  MAX_REQUEST));
@@ -292,10 +296,10 @@ static void accept_one(struct facetd_server *s, int fd)
 {
 	struct client *c;
 
-	s->d->counters.connections++;
+	s->counters.connections++;
 	if (s->n_clients >= MAX_CLIENTS) {
 		static const char msg[] = "{\"ok\":false,\"error\":\"too many clients\"}\n";
-		s->d->counters.rejected_clients++;
+		s->counters.rejected_clients++;
 		if (send(fd, msg, sizeof(msg) - 1, MSG_NOSIGNAL | MSG_DONTWAIT) < 0)
 			log_debug("reject: %s", strerror(errno));
 		close(fd);
@@ -307,8 +311,8 @@ static void accept_one(struct facetd_server *s, int fd)
 		c->in = malloc(c->in_cap);
 	}
 	if (!c || !c->in ||
-	    sd_event_add_io(s->d->ev, &c->io, fd, EPOLLIN, on_client_io, c) < 0 ||
-	    sd_event_add_time_relative(s->d->ev, &c->timer, CLOCK_MONOTONIC, s->idle_usec, 0,
+	    sd_event_add_io(s->ev, &c->io, fd, EPOLLIN, on_client_io, c) < 0 ||
+	    sd_event_add_time_relative(s->ev, &c->timer, CLOCK_MONOTONIC, s->idle_usec, 0,
 				       on_client_idle, c) < 0) {
 		if (c) {
 			sd_event_source_disable_unref(c->io);
@@ -347,7 +351,7 @@ static void pause_accept(struct facetd_server *s, int e)
 	s->emfile_logged = true;
 	sd_event_source_set_enabled(s->listen_src, SD_EVENT_OFF);
 	if (!s->pause_timer &&
-	    sd_event_add_time_relative(s->d->ev, &s->pause_timer, CLOCK_MONOTONIC, 200000, 0,
+	    sd_event_add_time_relative(s->ev, &s->pause_timer, CLOCK_MONOTONIC, 200000, 0,
 				       on_accept_resume, s) < 0) {
 		sd_event_source_set_enabled(s->listen_src, SD_EVENT_ON);
 		return;
@@ -508,14 +512,17 @@ static uint64_t idle_usec_from_env(void)
 	return ms * 1000ULL;
 }
 
-int facetd_server_new(struct facetd *d, struct facetd_server **out, struct facet_err *err)
+int facetd_server_new(sd_event *ev, const struct facet_daemon_cfg *dc, facetd_request_fn *handler,
+		      void *user, struct facetd_server **out, struct facet_err *err)
 {
 	struct facetd_server *s = calloc(1, sizeof(*s));
 	int n, r;
 
 	if (!s)
 		return facet_err_set(err, -ENOMEM, "out of memory");
-	s->d = d;
+	s->ev = ev;
+	s->handler = handler;
+	s->user = user;
 	s->fd = -1;
 	s->idle_usec = idle_usec_from_env();
 	n = sd_listen_fds(1);
@@ -524,8 +531,8 @@ int facetd_server_new(struct facetd *d, struct facetd_server **out, struct facet
 	else if (n > 0)
 		r = activated_socket(s, n, err);
 	else
-		r = make_socket(s, &d->cfg->daemon, err);
-	if (r == 0 && (r = sd_event_add_io(d->ev, &s->listen_src, s->fd, EPOLLIN, on_listen, s)) < 0)
+		r = make_socket(s, dc, err);
+	if (r == 0 && (r = sd_event_add_io(ev, &s->listen_src, s->fd, EPOLLIN, on_listen, s)) < 0)
 		facet_err_set(err, r, "sd_event_add_io: %s", strerror(-r));
 	if (r < 0) {
 		facetd_server_free(s);
@@ -595,4 +602,17 @@ void facetd_server_fail_waiting(struct facetd_server *s, const char *why)
 unsigned facetd_server_clients(const struct facetd_server *s)
 {
 	return s ? s->n_clients : 0;
+}
+
+void facetd_server_counters_json(void *srv, json_t *counters)
+{
+	const struct facetd_server *s = srv;
+
+	json_object_set_new(counters, "connections", json_integer((json_int_t)s->counters.connections));
+	json_object_set_new(counters, "clients", json_integer((json_int_t)s->n_clients));
+	json_object_set_new(counters, "requests", json_integer((json_int_t)s->counters.requests));
+	json_object_set_new(counters, "bad_requests",
+			    json_integer((json_int_t)s->counters.bad_requests));
+	json_object_set_new(counters, "rejected_clients",
+			    json_integer((json_int_t)s->counters.rejected_clients));
 }

@@ -108,6 +108,15 @@ static int fit_progress(const char *stage, size_t done, size_t total, void *user
 	return 0;
 }
 
+/* Publishes the end of a job: with the snapshot of the same critical
+ * section, so that nobody sees "idle" while a new job is still refused. */
+static void finish_locked(struct facetd_worker *w)
+{
+	w->job = JOB_NONE;
+	w->running = false;
+	wake(w);
+}
+
 static bool is_device_loss(int r)
 {
 	/* A camera that stops delivering (unplugged GigE, hung USB) times out:
@@ -150,7 +159,7 @@ static void run_open(struct facetd_worker *w)
 			 err.msg[0] ? err.msg : strerror(-r));
 	}
 	w->snap.open_seq++;
-	wake(w);
+	finish_locked(w);
 	pthread_mutex_unlock(&w->mtx);
 }
 
@@ -247,6 +256,13 @@ static void run_measure(struct facetd_worker *w)
 		log_err("measurement %llu failed: %s", (unsigned long long)res.id, res.error);
 		lost = is_device_loss(r);
 	}
+	/* The device went away: drop the rig (the loop reopens it). Closed
+	 * before the lock: while the job runs, only this thread touches it,
+	 * and the loop never waits for a close. */
+	if (lost) {
+		facet_rig_close(w->rig);
+		w->rig = NULL;
+	}
 
 	pthread_mutex_lock(&w->mtx);
 	w->snap.last = res;
@@ -263,14 +279,12 @@ static void run_measure(struct facetd_worker *w)
 	else
 		w->snap.n_failed++;
 	if (lost) {
-		/* The device went away: drop the rig; the loop reopens it. */
-		facet_rig_close(w->rig);
-		w->rig = NULL;
 		w->snap.state = FACETD_FAULT;
 		snprintf(w->snap.fault, sizeof(w->snap.fault), "%s", res.error);
 		w->snap.describe[0] = '\0';
 		w->snap.open_seq++;
 	}
+	finish_locked(w);
 	pthread_mutex_unlock(&w->mtx);
 }
 
@@ -298,9 +312,6 @@ static void *worker_main(void *arg)
 		else
 			run_measure(w);
 		pthread_mutex_lock(&w->mtx);
-		w->job = JOB_NONE;
-		w->running = false;
-		wake(w);
 	}
 	pthread_mutex_unlock(&w->mtx);
 	return NULL;
