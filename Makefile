@@ -39,7 +39,7 @@ LDFLAGS  += $(SANFLAGS)
 endif
 
 # --- required libraries ---------------------------------------------------
-REQ_PKGS := libpng libtiff-4 jansson inih libsystemd libcrypto
+REQ_PKGS := libpng libtiff-4 jansson inih libsystemd libcrypto libmicrohttpd libturbojpeg
 PKG_CFLAGS := $(shell $(PKG_CONFIG) --cflags $(REQ_PKGS))
 PKG_LIBS   := $(shell $(PKG_CONFIG) --libs $(REQ_PKGS))
 
@@ -116,6 +116,9 @@ $(BUILD)/%.o: %.cpp
 # fit reads neither errno nor FP exception flags. No -ffast-math: results
 # must not depend on reassociation, and NaN marks unusable samples.
 $(BUILD)/model/fit.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=fast --param vect-max-version-for-alias-checks=40
+
+# The web page's files, as installed (http.web_dir overrides it).
+$(BUILD)/daemon/http.o: CPPFLAGS += -DFACETD_WEB_DIR='"$(PREFIX)/share/facet/web"'
 
 $(BUILD)/libfacet.a: $(LIB_OBJS)
 	@mkdir -p $(dir $@)

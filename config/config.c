@@ -25,6 +25,7 @@
 #include <string.h>
 #include <sys/stat.h>
 #include <sys/un.h>
+#include <arpa/inet.h>
 #include <unistd.h>
 
 #include "common/parse.h"
@@ -924,6 +925,74 @@ static void check_daemon(struct parser *p)
 			  "is too long for a Unix socket (at most %zu bytes)", max);
 }
 
+/* [http]: listen is host:port ([v6]:port); only loopback goes without a token. */
+static void check_http(struct parser *p)
+{
+	const struct facet_http_cfg *h = &p->cfg->http;
+	int line = line_key(p, G_HTTP, "listen");
+	bool loopback;
+
+	if (!ok_key(p, G_HTTP, "listen") || !h->listen[0])
+		return;
+	if (facet_http_listen_parse(h->listen, NULL, 0, NULL, &loopback) < 0)
+		add_error(p, line, "http.listen", "\"%s\" is not HOST:PORT (an IP address or "
+			  "localhost, [IPv6]:PORT; port 1-65535)", h->listen);
+	else if (!loopback && !h->token_file[0])
+		add_error(p, line, "http.listen", "%s is not a loopback address: token_file is required",
+			  h->listen);
+	if (!h->tls_cert[0] != !h->tls_key[0])
+		add_error(p, line_key(p, G_HTTP, h->tls_cert[0] ? "tls_cert" : "tls_key"), "http.tls",
+			  "tls_cert and tls_key go together");
+}
+
+int facet_http_listen_parse(const char *listen, char *host, size_t host_len, int *port,
+			    bool *loopback)
+{
+	char h[256];
+	const char *colon, *start = listen, *end;
+	struct in6_addr a6;
+	struct in_addr a4;
+	char *e;
+	long pn;
+	bool lo;
+
+	if (listen[0] == '[') {
+		end = strchr(listen, ']');
+		if (!end || end[1] != ':')
+			return -EINVAL;
+		start = listen + 1;
+		colon = end + 1;
+	} else {
+		colon = strrchr(listen, ':');
+		if (!colon)
+			return -EINVAL;
+		end = colon;
+	}
+	if ((size_t)(end - start) >= sizeof(h) || end == start)
+		return -EINVAL;
+	memcpy(h, start, (size_t)(end - start));
+	h[end - start] = '\0';
+	errno = 0;
+	pn = strtol(colon + 1, &e, 10);
+	if (errno || *e || e == colon + 1 || pn < 1 || pn > 65535)
+		return -EINVAL;
+	if (!strcmp(h, "localhost"))
+		snprintf(h, sizeof(h), "127.0.0.1");
+	if (inet_pton(AF_INET, h, &a4) == 1)
+		lo = (ntohl(a4.s_addr) >> 24) == 127;
+	else if (listen[0] == '[' && inet_pton(AF_INET6, h, &a6) == 1)
+		lo = IN6_IS_ADDR_LOOPBACK(&a6);
+	else
+		return -EINVAL;
+	if (loopback)
+		*loopback = lo;
+	if (host)
+		snprintf(host, host_len, "%s", h);
+	if (port)
+		*port = (int)pn;
+	return 0;
+}
+
 /* ---- relative paths ---------------------------------------------------- */
 
 /* Lexically: "a//b/./c/../d" -> "a/b/d". Works in place on an absolute path. */
@@ -994,6 +1063,7 @@ static void validate(struct parser *p)
 	check_lights(p);
 	check_fit(p);
 	check_daemon(p);
+	check_http(p);
 	resolve_paths(p);
 }
 
@@ -1197,7 +1267,7 @@ static locale_t c_numeric(void)
 
 static int dump_all(const struct facet_config *cfg, FILE *f)
 {
-	static const enum cfg_group after[] = { G_ACQ, G_FIT, G_OUTPUT, G_DAEMON };
+	static const enum cfg_group after[] = { G_ACQ, G_FIT, G_OUTPUT, G_DAEMON, G_HTTP };
 	int r;
 
 	fprintf(f, "# facet configuration: effective values, defaults included\n");

@@ -121,6 +121,15 @@ struct facet_daemon_cfg {
 	int lights_timeout_s;         /* alignment light auto-off, default 60 */
 };
 
+struct facet_http_cfg {
+	char listen[256];             /* "host:port"; "" = no HTTP server */
+	char token_file[FACET_PATH_MAX];  /* bearer token; required off loopback */
+	char tls_cert[FACET_PATH_MAX], tls_key[FACET_PATH_MAX];  /* both or neither: HTTPS */
+	char web_dir[FACET_PATH_MAX]; /* the page's files; "" = installed ones (extension) */
+	double live_fps;              /* live view frames per second, default 10 (extension) */
+	int max_connections;          /* default 256 (extension) */
+};
+
 struct facet_config {
 	char path[FACET_PATH_MAX];    /* file it was loaded from ("" if built in code) */
 	char dir[FACET_PATH_MAX];     /* its directory: base of relative paths */
@@ -132,6 +141,7 @@ struct facet_config {
 	struct facet_fit_cfg fit;
 	struct facet_output_cfg output;
 	struct facet_daemon_cfg daemon;
+	struct facet_http_cfg http;
 };
 
 /* All problems found in one pass, each "FILE:LINE: key: reason". */
@@ -172,6 +182,11 @@ void facet_config_free(struct facet_config *cfg);
  * in use, position or direction, roi and aim where given), lights in order.
  * path, dir and line numbers are not compared. */
 bool facet_config_equal(const struct facet_config *a, const struct facet_config *b);
+
+/* [http] listen "HOST:PORT" or "[V6]:PORT" ("localhost" = 127.0.0.1):
+ * numeric host into host (may be NULL), port, whether it is loopback. */
+int facet_http_listen_parse(const char *listen, char *host, size_t host_len, int *port,
+			    bool *loopback);
 
 /* Index of the light with this id, or -1. */
 int facet_config_light_index(const struct facet_config *cfg, const char *id);

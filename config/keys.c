@@ -158,6 +158,22 @@ const struct cfg_key facet_cfg_keys[] = {
 	  NULL, "0660", "permission bits of the socket, octal" },
 	{ G_DAEMON, "lights_timeout_s", T_INT, 0, 1, 86400, C(daemon.lights_timeout_s), 0, 0, 0,
 	  NULL, "60", "an alignment light switched on by 'facet lights' goes off after this" },
+
+	/* [http] */
+	{ G_HTTP, "listen", T_STRING, 0, 0, 0, C(http.listen), CSZ(http.listen), 0, 0,
+	  NULL, "", "host:port of the HTTP API and web page (empty: off); off loopback it needs token_file" },
+	{ G_HTTP, "token_file", T_STRING, KF_PATH, 0, 0, C(http.token_file), CSZ(http.token_file), 0, 0,
+	  NULL, "", "file holding the bearer token every /api/ and /metrics request must send" },
+	{ G_HTTP, "tls_cert", T_STRING, KF_PATH, 0, 0, C(http.tls_cert), CSZ(http.tls_cert), 0, 0,
+	  NULL, "", "PEM certificate (with tls_key): serve HTTPS" },
+	{ G_HTTP, "tls_key", T_STRING, KF_PATH, 0, 0, C(http.tls_key), CSZ(http.tls_key), 0, 0,
+	  NULL, "", "PEM private key of tls_cert" },
+	{ G_HTTP, "web_dir", T_STRING, KF_PATH, 0, 0, C(http.web_dir), CSZ(http.web_dir), 0, 0,
+	  NULL, "", "directory of the web page's files (empty: the installed ones)" },
+	{ G_HTTP, "live_fps", T_DOUBLE, KF_MIN_EXCL, 0, 60, C(http.live_fps), 0, 0, 0,
+	  NULL, "10", "frames per second of the live view" },
+	{ G_HTTP, "max_connections", T_INT, 0, 1, 4096, C(http.max_connections), 0, 0, 0,
+	  NULL, "256", "HTTP connections served at once (more are refused)" },
 };
 
 const size_t facet_cfg_n_keys = sizeof(facet_cfg_keys) / sizeof(facet_cfg_keys[0]);
@@ -167,7 +183,7 @@ const char *facet_cfg_group_name(enum cfg_group g)
 	static const char *const names[G_COUNT] = {
 		[G_CAMERA] = "camera", [G_SAMPLE] = "sample", [G_LIGHT] = "light",
 		[G_ACQ] = "acquisition", [G_FIT] = "fit", [G_OUTPUT] = "output",
-		[G_DAEMON] = "daemon",
+		[G_DAEMON] = "daemon", [G_HTTP] = "http",
 	};
 	return (unsigned)g < G_COUNT ? names[g] : "?";
 }

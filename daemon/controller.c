@@ -32,8 +32,11 @@ struct facetd_ctl {
 	sd_event_source *reopen_timer;
 	unsigned backoff_s;
 	bool fault_logged;
-	/* Alignment light: automatic off. */
+	/* Alignment light: automatic off, and its on-time. */
 	sd_event_source *lights_timer;
+	int align_light;
+	uint64_t align_since_usec;
+	double align_on_s;
 	/* STATUS= throttling. */
 	char last_status[256];
 	uint64_t last_status_usec;
@@ -71,6 +74,27 @@ void facetd_print_config_errors(FILE *f, const struct facet_config_errors *errs,
 
 /* --- alignment light -------------------------------------------------- */
 
+static void notify_changed(struct facetd_ctl *d)
+{
+	struct facetd_snapshot s;
+
+	facetd_worker_snapshot(d->worker, &s);
+	for (int i = 0; i < d->n_listeners; i++)
+		if (d->listeners[i].changed)
+			d->listeners[i].changed(d->listeners[i].user, &s);
+}
+
+/* The alignment light now on (-1: none): adds up the on-time. */
+static void account_light(struct facetd_ctl *d, int index)
+{
+	uint64_t now = now_usec();
+
+	if (d->align_light >= 0)
+		d->align_on_s += (double)(now - d->align_since_usec) / 1e6;
+	d->align_light = index;
+	d->align_since_usec = now;
+}
+
 static int on_lights_timeout(sd_event_source *src, uint64_t usec, void *user)
 {
 	struct facetd_ctl *d = user;
@@ -80,6 +104,10 @@ static int on_lights_timeout(sd_event_source *src, uint64_t usec, void *user)
 	(void)src;
 	(void)usec;
 	r = facetd_worker_light(d->worker, -1, &err);
+	if (r == 0) {
+		account_light(d, -1);
+		notify_changed(d);
+	}
 	if (r == 0)
 		log_info("alignment light switched off after %d s", d->cfg->daemon.lights_timeout_s);
 	else if (r != -EBUSY)   /* busy: a measurement owns the lights now */
@@ -93,6 +121,8 @@ int facetd_ctl_lights_set(struct facetd_ctl *d, int index, struct facet_err *err
 
 	if (r < 0)
 		return r;
+	account_light(d, index);
+	notify_changed(d);
 	if (index >= 0 && d->cfg->daemon.lights_timeout_s > 0) {
 		sd_event_source_set_time_relative(d->lights_timer,
 						  (uint64_t)d->cfg->daemon.lights_timeout_s * 1000000ULL);
@@ -163,6 +193,7 @@ static void apply_config(struct facetd_ctl *d, struct facet_config *cfg)
 			 cfg->daemon.socket);
 	facet_config_free(d->cfg);
 	d->cfg = cfg;
+	account_light(d, -1);   /* the rig is reopened with every LED off */
 	sd_event_source_set_enabled(d->lights_timer, SD_EVENT_OFF);
 	sd_event_source_set_enabled(d->reopen_timer, SD_EVENT_OFF);
 	d->backoff_s = 0;
@@ -280,6 +311,7 @@ int facetd_ctl_new(sd_event *ev, const char *config_path, struct facet_config *c
 	d->ev = sd_event_ref(ev);
 	d->cfg = cfg;
 	d->started_usec = now_usec();
+	d->align_light = -1;
 	snprintf(d->config_path, sizeof(d->config_path), "%s", config_path);
 	if ((r = sd_event_add_time_relative(ev, &d->reopen_timer, CLOCK_MONOTONIC, 1000000, 0,
 					    on_reopen, d)) < 0 ||
@@ -388,6 +420,12 @@ bool facetd_ctl_reload_pending(const struct facetd_ctl *d)
 	return d->pending_cfg != NULL;
 }
 
+double facetd_ctl_alignment_on_s(const struct facetd_ctl *d)
+{
+	return d->align_on_s +
+	       (d->align_light >= 0 ? (double)(now_usec() - d->align_since_usec) / 1e6 : 0);
+}
+
 bool facetd_ctl_busy(struct facetd_ctl *d)
 {
 	return facetd_worker_busy(d->worker);
@@ -404,6 +442,7 @@ int facetd_ctl_measure(struct facetd_ctl *d, const char *sample, uint64_t *id,
 		return r;
 	/* The measurement switches the lights itself. */
 	sd_event_source_set_enabled(d->lights_timer, SD_EVENT_OFF);
+	account_light(d, -1);
 	return 0;
 }
 

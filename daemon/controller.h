@@ -23,7 +23,8 @@ struct facetd_ctl;
 
 /* Told about worker news on the loop thread. changed: state or progress
  * (at most every 50 ms during a measurement); result: a measurement ended
- * (done, failed or aborted), before the changed call of the same wake-up. */
+ * (done, failed or aborted), before the changed call of the same wake-up.
+ * changed also follows an alignment light switched on or off. */
 struct facetd_ctl_listener {
 	void (*changed)(void *user, const struct facetd_snapshot *s);
 	void (*result)(void *user, const struct facetd_result *r);
@@ -56,6 +57,8 @@ const char *facetd_ctl_config_path(const struct facetd_ctl *c);
 double facetd_ctl_uptime_s(const struct facetd_ctl *c);
 bool facetd_ctl_reload_pending(const struct facetd_ctl *c);
 bool facetd_ctl_busy(struct facetd_ctl *c);
+/* Seconds an alignment light has been on since start. */
+double facetd_ctl_alignment_on_s(const struct facetd_ctl *c);
 
 /* Actions; negative errno with err filled: -EBUSY (a job runs), -ENODEV
  * (no rig), -ESHUTDOWN (stopping). */

@@ -17,6 +17,7 @@
 #include "daemon/commands.h"
 #include "daemon/controller.h"
 #include "daemon/facetd.h"
+#include "daemon/http.h"
 #include "daemon/log.h"
 #include "daemon/notify.h"
 #include "daemon/server.h"
@@ -27,6 +28,7 @@ struct facetd {
 	char config_path[FACET_PATH_MAX];
 	struct facetd_ctl *ctl;
 	struct facetd_server *server;
+	struct facetd_http *http;
 	bool quitting;
 };
 
@@ -155,6 +157,10 @@ static int run(struct facetd *d, struct facet_config *cfg)
 	l.user = d;
 	facetd_ctl_add_listener(d->ctl, &l);
 	facetd_ctl_add_counters(d->ctl, facetd_server_counters_json, d->server);
+	if (facetd_http_new(d->ev, d->ctl, &d->http, &err) < 0) {
+		log_err("HTTP: %s", err.msg);
+		return 1;
+	}
 	facetd_notify_watchdog_setup(d->ev);
 	facetd_ctl_start(d->ctl);
 	facetd_notify_ready("starting: opening the rig");
@@ -165,6 +171,8 @@ static int run(struct facetd *d, struct facet_config *cfg)
 	facetd_server_fail_waiting(d->server, "facetd is shutting down; measurement aborted");
 	facetd_server_free(d->server);
 	d->server = NULL;
+	facetd_http_free(d->http);   /* before the controller: it listens to it */
+	d->http = NULL;
 	/* Joins the worker: the measurement stops at its next abort check,
 	 * its temporary directory is removed and every LED is switched off. */
 	before = facetd_ctl_stop(d->ctl, &sim_after);
@@ -239,6 +247,7 @@ int main(int argc, char **argv)
 	}
 	facet_config_errors_free(&errs);
 	r = run(&d, cfg);
+	facetd_http_free(d.http);
 	facetd_server_free(d.server);
 	facetd_ctl_free(d.ctl);
 	sd_event_unref(d.ev);

@@ -163,6 +163,21 @@ static void run_open(struct facetd_worker *w)
 	pthread_mutex_unlock(&w->mtx);
 }
 
+static void add_counters(struct facetd_worker *w, const struct facet_acq_counters *c)
+{
+	struct facet_acq_counters *t = &w->snap.acq;
+
+	pthread_mutex_lock(&w->mtx);
+	t->captured += c->captured;
+	t->kept += c->kept;
+	t->dropped += c->dropped;
+	t->stale_rejected += c->stale_rejected;
+	t->incomplete += c->incomplete;
+	t->timeouts += c->timeouts;
+	t->retried += c->retried;
+	pthread_mutex_unlock(&w->mtx);
+}
+
 /* Record into TMP/frames, fit into TMP, commit TMP as FINAL. */
 static int measure_into(struct facetd_worker *w, const char *sample, const char *tmp,
 			const char *final, struct facetd_result *res, struct facet_err *err)
@@ -179,6 +194,7 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	memset(&counters, 0, sizeof(counters));
 	snprintf(frames, sizeof(frames), "%s/frames", tmp);
 	r = facet_rig_record(w->rig, frames, &hooks, &counters, err);
+	add_counters(w, &counters);
 	if (r < 0)
 		return r;
 	if (facet_acq_counters_json(&counters, acq_json, sizeof(acq_json)) == 0)
@@ -272,12 +288,14 @@ static void run_measure(struct facetd_worker *w)
 	w->snap.done = w->snap.total = 0;
 	w->snap.progress = 0;
 	w->snap.state = FACETD_IDLE;
-	if (res.ok)
+	if (res.ok) {
 		w->snap.n_ok++;
-	else if (res.aborted)
+		w->snap.seconds_ok += res.seconds;
+	} else if (res.aborted) {
 		w->snap.n_aborted++;
-	else
+	} else {
 		w->snap.n_failed++;
+	}
 	if (lost) {
 		w->snap.state = FACETD_FAULT;
 		snprintf(w->snap.fault, sizeof(w->snap.fault), "%s", res.error);

@@ -12,6 +12,7 @@
 #include "common/err.h"
 #include "config/config.h"
 #include "core/pipeline.h"
+#include "core/rig.h"
 #include "daemon/results.h"
 
 enum facetd_state {
@@ -48,6 +49,9 @@ struct facetd_snapshot {
 	bool lights_known;
 	int light;                 /* index of the light that is on, -1 none */
 	uint64_t n_ok, n_failed, n_aborted;
+	/* Sums over every recording since start (for /metrics). */
+	struct facet_acq_counters acq;
+	double seconds_ok;         /* record + fit time of the successful ones */
 };
 
 struct facetd_worker;
