@@ -62,6 +62,8 @@ struct facet_camera_cfg {
 	double position[3], look_at[3], up[3];
 	double rvec[3], tvec[3];
 	int timeout_ms;               /* frame timeout, default 2000 (extension) */
+	double readout_us;            /* rolling readout; 0 = the driver's (extension) */
+	int control_latency_frames;   /* exposure latch delay; -1 = the driver's (extension) */
 };
 
 struct facet_sample_cfg {
@@ -172,6 +174,10 @@ void facet_config_free(struct facet_config *cfg);
  * in use, position or direction, roi and aim where given), lights in order.
  * path, dir and line numbers are not compared. */
 bool facet_config_equal(const struct facet_config *a, const struct facet_config *b);
+
+/* "mono8", "mono16", "bayer_rggb8", "bayer_rggb16" (the pixel_format key's
+ * values); "?" for a value out of range. */
+const char *facet_pixel_format_name(enum facet_pixel_format f);
 
 /* Index of the light with this id, or -1. */
 int facet_config_light_index(const struct facet_config *cfg, const char *id);

@@ -22,6 +22,11 @@
 static const char *const drivers[] = { "replay", "v4l2", "aravis", "libcamera", NULL };
 /* Order of the enums in config.h. */
 static const char *const pixel_formats[] = { "mono8", "mono16", "bayer_rggb8", "bayer_rggb16", NULL };
+
+const char *facet_pixel_format_name(enum facet_pixel_format f)
+{
+	return (unsigned)f < sizeof(pixel_formats) / sizeof(pixel_formats[0]) - 1 ? pixel_formats[f] : "?";
+}
 static const char *const projections[] = { "perspective", "orthographic", NULL };
 static const char *const light_drivers[] = { "sim", "gpiod", NULL };
 
@@ -59,6 +64,10 @@ const struct cfg_key facet_cfg_keys[] = {
 	  NULL, "1", "conversion gain, photo-electrons per DN (shot-noise weight of the fit)" },
 	{ G_CAMERA, "timeout_ms", T_INT, 0, 1, 3600000, C(camera.timeout_ms), 0, 0, 0,
 	  NULL, "2000", "a frame not delivered within this time is lost (and retried)" },
+	{ G_CAMERA, "readout_us", T_DOUBLE, 0, 0, 1e7, C(camera.readout_us), 0, 0, 0,
+	  NULL, "0", "rolling-shutter readout time, us (first to last row); 0 = the driver's, else bounded by the frame interval" },
+	{ G_CAMERA, "control_latency_frames", T_INT, 0, -1, 16, C(camera.control_latency_frames), 0, 0, 0,
+	  NULL, "-1", "frames a new exposure may take to apply; -1 = the driver's, else 3" },
 	{ G_CAMERA, "fx", T_DOUBLE, KF_REQUIRED | KF_MIN_EXCL, 0, 1e7, C(camera.fx), 0, 0, 0,
 	  NULL, "1200", "focal length, pixels (OpenCV camera matrix)" },
 	{ G_CAMERA, "fy", T_DOUBLE, KF_REQUIRED | KF_MIN_EXCL, 0, 1e7, C(camera.fy), 0, 0, 0,

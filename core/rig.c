@@ -41,17 +41,6 @@ static void add_note(struct facet_rig *rig, const char *fmt, ...)
 	snprintf(rig->notes + n, sizeof(rig->notes) - n, "%s%s", n ? "\n" : "", line);
 }
 
-static const char *format_name(enum facet_pixel_format f)
-{
-	switch (f) {
-	case FACET_PIXFMT_MONO8: return "mono8";
-	case FACET_PIXFMT_MONO16: return "mono16";
-	case FACET_PIXFMT_BAYER_RGGB8: return "bayer_rggb8";
-	case FACET_PIXFMT_BAYER_RGGB16: return "bayer_rggb16";
-	}
-	return "?";
-}
-
 static int check_size(const struct facet_rig *rig, const struct facet_camera_caps *caps, struct facet_err *err)
 {
 	const struct facet_camera_cfg *c = &rig->cfg->camera;
@@ -63,7 +52,7 @@ static int check_size(const struct facet_rig *rig, const struct facet_camera_cap
 				     caps->min_width, caps->max_width, caps->min_height, caps->max_height);
 	if (caps->formats && !(caps->formats & (1u << c->pixel_format)))
 		return facet_err_set(err, -EINVAL, "camera: pixel_format %s not supported by %s",
-				     format_name(c->pixel_format), facet_camera_describe(rig->cam));
+				     facet_pixel_format_name(c->pixel_format), facet_camera_describe(rig->cam));
 	return 0;
 }
 

@@ -9,8 +9,10 @@
 
 #include "core/sequencer.h"
 
-/* Assumed pipeline depth for a driver that does not say. */
-#define SEQ_DEFAULT_DEPTH 4
+/* Assumptions where a driver and the configuration say nothing: both err
+ * towards discarding (more than any sensor/driver here needs). */
+#define SEQ_UNKNOWN_DEPTH 32       /* frames in flight, counting mode */
+#define SEQ_DEFAULT_LATENCY 3      /* frames a sensor may latch an exposure late */
 
 struct seq {
 	struct facet_camera *cam;
@@ -21,7 +23,14 @@ struct seq {
 	const struct facet_acq_hooks *hooks;
 	struct facet_acq_counters *c;
 	struct facet_camera_caps caps;
-	int depth;
+	enum facet_ts_meaning ts;  /* START, END_OF_FRAME, TRIGGER or NONE */
+	int depth;                 /* frames in flight (counting mode) */
+	int latency;               /* exposure latch delay, frames */
+	double readout_us;         /* declared readout, 0 unknown */
+	int64_t max_interval_ns;   /* largest end-to-end interval of consecutive frames */
+	bool have_prev_end;
+	uint64_t prev_seq;
+	int64_t prev_end_ns;
 	int64_t t0_ns;
 	bool have_seq;
 	uint64_t last_seq;
@@ -33,8 +42,15 @@ struct seq {
 struct step {
 	int light;                 /* -1 all off */
 	double exposure_us;
-	int64_t not_before_ns;     /* exposure must start at or after this */
-	int discard;               /* frames still to discard (no timestamps) */
+	int64_t not_before_ns;     /* LED switched + settled: exposure starts after */
+	/* Exposure change not yet proven latched (changed_ns >= 0): frames
+	 * starting before changed_ns, and the first `latency` frames starting
+	 * after it (from first_seq on), may be at old_exposure_us. */
+	int64_t changed_ns;
+	double old_exposure_us;
+	bool have_first;
+	uint64_t first_seq;
+	int discard;               /* frames still to discard (counting mode) */
 };
 
 static int64_t now_ns(void)
@@ -82,35 +98,86 @@ static void count_gap(struct seq *s, const struct facet_frame *f)
 	s->have_seq = true;
 }
 
-/* Exposure reported by the driver differs from the request by more than
- * the rounding a sensor applies (line time): it was exposed under an
- * earlier setting (e.g. controls applied late). */
+/* Exposure reported by the device for this frame differs from the
+ * request by more than the rounding a sensor applies (line time): it was
+ * exposed under an earlier setting. */
 static bool wrong_exposure(const struct facet_frame *f, double want_us)
 {
 	if (!(f->exposure_us > 0))
-		return false;
+		return true;
 	return fabs(f->exposure_us - want_us) > fmax(0.1 * want_us, 20.0);
+}
+
+/* End-of-frame stamps: consecutive frames bound the readout from above
+ * (a rolling shutter reads one frame before the next). */
+static void note_interval(struct seq *s, const struct facet_frame *f)
+{
+	if (s->ts != FACET_TS_END_OF_FRAME || f->ts_end_ns < 0)
+		return;
+	if (s->have_prev_end && f->sequence == s->prev_seq + 1 && f->ts_end_ns > s->prev_end_ns &&
+	    f->ts_end_ns - s->prev_end_ns > s->max_interval_ns)
+		s->max_interval_ns = f->ts_end_ns - s->prev_end_ns;
+	s->have_prev_end = true;
+	s->prev_seq = f->sequence;
+	s->prev_end_ns = f->ts_end_ns;
+}
+
+/* Earliest moment the first row of f can have begun exposing, or -1
+ * when nothing bounds it. */
+static int64_t earliest_start(const struct seq *s, const struct step *st, const struct facet_frame *f)
+{
+	double e_us = st->exposure_us, r_ns;
+
+	if (s->ts == FACET_TS_START || s->ts == FACET_TS_TRIGGER)
+		return f->ts_start_ns;
+	if (s->ts != FACET_TS_END_OF_FRAME || f->ts_end_ns < 0)
+		return -1;
+	/* The longest exposure the frame can have had. */
+	if (st->changed_ns >= 0)
+		e_us = fmax(e_us, st->old_exposure_us);
+	if (s->caps.exposure_metadata)
+		e_us = fmax(e_us, f->exposure_us);
+	r_ns = s->readout_us > 0 ? s->readout_us * 1000.0 : (double)s->max_interval_ns;
+	if (!(r_ns > 0))
+		return -1;
+	return f->ts_end_ns - (int64_t)ceil(e_us * 1000.0 + r_ns);
+}
+
+/* Timestamp mode: exposed after the LED settled, and provably at the
+ * new exposure after a change. */
+static bool stale_by_time(const struct seq *s, struct step *st, const struct facet_frame *f)
+{
+	int64_t start = earliest_start(s, st, f);
+
+	if (start < 0 || start < st->not_before_ns)
+		return true;
+	if (st->changed_ns < 0 || s->caps.exposure_metadata)
+		return false;
+	if (start < st->changed_ns)
+		return true;
+	if (!st->have_first) {
+		st->have_first = true;
+		st->first_seq = f->sequence;
+	}
+	if (f->sequence < st->first_seq + (uint64_t)s->latency)
+		return true;
+	st->changed_ns = -1;
+	return false;
 }
 
 static bool is_stale(const struct seq *s, struct step *st, const struct facet_frame *f)
 {
-	int64_t start = f->ts_start_ns;
-
 	if (!s->opts->reject_stale)
 		return false;
-	if (st->discard > 0) {
+	if (s->ts == FACET_TS_NONE && st->discard > 0) {
 		st->discard--;
 		return true;
 	}
-	if (s->caps.trustworthy_timestamps) {
-		if (start < 0 && f->ts_end_ns >= 0)
-			start = f->ts_end_ns - (int64_t)(f->exposure_us * 1000);
-		if (start < st->not_before_ns)
-			return true;
-	}
 	if (f->light != -2 && f->light != st->light)
 		return true;
-	return wrong_exposure(f, st->exposure_us);
+	if (s->caps.exposure_metadata && wrong_exposure(f, st->exposure_us))
+		return true;
+	return s->ts != FACET_TS_NONE && stale_by_time(s, st, f);
 }
 
 static int keep(struct seq *s, const struct step *st, const struct facet_frame *f, struct facet_err *err)
@@ -164,10 +231,12 @@ static int capture_one(struct seq *s, struct step *st, struct facet_err *err)
 		} else {
 			s->c->captured++;
 			count_gap(s, &f);
+			note_interval(s, &f);
 			if (f.status == FACET_FRAME_INCOMPLETE) {
 				s->c->incomplete++;
 				incomplete++;
 			} else if (is_stale(s, st, &f)) {
+				f.status = FACET_FRAME_STALE;
 				s->c->stale_rejected++;
 				timeouts = incomplete = 0;
 				if (++stale > s->opts->max_stale)
@@ -187,26 +256,37 @@ fault:
 	return r;
 }
 
+/* A new exposure is set: frames that began before now are at the old one,
+ * and so may be the next `latency` that begin after it. */
+static void exposure_changed(struct seq *s, struct step *st, double old_us)
+{
+	st->changed_ns = now_ns();
+	st->old_exposure_us = old_us;
+	st->have_first = false;
+	if (s->ts == FACET_TS_NONE) {
+		int n = s->depth + (s->caps.exposure_metadata ? 0 : s->latency);
+		if (st->discard < n)
+			st->discard = n;
+	}
+}
+
 static int run_exposures(struct seq *s, struct step *st, struct facet_err *err)
 {
 	const struct facet_camera_cfg *cc = &s->cfg->camera;
-	int64_t settled = st->not_before_ns;
 	int r;
 
 	for (int e = 0; e < cc->n_exposures; e++) {
 		st->exposure_us = cc->exposures_us[e];
 		if (st->exposure_us != s->exposure_us) {
+			double old_us = s->exposure_us;
+
 			r = facet_camera_set_exposure(s->cam, st->exposure_us, cc->gain_db, err);
 			if (r < 0) {
 				facet_err_prefix(err, "%s at %g us", step_name(s, st), st->exposure_us);
 				return r;
 			}
 			s->exposure_us = st->exposure_us;
-			/* Frames exposed before the change are at the old exposure. */
-			st->not_before_ns = now_ns();
-			if (st->not_before_ns < settled)
-				st->not_before_ns = settled;
-			st->discard = s->caps.trustworthy_timestamps ? 0 : s->depth;
+			exposure_changed(s, st, old_us);
 		}
 		for (int k = 0; k < cc->frames_per_exposure; k++) {
 			r = capture_one(s, st, err);
@@ -220,7 +300,7 @@ static int run_exposures(struct seq *s, struct step *st, struct facet_err *err)
 /* Switches to one state (a light, or all off) and captures its frames. */
 static int run_state(struct seq *s, int light, struct facet_err *err)
 {
-	struct step st = { .light = light };
+	struct step st = { .light = light, .changed_ns = -1 };
 	int64_t t_switch;
 	int r;
 
@@ -232,30 +312,65 @@ static int run_state(struct seq *s, int light, struct facet_err *err)
 	t_switch = now_ns();
 	sleep_ms(s->cfg->acquisition.settle_ms);
 	st.not_before_ns = t_switch + (int64_t)s->cfg->acquisition.settle_ms * 1000000;
-	st.discard = s->caps.trustworthy_timestamps ? 0 : s->depth;
+	st.discard = s->ts == FACET_TS_NONE ? s->depth : 0;
 	return run_exposures(s, &st, err);
+}
+
+/* What the freshness rule works from: the driver's declarations, with
+ * the [camera] keys taking precedence, unknowns replaced by assumptions
+ * that discard more (docs/acquisition.md). */
+static void timing_model(struct seq *s)
+{
+	const struct facet_camera_cfg *cc = &s->cfg->camera;
+
+	s->ts = s->caps.timestamps;
+	if (s->ts == FACET_TS_ARRIVAL)
+		s->ts = FACET_TS_NONE;     /* bounds the start from above only */
+	s->depth = s->caps.pipeline_depth > 0 ? s->caps.pipeline_depth : SEQ_UNKNOWN_DEPTH;
+	s->readout_us = cc->readout_us > 0 ? cc->readout_us : s->caps.readout_us;
+	s->latency = cc->control_latency_frames >= 0 ? cc->control_latency_frames
+		   : s->caps.control_latency_frames >= 0 ? s->caps.control_latency_frames
+							  : SEQ_DEFAULT_LATENCY;
 }
 
 static int run_all(struct seq *s, struct facet_err *err)
 {
 	int r = facet_lights_set(s->lights, -1, err);
 
+	if (r < 0)
+		return r;
+	s->exposure_us = facet_camera_settings(s->cam)->exposure_us;
+	r = facet_camera_start(s->cam, err);
+	/* After start: drivers know the buffers they were granted only then. */
 	if (r == 0)
 		r = facet_camera_query(s->cam, &s->caps);
 	if (r < 0)
 		return r;
-	s->depth = s->caps.pipeline_depth > 0 ? s->caps.pipeline_depth : SEQ_DEFAULT_DEPTH;
-	s->exposure_us = facet_camera_settings(s->cam)->exposure_us;
-	r = facet_camera_start(s->cam, err);
-	if (r < 0)
-		return r;
+	timing_model(s);
 	s->t0_ns = now_ns();
 	if (s->cfg->acquisition.dark_frames && (r = run_state(s, -1, err)) < 0)
 		return r;
 	for (int i = 0; i < s->cfg->n_lights; i++)
 		if ((r = run_state(s, i, err)) < 0)
 			return r;
-	return facet_lights_set(s->lights, -1, err);
+	return 0;
+}
+
+/* All LEDs off, tried twice: a line that does not follow is an error of
+ * its own that outranks any other (the LED state is then unknown). */
+static int all_off(struct facet_lights *lights, int r, struct facet_err *err)
+{
+	struct facet_err e2 = { "" };
+	char first[FACET_ERR_MAX];
+	int r2 = facet_lights_set(lights, -1, &e2);
+
+	if (r2 < 0)
+		r2 = facet_lights_set(lights, -1, &e2);
+	if (r2 == 0)
+		return r;
+	snprintf(first, sizeof(first), "%s", r < 0 && err ? err->msg : "");
+	facet_err_set(err, r2, "%s%s%s", e2.msg, first[0] ? "; before that: " : "", first);
+	return r2;
 }
 
 int facet_sequence_run(struct facet_camera *cam, struct facet_lights *lights,
@@ -277,7 +392,7 @@ int facet_sequence_run(struct facet_camera *cam, struct facet_lights *lights,
 	facet_camera_stats(cam, &st0[0], &st0[1], &st0[2], &st0[3]);
 	r = run_all(&s, err);
 	/* LEDs off and streaming stopped on every path, errors included. */
-	facet_lights_set(lights, -1, NULL);
+	r = all_off(lights, r, err);
 	facet_camera_stop(cam);
 	facet_camera_stats(cam, &st1[0], &st1[1], &st1[2], &st1[3]);
 	counters->drv_completed += st1[0] - st0[0];

@@ -6,6 +6,8 @@
  *   trigger=auto|on|off  software trigger per frame (auto: where the camera
  *                        has it); off = free-running
  *   buffers=N            stream buffers (default 4)
+ *   camera_frames=N      frames the camera may hold in its own memory before
+ *                        sending (free-running freshness; default 2)
  *   packet_size=N        GigE Vision packet size (default: the camera's)
  * An IP address is opened directly; an id other than an address makes
  * Aravis look the camera up by discovery, so give addresses on networks
@@ -42,6 +44,7 @@ struct arv_opts {
 	char id[256];
 	enum trig_mode trigger;
 	long buffers;
+	long camera_frames;          /* frames the camera itself may hold */
 	long packet_size;            /* 0 = leave */
 };
 
@@ -123,12 +126,17 @@ static int parse_opt(struct arv_opts *o, const char *k, const char *v, struct fa
 			return facet_err_set(err, -EINVAL, "camera device: buffers=%s: must be between 2 and 64", v);
 		return 0;
 	}
+	if (!strcmp(k, "camera_frames")) {
+		if (facet_parse_long(v, &o->camera_frames) < 0 || o->camera_frames < 0 || o->camera_frames > 1024)
+			return facet_err_set(err, -EINVAL, "camera device: camera_frames=%s: must be between 0 and 1024", v);
+		return 0;
+	}
 	if (!strcmp(k, "packet_size")) {
 		if (facet_parse_long(v, &o->packet_size) < 0 || o->packet_size < 576 || o->packet_size > 65000)
 			return facet_err_set(err, -EINVAL, "camera device: packet_size=%s: must be between 576 and 65000", v);
 		return 0;
 	}
-	return facet_err_set(err, -EINVAL, "camera device: unknown aravis option '%s' (trigger, buffers, packet_size)", k);
+	return facet_err_set(err, -EINVAL, "camera device: unknown aravis option '%s' (trigger, buffers, camera_frames, packet_size)", k);
 }
 
 static int parse_device(const char *device, struct arv_opts *o, struct facet_err *err)
@@ -136,7 +144,7 @@ static int parse_device(const char *device, struct arv_opts *o, struct facet_err
 	char buf[FACET_PATH_MAX], *q, *tok, *save = NULL;
 	int r;
 
-	*o = (struct arv_opts){ .trigger = TRIG_AUTO, .buffers = 4 };
+	*o = (struct arv_opts){ .trigger = TRIG_AUTO, .buffers = 4, .camera_frames = 2 };
 	snprintf(buf, sizeof(buf), "%s", device);
 	q = strchr(buf, '?');
 	if (q)
@@ -236,8 +244,13 @@ static int arv_query(void *priv, struct facet_camera_caps *caps)
 	if (caps->has_gain)
 		arv_camera_get_gain_bounds(c, &caps->min_gain_db, &caps->max_gain_db, NULL);
 	caps->has_trigger = software_trigger(a);
-	caps->trustworthy_timestamps = caps->has_trigger;
-	caps->pipeline_depth = (int)a->opt.buffers + 2;
+	/* Triggered: a frame is matched to its trigger by frame id, and its
+	 * exposure cannot begin before the trigger; an exposure written
+	 * before a trigger applies to it. Free-running: only the host's
+	 * arrival time, which bounds nothing from below. */
+	caps->timestamps = caps->has_trigger ? FACET_TS_TRIGGER : FACET_TS_ARRIVAL;
+	caps->control_latency_frames = caps->has_trigger ? 0 : -1;
+	caps->pipeline_depth = (int)(a->opt.buffers + a->opt.camera_frames) + 2;
 	if (has_format(c, ARV_PIXEL_FORMAT_MONO_8))
 		caps->formats |= 1u << FACET_PIXFMT_MONO8;
 	if (has_format(c, ARV_PIXEL_FORMAT_MONO_16) || has_format(c, ARV_PIXEL_FORMAT_MONO_12) ||

@@ -1,7 +1,12 @@
 /* Camera drivers: one ops table for every backend (replay, v4l2, aravis,
- * libcamera). The core (core/camera.c) owns the lifecycle and state checks;
- * drivers fill in hooks only. No logging; negative errno returns.
- * Owner: acquisition (issue 3). */
+ * libcamera). The wrappers in drivers/camera.c own the lifecycle and state
+ * checks; drivers fill in hooks only. No logging; negative errno returns.
+ *
+ * Each driver also declares, in struct facet_camera_caps, what it knows
+ * about the timing of its frames (what a timestamp means, the readout
+ * time, the control latency, the frames in flight): the sequencer's
+ * freshness rule (core/sequencer.c, docs/acquisition.md) is built only on
+ * these declarations and errs towards discarding where one is unknown. */
 #ifndef FACET_DRIVERS_CAMERA_H
 #define FACET_DRIVERS_CAMERA_H
 
@@ -16,15 +21,31 @@ enum facet_frame_status {
 	FACET_FRAME_OK,
 	FACET_FRAME_TIMEOUT,      /* no frame within the timeout (no pixels) */
 	FACET_FRAME_INCOMPLETE,   /* short/corrupt buffer: do not use */
-	FACET_FRAME_STALE,        /* set by the sequencer: exposed before the LED settled */
+	FACET_FRAME_STALE,        /* set by the sequencer: not provably exposed under the
+	                           * LED and exposure in force (never by a driver) */
+};
+
+/* What a frame's timestamp says about its exposure (all CLOCK_MONOTONIC). */
+enum facet_ts_meaning {
+	FACET_TS_NONE,            /* no usable timestamp: freshness by counting frames */
+	FACET_TS_START,           /* ts_start_ns: exposure start of the first row */
+	FACET_TS_END_OF_FRAME,    /* ts_end_ns: end of the last row's readout (V4L2 EOF):
+	                           * the first row began exposure + readout earlier */
+	FACET_TS_TRIGGER,         /* ts_start_ns: the software trigger this very frame
+	                           * answered (matched by the camera's frame id): the
+	                           * exposure cannot begin before it */
+	FACET_TS_ARRIVAL,         /* ts_end_ns: host arrival time; it bounds the exposure
+	                           * start only from above, so it counts as NONE */
 };
 
 struct facet_frame {
 	enum facet_frame_status status;
 	uint64_t sequence;        /* driver sequence number (gaps = dropped frames) */
-	int64_t ts_start_ns;      /* exposure start, CLOCK_MONOTONIC; -1 unknown */
-	int64_t ts_end_ns;        /* exposure end (or buffer timestamp), CLOCK_MONOTONIC; -1 unknown */
-	double exposure_us;       /* actually applied */
+	int64_t ts_start_ns;      /* see enum facet_ts_meaning; -1 unknown */
+	int64_t ts_end_ns;        /* see enum facet_ts_meaning; -1 unknown */
+	double exposure_us;       /* reported by the device for this frame when
+	                           * caps.exposure_metadata, else the value last set
+	                           * (which the frame may not have used yet); 0 unknown */
 	double gain_db;           /* actually applied */
 	int light;                /* LED state it was taken under if the driver knows
 	                           * (replay/sim); -2 unknown, -1 all off */
@@ -39,11 +60,26 @@ struct facet_camera_caps {
 	double min_gain_db, max_gain_db;
 	bool has_exposure, has_gain;
 	bool has_trigger;         /* software trigger per frame */
-	bool trustworthy_timestamps;
+	enum facet_ts_meaning timestamps;
+	/* Rolling-shutter readout, us: the first row starts exposing this much
+	 * before the last. 0 = unknown (the sequencer then bounds it by the
+	 * frame interval it observes). [camera] readout_us overrides it. */
+	double readout_us;
+	/* Frames that begin exposing after an exposure change and may still use
+	 * the old value (sensor latch delay). -1 = unknown (the sequencer then
+	 * assumes SEQ_DEFAULT_LATENCY). [camera] control_latency_frames
+	 * overrides it. Irrelevant with exposure_metadata. */
+	int control_latency_frames;
+	/* frame->exposure_us is the device's per-frame report (libcamera
+	 * metadata, replay): a frame at another exposure is recognised. */
+	bool exposure_metadata;
 	/* Frames that can still arrive after a change (LED switch, exposure)
-	 * but were exposed before it: buffers in flight plus sensor latency.
-	 * The sequencer discards this many after a change when timestamps are
-	 * not trustworthy. 0 = unknown (the sequencer then assumes 4). */
+	 * but began exposing before it, at most: host buffers granted, plus
+	 * frames buffered in the camera, plus those in the sensor. The
+	 * sequencer discards this many after a change when timestamps say
+	 * nothing (FACET_TS_NONE / ARRIVAL). Valid once streaming (drivers
+	 * that grant buffers at start report the largest possible count
+	 * before); 0 = unknown (the sequencer then refuses to count). */
 	int pipeline_depth;
 	uint32_t formats;         /* bit (1 << enum facet_pixel_format) */
 };
@@ -106,6 +142,11 @@ void facet_camera_stats(struct facet_camera *cam, uint64_t *completed, uint64_t 
 /* Settings accepted by configure (valid once configured). */
 const struct facet_camera_settings *facet_camera_settings(const struct facet_camera *cam);
 bool facet_camera_is_streaming(const struct facet_camera *cam);
+
+/* Bayer mosaic (any order, w and h >= 2) to luminance of the same size,
+ * centred on each input pixel: (R + 2G + B) / 4 of its 3x3 neighbourhood
+ * (drivers/bayer.c). raw and dst must not overlap. */
+void facet_bayer_to_luminance(const uint16_t *raw, int w, int h, uint16_t *dst);
 
 /* Aravis driver internals exposed for its unit test: 12-bit unpacking of
  * n pixels, PFNC Mono12p (pfnc, LSB first) or GigE Vision Mono12Packed. */

@@ -20,8 +20,8 @@
  *
  * Formats: raw Rn (mono) and S{RGGB,GRBG,GBRG,BGGR}n, n = 8, 10, 12, 16,
  * unpacked (16-bit LE, LSB-aligned) or MIPI CSI-2 packed (_CSI2P: RAW10 =
- * 4 pixels in 5 bytes, RAW12 = 2 in 3). Bayer -> luminance as in the v4l2
- * driver: the 2x2 mean, which is (R + 2G + B) / 4 for every Bayer order. */
+ * 4 pixels in 5 bytes, RAW12 = 2 in 3). Bayer -> luminance by
+ * facet_bayer_to_luminance(): (R + 2G + B) / 4 for every Bayer order. */
 #include "drivers/libcamera_shim.h"
 
 #if defined(FACET_HAVE_LIBCAMERA) && FACET_HAVE_LIBCAMERA
@@ -140,19 +140,6 @@ static void unpack_line(const struct lc_layout *l, const uint8_t *s, int w, uint
 	}
 }
 
-static void bayer_to_luminance(const uint16_t *raw, int w, int h, uint16_t *dst)
-{
-	for (int y = 0; y < h; y++) {
-		int y0 = y < h - 1 ? y : y - 1;
-		const uint16_t *r0 = raw + (size_t)y0 * (size_t)w, *r1 = r0 + w;
-		for (int x = 0; x < w; x++) {
-			int x0 = x < w - 1 ? x : x - 1;
-			uint32_t sum = (uint32_t)r0[x0] + r0[x0 + 1] + r1[x0] + r1[x0 + 1];
-			dst[(size_t)y * (size_t)w + (size_t)x] = (uint16_t)((sum + 2) / 4);
-		}
-	}
-}
-
 static void lc_close(void *priv);
 
 static int lc_open(const struct facet_config *cfg, void **priv, struct facet_err *err)
@@ -201,7 +188,11 @@ static int lc_query(void *priv, struct facet_camera_caps *caps)
 		caps->min_gain_db = 20.0 * log10(c->lim.min_gain);
 		caps->max_gain_db = 20.0 * log10(c->lim.max_gain);
 	}
-	caps->trustworthy_timestamps = true;
+	/* ts_start_ns bounds the first row's exposure start from below, and
+	 * every frame reports the exposure it was taken with (metadata). */
+	caps->timestamps = FACET_TS_START;
+	caps->exposure_metadata = true;
+	caps->control_latency_frames = 0;
 	if (c->lim.offers_mono)
 		caps->formats |= (1u << FACET_PIXFMT_MONO8) | (1u << FACET_PIXFMT_MONO16);
 	if (c->lim.offers_bayer)
@@ -347,7 +338,7 @@ static void fill_frame(struct lc_cam *c, const struct facet_lc_frame *lf, struct
 		unpack_line(&c->lay, lf->data + (size_t)y * c->fmt.stride, c->fmt.width,
 			    out + (size_t)y * (size_t)c->fmt.width);
 	if (c->lay.bayer)
-		bayer_to_luminance(c->raw, c->fmt.width, c->fmt.height, c->pixels);
+		facet_bayer_to_luminance(c->raw, c->fmt.width, c->fmt.height, c->pixels);
 	f->pixels = c->pixels;
 	f->status = FACET_FRAME_OK;
 }

@@ -253,8 +253,11 @@ static int replay_query(void *priv, struct facet_camera_caps *caps)
 	caps->has_exposure = true;
 	caps->has_gain = false;
 	caps->has_trigger = false;
-	caps->trustworthy_timestamps = r->opt.timestamps;
-	caps->pipeline_depth = (int)r->opt.latency;
+	/* Frames report their exposure start, exposure and LED state. */
+	caps->timestamps = r->opt.timestamps ? FACET_TS_START : FACET_TS_NONE;
+	caps->exposure_metadata = true;
+	caps->control_latency_frames = 0;
+	caps->pipeline_depth = r->opt.latency > 0 ? (int)r->opt.latency : 1;
 	/* The replayed images are luminance already, whatever the sensor was. */
 	caps->formats = 1u << FACET_PIXFMT_MONO8 | 1u << FACET_PIXFMT_MONO16 |
 			1u << FACET_PIXFMT_BAYER_RGGB8 | 1u << FACET_PIXFMT_BAYER_RGGB16;

@@ -11,12 +11,9 @@
  *   mono8 also from YUYV when the device has no GREY (most USB webcams):
  *   its Y samples, 8-bit luma as the camera encodes it. Webcams apply a
  *   tone curve, so such frames serve to check a bench, not to measure.
- * Bayer is converted to luminance with output size = input size: pixel
- * (x, y) is the mean of the 2x2 block whose top-left corner is (x, y)
- * (moved one left/up on the last column/row). Any 2x2 block of an RGGB
- * mosaic holds one R, two G and one B, so every output pixel is
- * (R + 2G + B) / 4 of its neighbourhood, rounded to nearest, and stays in
- * [0, 2^bit_depth - 1].
+ * Bayer is converted to luminance by facet_bayer_to_luminance() (output
+ * size = input size, centred on each pixel, (R + 2G + B) / 4 of the
+ * neighbourhood, within [0, 2^bit_depth - 1]).
  *
  * Controls: exposure through V4L2_CID_EXPOSURE_ABSOLUTE (100 us units) with
  * V4L2_CID_EXPOSURE_AUTO switched to manual, else V4L2_CID_EXPOSURE (taken
@@ -29,7 +26,16 @@
  * Sequence numbers: the kernel's 32-bit buffer sequence, extended to 64 bits
  * across wrap-around and continued across stop/start (the kernel restarts
  * at 0), so a gap in facet_frame.sequence is exactly a dropped frame.
- * Timestamps: used only when the buffer says CLOCK_MONOTONIC. */
+ *
+ * Timing declared to the sequencer (caps): timestamps are used only when
+ * the driver says CLOCK_MONOTONIC; their meaning is the driver's
+ * V4L2_BUF_FLAG_TSTAMP_SRC (end of frame, the vb2 default, or start of
+ * exposure). V4L2 says nothing of the readout time or of how many frames
+ * a sensor takes to latch a new exposure: both are declared unknown (the
+ * [camera] keys readout_us and control_latency_frames give them), and a
+ * frame's exposure_us is only the value last set, never inferred from
+ * timing. Frames in flight: the buffers granted plus two in the sensor
+ * (one exposing, one being read out). */
 #include "drivers/camera.h"
 #include "drivers/v4l2_sys.h"
 
@@ -98,10 +104,8 @@ struct v4l2_cam {
 	uint32_t bytesperline;
 	size_t needed_bytes;      /* smallest bytesused of a whole frame */
 
-	/* applied exposure/gain; the previous pair for frames in flight */
+	/* exposure/gain last applied (frames in flight may predate them) */
 	double exposure_us, gain_db;
-	double prev_exposure_us, prev_gain_db;
-	int64_t changed_ns;       /* CLOCK_MONOTONIC of the last change, -1 none */
 
 	/* streaming */
 	bool streaming;
@@ -113,7 +117,7 @@ struct v4l2_cam {
 	uint64_t seq_base;        /* added to the extended kernel sequence */
 	uint64_t seq_wraps;
 	uint64_t next_sequence;   /* facet sequence the next frame would get if none dropped */
-	int ts_known;             /* -1 not probed, 0 untrustworthy, 1 monotonic */
+	int ts_known;             /* -1 not probed, else enum facet_ts_meaning */
 
 	char desc[512];
 };
@@ -162,17 +166,6 @@ static void fourcc_text(uint32_t f, char out[5])
 		out[i] = (ch >= 32 && ch < 127) ? ch : '?';
 	}
 	out[4] = '\0';
-}
-
-static const char *facet_format_name(enum facet_pixel_format f)
-{
-	switch (f) {
-	case FACET_PIXFMT_MONO8: return "mono8";
-	case FACET_PIXFMT_MONO16: return "mono16";
-	case FACET_PIXFMT_BAYER_RGGB8: return "bayer_rggb8";
-	case FACET_PIXFMT_BAYER_RGGB16: return "bayer_rggb16";
-	}
-	return "?";
 }
 
 /* ---- open: capabilities, formats, controls ------------------------------ */
@@ -287,7 +280,6 @@ static int v4l2_open(const struct facet_config *cfg, void **priv, struct facet_e
 		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
 	c->sys = facet_v4l2_sys_get();
 	snprintf(c->path, sizeof(c->path), "%s", path);
-	c->changed_ns = -1;
 	c->ts_known = -1;
 	c->fd = c->sys->open(path, O_RDWR | O_NONBLOCK | O_CLOEXEC);
 	if (c->fd < 0) {
@@ -356,7 +348,16 @@ static void sizes_from_try(struct v4l2_cam *c, uint32_t fourcc, struct facet_cam
 	}
 }
 
-/* Whether the driver stamps buffers with CLOCK_MONOTONIC: a property of the
+/* What a buffer's flags say its timestamp means. */
+static int ts_meaning(uint32_t flags)
+{
+	if ((flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) != V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC)
+		return FACET_TS_NONE;
+	return (flags & V4L2_BUF_FLAG_TSTAMP_SRC_MASK) == V4L2_BUF_FLAG_TSTAMP_SRC_SOE
+	       ? FACET_TS_START : FACET_TS_END_OF_FRAME;
+}
+
+/* The clock and source of the driver's timestamps: a property of the
  * driver, read from a buffer it describes (QUERYBUF), probed with a
  * one-buffer queue when not streaming. */
 static int probe_timestamps(struct v4l2_cam *c)
@@ -365,12 +366,12 @@ static int probe_timestamps(struct v4l2_cam *c)
 					  .memory = V4L2_MEMORY_MMAP };
 	struct v4l2_buffer b = { .index = 0, .type = V4L2_BUF_TYPE_VIDEO_CAPTURE,
 				 .memory = V4L2_MEMORY_MMAP };
-	int ok = 0;
+	int ok = FACET_TS_NONE;
 
 	if (xioctl(c, VIDIOC_REQBUFS, &rb) < 0 || rb.count < 1)
-		return 0;
+		return FACET_TS_NONE;
 	if (xioctl(c, VIDIOC_QUERYBUF, &b) == 0)
-		ok = (b.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) == V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC;
+		ok = ts_meaning(b.flags);
 	rb.count = 0;
 	xioctl(c, VIDIOC_REQBUFS, &rb);
 	return ok;
@@ -405,7 +406,11 @@ static int v4l2_query(void *priv, struct facet_camera_caps *caps)
 	caps->has_trigger = false;
 	if (c->ts_known < 0 && !c->streaming)
 		c->ts_known = probe_timestamps(c);
-	caps->trustworthy_timestamps = c->ts_known == 1;
+	caps->timestamps = (enum facet_ts_meaning)c->ts_known;
+	caps->readout_us = 0;                 /* unknown */
+	caps->control_latency_frames = -1;    /* unknown */
+	caps->exposure_metadata = false;
+	caps->pipeline_depth = (int)(c->streaming ? c->n_maps : V4L2_MAX_BUFFERS) + 2;
 	return 0;
 }
 
@@ -456,7 +461,7 @@ static int set_format(struct v4l2_cam *c, struct facet_camera_settings *s, struc
 		offered_text(c, offered, sizeof(offered));
 		return facet_err_set(err, -ENOTSUP, "%s: pixel_format %s: not offered by the "
 				     "device (it offers %s)", c->path,
-				     facet_format_name(s->format), offered);
+				     facet_pixel_format_name(s->format), offered);
 	}
 	if (s->width <= 0 || s->height <= 0)
 		return facet_err_set(err, -EINVAL, "%s: width/height: must be > 0 (got %dx%d)",
@@ -601,9 +606,8 @@ static int v4l2_configure(void *priv, struct facet_camera_settings *s, struct fa
 	if ((r = apply_exposure(c, s->exposure_us, s->gain_db, &s->exposure_us, &s->gain_db,
 				err)) < 0)
 		return r;
-	c->exposure_us = c->prev_exposure_us = s->exposure_us;
-	c->gain_db = c->prev_gain_db = s->gain_db;
-	c->changed_ns = -1;
+	c->exposure_us = s->exposure_us;
+	c->gain_db = s->gain_db;
 	snprintf(c->desc, sizeof(c->desc), "v4l2 %.200s: %.32s (driver %.16s, %.32s), %s %dx%d", c->path,
 		 (const char *)c->cap.card, (const char *)c->cap.driver,
 		 (const char *)c->cap.bus_info, c->pf->name, c->width, c->height);
@@ -617,13 +621,8 @@ static int v4l2_set_exposure(void *priv, double exposure_us, double gain_db, str
 	int r = apply_exposure(c, exposure_us, gain_db, &us, &db, err);
 	if (r < 0)
 		return r;
-	if (!same(us, c->exposure_us) || !same(db, c->gain_db)) {
-		c->prev_exposure_us = c->exposure_us;
-		c->prev_gain_db = c->gain_db;
-		c->exposure_us = us;
-		c->gain_db = db;
-		c->changed_ns = now_ns();
-	}
+	c->exposure_us = us;
+	c->gain_db = db;
 	return 0;
 }
 
@@ -659,8 +658,7 @@ static int map_buffers(struct v4l2_cam *c, unsigned count, struct facet_err *err
 		c->maps[i].start = p;
 		c->maps[i].length = b.length;
 		c->n_maps = i + 1;
-		c->ts_known = (b.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) ==
-			      V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC;
+		c->ts_known = ts_meaning(b.flags);
 	}
 	return 0;
 }
@@ -776,19 +774,6 @@ static void copy_le16(const uint8_t *src, uint32_t stride, int w, int h, int bit
 	}
 }
 
-static void bayer_to_luminance(const uint16_t *raw, int w, int h, uint16_t *dst)
-{
-	for (int y = 0; y < h; y++) {
-		int y0 = y < h - 1 ? y : y - 1;
-		const uint16_t *r0 = raw + (size_t)y0 * (size_t)w, *r1 = r0 + w;
-		for (int x = 0; x < w; x++) {
-			int x0 = x < w - 1 ? x : x - 1;
-			uint32_t sum = (uint32_t)r0[x0] + r0[x0 + 1] + r1[x0] + r1[x0 + 1];
-			dst[(size_t)y * (size_t)w + (size_t)x] = (uint16_t)((sum + 2) / 4);
-		}
-	}
-}
-
 static void copy_yuyv_luma(const uint8_t *src, uint32_t stride, int w, int h, uint16_t *dst)
 {
 	for (int y = 0; y < h; y++, src += stride)
@@ -806,7 +791,7 @@ static void convert(struct v4l2_cam *c, const uint8_t *src)
 	else
 		copy_le16(src, c->bytesperline, c->width, c->height, c->pf->bit_depth, out);
 	if (c->pf->bayer)
-		bayer_to_luminance(c->raw, c->width, c->height, c->pixels);
+		facet_bayer_to_luminance(c->raw, c->width, c->height, c->pixels);
 }
 
 /* 64-bit facet sequence from the kernel's 32-bit one. */
@@ -821,25 +806,14 @@ static uint64_t extend_sequence(struct v4l2_cam *c, uint32_t seq)
 
 static void stamp(struct v4l2_cam *c, const struct v4l2_buffer *b, struct facet_frame *f)
 {
-	bool monotonic = (b->flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) ==
-			 V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC;
+	int meaning = ts_meaning(b->flags);
 	int64_t ts = (int64_t)b->timestamp.tv_sec * 1000000000 +
 		     (int64_t)b->timestamp.tv_usec * 1000;
-	bool soe = (b->flags & V4L2_BUF_FLAG_TSTAMP_SRC_MASK) == V4L2_BUF_FLAG_TSTAMP_SRC_SOE;
 
-	f->ts_start_ns = monotonic && soe ? ts : -1;
-	f->ts_end_ns = monotonic && !soe ? ts : -1;
+	f->ts_start_ns = meaning == FACET_TS_START ? ts : -1;
+	f->ts_end_ns = meaning == FACET_TS_END_OF_FRAME ? ts : -1;
 	f->exposure_us = c->exposure_us;
 	f->gain_db = c->gain_db;
-	if (!monotonic || c->changed_ns < 0)
-		return;
-	/* Exposure began before the change: the frame ran on the old values.
-	 * With end-of-frame stamps the start is at least one exposure earlier. */
-	int64_t began = soe ? ts : ts - (int64_t)llround(c->exposure_us * 1000.0);
-	if (began < c->changed_ns) {
-		f->exposure_us = c->prev_exposure_us;
-		f->gain_db = c->prev_gain_db;
-	}
 }
 
 static int deliver(struct v4l2_cam *c, const struct v4l2_buffer *b, struct facet_frame *f,

@@ -224,8 +224,8 @@ static void test_free_running_rate(void **state)
 	if (facet_camera_open(cfg, &cam, &err) < 0)
 		fail_msg("open: %s", err.msg);
 	assert_int_equal(facet_camera_query(cam, &caps), 0);
-	assert_false(caps.trustworthy_timestamps);
-	assert_int_equal(caps.pipeline_depth, 10);
+	assert_int_equal(caps.timestamps, FACET_TS_ARRIVAL);
+	assert_int_equal(caps.pipeline_depth, 12);   /* 8 buffers + 2 in the camera + 2 */
 	if (facet_camera_configure(cam, &s, &err) < 0 || facet_camera_start(cam, &err) < 0)
 		fail_msg("start: %s", err.msg);
 	t_end = now_s() + 3.0;

@@ -378,7 +378,8 @@ static void test_timestamps_and_pixels_pass_through(void **state)
 	}
 	struct facet_camera_caps caps;
 	assert_int_equal(ops->query(priv, &caps), 0);
-	assert_true(caps.trustworthy_timestamps);
+	assert_int_equal(caps.timestamps, FACET_TS_START);
+	assert_true(caps.exposure_metadata);
 	assert_true(caps.has_exposure);
 	assert_near(caps.max_gain_db, 20 * log10(16.0), 1e-9);
 	close_checked(priv);

@@ -234,7 +234,7 @@ static void test_no_timestamps_no_light(void **state)
 
 	assert_int_equal(open_cam(e, "timestamps=false&light=0&latency=4", &err), 0);
 	assert_int_equal(facet_camera_query(e->cam, &caps), 0);
-	assert_false(caps.trustworthy_timestamps);
+	assert_int_equal(caps.timestamps, FACET_TS_NONE);
 	assert_int_equal(caps.pipeline_depth, 4);
 	assert_int_equal(caps.min_width, e->fx.width);
 	assert_true(caps.min_exposure_us == 1000 && caps.max_exposure_us == 8000);

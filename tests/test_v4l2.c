@@ -581,7 +581,7 @@ static void test_negotiation_adjusts_size(void **state)
 	assert_int_equal(caps.max_height, 720);
 	assert_int_equal(caps.formats, (1u << FACET_PIXFMT_MONO8) | (1u << FACET_PIXFMT_MONO16) |
 				       (1u << FACET_PIXFMT_BAYER_RGGB8) | (1u << FACET_PIXFMT_BAYER_RGGB16));
-	assert_true(caps.trustworthy_timestamps);
+	assert_int_equal(caps.timestamps, FACET_TS_END_OF_FRAME);
 	assert_true(caps.has_exposure);
 	assert_true(caps.has_gain);
 	assert_near(caps.min_exposure_us, 100.0, 1e-9);
@@ -850,15 +850,17 @@ static void test_exposure_and_gain_controls(void **state)
 	struct facet_err err = { "" };
 	assert_int_equal(ops->set_exposure(priv, 5000, 0, &err), 0);
 	assert_int_equal(F.exposure, 50);
-	/* dequeued at once: its exposure began before the change */
-	frame_ok(priv, &f);
-	assert_near(f.exposure_us, 1200.0, 1e-9);
-	assert_near(f.gain_db, 20 * log10(2.0), 1e-9);
-	struct timespec nap = { 0, 8 * 1000 * 1000 };
-	nanosleep(&nap, NULL);
+	/* V4L2 has no per-frame exposure: a frame reports the value last set,
+	 * and the caps say so (the sequencer then applies the latency rule). */
 	frame_ok(priv, &f);
 	assert_near(f.exposure_us, 5000.0, 1e-9);
 	assert_near(f.gain_db, 20 * log10(1.0), 1e-9);
+	struct facet_camera_caps caps;
+	assert_int_equal(ops->query(priv, &caps), 0);
+	assert_false(caps.exposure_metadata);
+	assert_int_equal(caps.control_latency_frames, -1);
+	assert_near(caps.readout_us, 0.0, 0);
+	assert_int_equal(caps.pipeline_depth, (int)F.nbuf + 2);
 
 	/* beyond the range: clamped to the maximum, 10000 * 100 us */
 	assert_int_equal(ops->set_exposure(priv, 5e6, 0, &err), 0);
@@ -929,7 +931,7 @@ static void test_untrustworthy_timestamps(void **state)
 	void *priv = open_ok();
 	struct facet_camera_caps caps;
 	assert_int_equal(ops->query(priv, &caps), 0);
-	assert_false(caps.trustworthy_timestamps);
+	assert_int_equal(caps.timestamps, FACET_TS_NONE);
 	struct facet_camera_settings s = settings(64, 16, FACET_PIXFMT_MONO8, 8);
 	configure_ok(priv, &s);
 	start_ok(priv);
