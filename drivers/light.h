@@ -6,8 +6,14 @@
 #ifndef FACET_DRIVERS_LIGHT_H
 #define FACET_DRIVERS_LIGHT_H
 
+#include <stdint.h>
+
 #include "common/err.h"
 #include "config/config.h"
+
+/* Light states besides an index and -1 (all off). */
+#define FACET_LIGHT_UNKNOWN (-3)   /* a switch failed or the lines cannot be read */
+#define FACET_LIGHT_MIXED (-4)     /* changed during an interval (sim history) */
 
 struct facet_lights;
 
@@ -37,5 +43,9 @@ int facet_sim_lights_current(void);
  * was on (always 0 unless broken) — for tests. */
 unsigned long facet_sim_lights_switches(void);
 unsigned long facet_sim_lights_overlaps(void);
+/* The sim bench's state throughout [from_ns, to_ns] (CLOCK_MONOTONIC): the
+ * index lit, -1 all off, FACET_LIGHT_MIXED when it changed within, or
+ * FACET_LIGHT_UNKNOWN before the history kept (4096 switches). */
+int facet_sim_lights_during(int64_t from_ns, int64_t to_ns);
 
 #endif

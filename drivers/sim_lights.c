@@ -1,18 +1,68 @@
 /* "sim" light driver: a process-wide simulated bench. Its state is one
  * atomic int so the replay camera (drivers/replay.c) can read, at exposure
  * time, which LED is really on; that is what makes a mix-up of light and
- * frame visible in tests instead of silently consistent. */
+ * frame visible in tests instead of silently consistent. It also keeps the
+ * times of its last SIM_HISTORY switches, so a simulated sensor can ask
+ * which LED was lit during an exposure that is already over. */
 #include <errno.h>
+#include <pthread.h>
 #include <stdatomic.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <time.h>
 
 #include "drivers/light.h"
+
+#define SIM_HISTORY 4096
 
 static atomic_int sim_state = -1;          /* -1 all off, else the index on */
 static atomic_ulong sim_switches;
 static atomic_ulong sim_overlaps;          /* moments with more than one on */
-static atomic_int sim_open_count;
+
+/* Ring of (time, state from then on), CLOCK_MONOTONIC. */
+static pthread_mutex_t hist_mtx = PTHREAD_MUTEX_INITIALIZER;
+static struct { int64_t t_ns; int state; } hist[SIM_HISTORY];
+static unsigned long hist_n;
+
+static void hist_add(int state)
+{
+	struct timespec ts;
+
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	pthread_mutex_lock(&hist_mtx);
+	hist[hist_n % SIM_HISTORY].t_ns = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+	hist[hist_n % SIM_HISTORY].state = state;
+	hist_n++;
+	pthread_mutex_unlock(&hist_mtx);
+}
+
+int facet_sim_lights_during(int64_t from_ns, int64_t to_ns)
+{
+	int state = FACET_LIGHT_UNKNOWN;
+	unsigned long first;
+
+	pthread_mutex_lock(&hist_mtx);
+	first = hist_n > SIM_HISTORY ? hist_n - SIM_HISTORY : 0;
+	/* Newest first: entries after to_ns do not matter; the first one at
+	 * or before from_ns gives the state the interval began in. */
+	for (unsigned long i = hist_n; i-- > first;) {
+		int64_t t = hist[i % SIM_HISTORY].t_ns;
+		if (t > to_ns)
+			continue;
+		if (state != FACET_LIGHT_UNKNOWN && hist[i % SIM_HISTORY].state != state) {
+			state = FACET_LIGHT_MIXED;
+			break;
+		}
+		state = hist[i % SIM_HISTORY].state;
+		if (t <= from_ns)
+			break;
+		if (i == first)
+			state = FACET_LIGHT_UNKNOWN;   /* history does not reach from_ns */
+	}
+	pthread_mutex_unlock(&hist_mtx);
+	return state;
+}
 
 struct sim_lights {
 	int n_lights;
@@ -43,8 +93,8 @@ static int sim_open(const struct facet_config *cfg, void **priv, struct facet_er
 		return facet_err_set(err, -ENOMEM, "sim lights: out of memory");
 	s->n_lights = cfg->n_lights;
 	snprintf(s->text, sizeof(s->text), "sim (%d LEDs)", s->n_lights);
-	atomic_fetch_add(&sim_open_count, 1);
 	atomic_store(&sim_state, -1);
+	hist_add(-1);
 	*priv = s;
 	return 0;
 }
@@ -66,8 +116,10 @@ static int sim_set(void *priv, int index, struct facet_err *err)
 		if (!atomic_compare_exchange_strong(&sim_state, &expected, index))
 			atomic_fetch_add(&sim_overlaps, 1);
 	}
-	if (old != index)
+	if (old != index) {
 		atomic_fetch_add(&sim_switches, 1);
+		hist_add(index);
+	}
 	return 0;
 }
 
@@ -75,8 +127,8 @@ static void sim_close(void *priv)
 {
 	if (!priv)
 		return;
-	atomic_store(&sim_state, -1);
-	atomic_fetch_sub(&sim_open_count, 1);
+	if (atomic_exchange(&sim_state, -1) != -1)
+		hist_add(-1);
 	free(priv);
 }
 

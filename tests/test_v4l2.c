@@ -7,7 +7,18 @@
  * has "waited" for the frame; REQBUFS(0) is refused while buffers are still
  * mapped; once "unplugged" every ioctl fails with ENODEV and poll reports
  * POLLERR|POLLHUP. Frame contents are a closed-form pattern of (x, y,
- * sequence), so the test knows every expected pixel. */
+ * sequence), so the test knows every expected pixel.
+ *
+ * In "timed" mode the fake is a rolling-shutter sensor on a real-time frame
+ * clock instead: frame k's first row starts exposing at t0 + k * period,
+ * row y readout * y / (h - 1) later; an exposure set with S_CTRL is used
+ * only from the `latency`-th frame that starts after it; each frame is
+ * written, when its last row is read out, into the oldest queued buffer
+ * (dropped when none is queued) and stamped at that moment (end of frame).
+ * Every row's value says which sim LED was lit throughout that row's
+ * exposure and at which exposure it ran: (LED + 2) * 1000 + exposure in
+ * 100 us units, 65535 when the LED changed during it. A sequencer run over
+ * it shows every frame it kept under the wrong LED or exposure. */
 #include <errno.h>
 #include <fcntl.h>
 #include <math.h>
@@ -24,7 +35,10 @@
 #include <cmocka.h>
 #include <linux/videodev2.h>
 
+#include "config/config.h"
+#include "core/sequencer.h"
 #include "drivers/camera.h"
+#include "drivers/light.h"
 #include "drivers/v4l2_sys.h"
 
 /* cmocka 1.1 has no assert_double_equal */
@@ -77,6 +91,20 @@ struct fake {
 	/* counters */
 	int n_eagain, n_poll, n_mmap, n_munmap, n_streamon, n_streamoff;
 	int64_t fill_ns;          /* time the fake spent drawing frames */
+	/* timed mode (rolling-shutter sensor on a frame clock) */
+	bool timed;
+	int64_t t0_ns, period_ns, readout_ns;
+	int latency;              /* frames before a new exposure is used; */
+	bool latency_random;      /* or 1..3, drawn per change */
+	unsigned rand_state;
+	unsigned min_buffers;     /* REQBUFS grants at least this many */
+	uint64_t next_k;          /* next frame to complete */
+	struct { int64_t t_ns; long value; int latency; } exp_hist[4096];
+	int n_exp;
+	unsigned done[FAKE_MAX_BUFS], done_n;   /* filled, not yet dequeued */
+	uint32_t done_seq[FAKE_MAX_BUFS];
+	int64_t done_ts[FAKE_MAX_BUFS];
+	int timed_dropped;
 };
 
 static struct fake F;
@@ -251,8 +279,126 @@ static long *ctrl_slot(uint32_t id)
 	}
 }
 
+/* ---- timed mode ---- */
+
+static void note_exposure(long value)
+{
+	assert_true(F.n_exp < (int)(sizeof(F.exp_hist) / sizeof(F.exp_hist[0])));
+	F.exp_hist[F.n_exp].t_ns = mono_now();
+	F.exp_hist[F.n_exp].value = value;
+	F.rand_state = F.rand_state * 1103515245u + 12345u;
+	F.exp_hist[F.n_exp++].latency = F.latency_random ? 1 + (int)((F.rand_state >> 16) % 3) : F.latency;
+}
+
+/* Exposure (control units) of frame k: the last value set whose latency
+ * has passed, i.e. set before frame k - latency began. */
+static long timed_exposure(uint64_t k)
+{
+	long v = F.n_exp ? F.exp_hist[0].value : F.exposure;
+	for (int i = 0; i < F.n_exp; i++) {
+		int64_t dt = F.exp_hist[i].t_ns - F.t0_ns;
+		int64_t first = dt <= 0 ? 0 : (dt + F.period_ns - 1) / F.period_ns;
+		if (first + F.exp_hist[i].latency <= (int64_t)k)
+			v = F.exp_hist[i].value;
+	}
+	return v;
+}
+
+static int64_t timed_eof(uint64_t k)
+{
+	return F.t0_ns + (int64_t)k * F.period_ns + F.readout_ns + timed_exposure(k) * 100000;
+}
+
+static void timed_fill(struct fake_buf *b, uint64_t k)
+{
+	int64_t s0 = F.t0_ns + (int64_t)k * F.period_ns, e_ns = timed_exposure(k) * 100000;
+	assert_int_equal(F.fmt.pixelformat, V4L2_PIX_FMT_Y16);
+	for (unsigned y = 0; y < F.fmt.height; y++) {
+		int64_t a = s0 + F.readout_ns * (int64_t)y / (int64_t)(F.fmt.height - 1);
+		int led = facet_sim_lights_during(a, a + e_ns);
+		uint16_t v = led >= -1 ? (uint16_t)((led + 2) * 1000 + timed_exposure(k)) : 65535;
+		uint8_t *row = b->mem + (size_t)y * F.fmt.bytesperline;
+		for (unsigned x = 0; x < F.fmt.width; x++) {
+			row[2 * x] = (uint8_t)(v & 0xff);
+			row[2 * x + 1] = (uint8_t)(v >> 8);
+		}
+	}
+}
+
+/* Completes every frame whose readout has ended by now. */
+static void timed_advance(void)
+{
+	int64_t now = mono_now();
+	while (timed_eof(F.next_k) <= now) {
+		if (F.fifo_n > 0) {
+			unsigned idx = F.fifo[0];
+			memmove(F.fifo, F.fifo + 1, (F.fifo_n - 1) * sizeof(F.fifo[0]));
+			F.fifo_n--;
+			timed_fill(&F.bufs[idx], F.next_k);
+			F.done[F.done_n] = idx;
+			F.done_seq[F.done_n] = (uint32_t)F.next_k;
+			F.done_ts[F.done_n++] = timed_eof(F.next_k);
+		} else {
+			F.timed_dropped++;
+		}
+		F.next_k++;
+	}
+}
+
+static int timed_produce(struct v4l2_buffer *b)
+{
+	timed_advance();
+	if (F.done_n == 0) {
+		F.n_eagain++;
+		return efail(EAGAIN);
+	}
+	unsigned idx = F.done[0];
+	memset(b, 0, sizeof(*b));
+	b->index = idx;
+	b->type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
+	b->memory = V4L2_MEMORY_MMAP;
+	b->sequence = F.done_seq[0];
+	b->bytesused = F.fmt.sizeimage;
+	b->flags = (F.monotonic ? V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC : V4L2_BUF_FLAG_TIMESTAMP_COPY) |
+		   V4L2_BUF_FLAG_TSTAMP_SRC_EOF;
+	/* A COPY stamp is whatever the application queued: here, nonsense. */
+	int64_t t = F.monotonic ? F.done_ts[0] : 12345;
+	b->timestamp.tv_sec = t / 1000000000;
+	b->timestamp.tv_usec = (t % 1000000000) / 1000;
+	memmove(F.done, F.done + 1, (F.done_n - 1) * sizeof(F.done[0]));
+	memmove(F.done_seq, F.done_seq + 1, (F.done_n - 1) * sizeof(F.done_seq[0]));
+	memmove(F.done_ts, F.done_ts + 1, (F.done_n - 1) * sizeof(F.done_ts[0]));
+	F.done_n--;
+	F.bufs[idx].queued = false;
+	F.frames++;
+	return 0;
+}
+
+/* poll: sleeps until the next frame is read out (or the timeout). */
+static int timed_poll(struct pollfd *p, int timeout_ms)
+{
+	timed_advance();
+	if (F.done_n == 0) {
+		int64_t wait = timed_eof(F.next_k) - mono_now();
+		bool in_time = wait <= (int64_t)timeout_ms * 1000000;
+		if (!in_time)
+			wait = (int64_t)timeout_ms * 1000000;
+		struct timespec ts = { .tv_sec = wait / 1000000000, .tv_nsec = wait % 1000000000 };
+		if (wait > 0)
+			nanosleep(&ts, NULL);
+		if (!in_time) {
+			p->revents = 0;
+			return 0;
+		}
+	}
+	p->revents = POLLIN | POLLRDNORM;
+	return 1;
+}
+
 static int produce(struct v4l2_buffer *b)
 {
+	if (F.timed)
+		return timed_produce(b);
 	if (F.fifo_n == 0 || (!F.ready && !F.always_ready)) {
 		F.n_eagain++;
 		return efail(EAGAIN);
@@ -299,6 +445,8 @@ static int fake_reqbufs(struct v4l2_requestbuffers *rb)
 		free(F.bufs[i].mem);
 	memset(F.bufs, 0, sizeof(F.bufs));
 	F.nbuf = rb->count > FAKE_MAX_BUFS ? FAKE_MAX_BUFS : rb->count;
+	if (rb->count > 0 && F.nbuf < F.min_buffers)
+		F.nbuf = F.min_buffers;
 	for (unsigned i = 0; i < F.nbuf; i++) {
 		F.bufs[i].len = F.fmt.sizeimage;
 		F.bufs[i].mem = malloc(F.bufs[i].len);
@@ -340,6 +488,9 @@ static int fake_buffer_ioctl(unsigned long req, void *arg)
 		F.streaming = true;
 		F.seq = 0;
 		F.n_streamon++;
+		F.t0_ns = mono_now();
+		F.next_k = 0;
+		F.done_n = 0;
 		return 0;
 	case VIDIOC_STREAMOFF:
 		F.streaming = false;
@@ -347,6 +498,7 @@ static int fake_buffer_ioctl(unsigned long req, void *arg)
 		for (unsigned i = 0; i < F.nbuf; i++)
 			F.bufs[i].queued = false;
 		F.fifo_n = 0;
+		F.done_n = 0;
 		F.n_streamoff++;
 		return 0;
 	}
@@ -410,6 +562,8 @@ static int fake_ioctl(int fd, unsigned long req, void *arg)
 		if (c->id == V4L2_CID_EXPOSURE_ABSOLUTE && F.exposure_auto != V4L2_EXPOSURE_MANUAL)
 			F.exposure_set_while_auto = true;
 		*slot = c->value;
+		if (c->id == V4L2_CID_EXPOSURE_ABSOLUTE)
+			note_exposure(c->value);
 		return 0;
 	}
 	}
@@ -466,6 +620,8 @@ static int fake_poll(struct pollfd *p, nfds_t n, int timeout_ms)
 		p->revents = POLLERR;
 		return 1;
 	}
+	if (F.timed)
+		return timed_poll(p, timeout_ms);
 	if (F.frames >= F.max_frames) {
 		p->revents = 0;
 		return 0;   /* "waited" timeout_ms */
@@ -967,6 +1123,166 @@ static void test_throughput(void **state)
 	close_checked(priv);
 }
 
+/* ---- closed loop: sequencer + this driver + the timed fake + sim LEDs ---- */
+
+struct loop {
+	/* sensor */
+	double period_us, readout_us;
+	int latency;              /* -1: random, 1..3 per change */
+	bool monotonic;
+	/* what the configuration declares (readout_us 0 / latency -1: unset) */
+	double cfg_readout_us;
+	int cfg_latency;
+	bool reject_stale;
+	int n_lights;
+	/* results */
+	int kept, mislabelled;
+	struct facet_acq_counters c;
+	struct facet_camera_caps caps;
+};
+
+/* Checks a kept frame against what the fake painted into it. */
+static int loop_sink(void *user, const char *light_id, double exposure_us, double gain_db,
+		     int64_t timestamp_ns, const struct facet_frame *f, struct facet_err *err)
+{
+	struct loop *L = user;
+	int led = light_id ? atoi(light_id + 1) - 1 : -1;
+	uint16_t want = (uint16_t)((led + 2) * 1000 + lround(exposure_us / 100));
+
+	(void)gain_db, (void)timestamp_ns, (void)err;
+	L->kept++;
+	for (int i = 0; i < f->width * f->height; i++) {
+		if (f->pixels[i] != want) {
+			L->mislabelled++;
+			break;
+		}
+	}
+	return 0;
+}
+
+static void run_loop(struct loop *L)
+{
+	struct facet_config lc;
+	struct facet_camera *cam = NULL;
+	struct facet_lights *lights = NULL;
+	struct facet_seq_opts so;
+	struct facet_seq_sink sink = { .frame = loop_sink, .user = L };
+	struct facet_err err = { "" };
+
+	F.timed = true;
+	F.monotonic = L->monotonic;
+	F.period_ns = (int64_t)(L->period_us * 1000);
+	F.readout_ns = (int64_t)(L->readout_us * 1000);
+	F.latency = L->latency;
+	F.latency_random = L->latency < 0;
+	F.rand_state = 12345;
+	F.min_buffers = FAKE_MAX_BUFS;
+	F.n_exp = 0;
+	facet_config_defaults(&lc);
+	snprintf(lc.camera.driver, sizeof(lc.camera.driver), "v4l2");
+	snprintf(lc.camera.device, sizeof(lc.camera.device), FAKE_PATH);
+	lc.camera.width = 32, lc.camera.height = 8;
+	lc.camera.pixel_format = FACET_PIXFMT_MONO16, lc.camera.bit_depth = 16;
+	lc.camera.exposures_us[0] = 1000, lc.camera.exposures_us[1] = 200;
+	lc.camera.exposures_us[2] = 500;
+	lc.camera.n_exposures = 3;
+	lc.camera.frames_per_exposure = 1;
+	lc.camera.timeout_ms = 200;
+	lc.camera.readout_us = L->cfg_readout_us;
+	lc.camera.control_latency_frames = L->cfg_latency;
+	lc.acquisition.light_driver = FACET_LIGHTS_SIM;
+	lc.acquisition.settle_ms = 2;
+	lc.acquisition.dark_frames = true;
+	lc.acquisition.max_retries = 3;
+	lc.n_lights = L->n_lights;
+	lc.lights = calloc((size_t)L->n_lights, sizeof(*lc.lights));
+	assert_non_null(lc.lights);
+	for (int i = 0; i < L->n_lights && i < 999; i++)
+		snprintf(lc.lights[i].id, sizeof(lc.lights[i].id), "L%d", i + 1);
+	facet_seq_opts_default(&so);
+	so.reject_stale = L->reject_stale;
+	struct facet_camera_settings st = { .width = 32, .height = 8, .format = FACET_PIXFMT_MONO16,
+					    .bit_depth = 16, .exposure_us = 1000 };
+	if (facet_lights_open(&lc, &lights, &err) < 0 || facet_camera_open(&lc, &cam, &err) < 0 ||
+	    facet_camera_configure(cam, &st, &err) < 0)
+		fail_msg("open: %s", err.msg);
+	memset(&L->c, 0, sizeof(L->c));
+	if (facet_sequence_run(cam, lights, &lc, &so, &sink, NULL, &L->c, &err) < 0)
+		fail_msg("sequence: %s", err.msg);
+	assert_int_equal(facet_camera_start(cam, &err), 0);
+	assert_int_equal(facet_camera_query(cam, &L->caps), 0);
+	facet_camera_close(cam);
+	facet_lights_close(lights);
+	free(lc.lights);
+	print_message("closed loop (fake kernel, period %.0f us, readout %.0f us, latency %d, %s): "
+		      "%d frames kept, %d mislabelled, %llu rejected as stale\n", L->period_us,
+		      L->readout_us, L->latency, L->monotonic ? "EOF stamps" : "no timestamps", L->kept,
+		      L->mislabelled, (unsigned long long)L->c.stale_rejected);
+	assert_int_equal(L->kept, 3 * (L->n_lights + 1));
+}
+
+/* Rolling shutter, end-of-frame stamps: with the readout ignored (what the
+ * old rule did: start = end - exposure) a frame whose top rows were exposed
+ * before the switch passes for the new LED; the rule with the readout
+ * (bounded by the frame interval, nothing declared) keeps none such. */
+static void test_loop_rolling_readout(void **state)
+{
+	(void)state;
+	struct loop old = { .period_us = 4000, .readout_us = 3600, .latency = 0, .monotonic = true,
+			    .cfg_readout_us = 0.001, .cfg_latency = 0, .reject_stale = true, .n_lights = 40 };
+	run_loop(&old);
+	assert_true(old.mislabelled > 0);
+
+	fake_reset();
+	struct loop now = old;
+	now.cfg_readout_us = 0, now.cfg_latency = -1, now.kept = now.mislabelled = 0;
+	run_loop(&now);
+	assert_int_equal(now.mislabelled, 0);
+	assert_int_equal(now.caps.timestamps, FACET_TS_END_OF_FRAME);
+}
+
+/* A sensor that latches a new exposure 1 to 3 frames late: timing alone
+ * cannot see it, so frames at the old exposure were kept (V4L2 reports the
+ * value last set). Discarding the latency frames (declared 3, or the
+ * default 3 when nothing is declared) keeps none. */
+static void test_loop_control_latency(void **state)
+{
+	(void)state;
+	struct loop old = { .period_us = 3000, .readout_us = 500, .latency = -1, .monotonic = true,
+			    .cfg_readout_us = 500, .cfg_latency = 0, .reject_stale = true, .n_lights = 24 };
+	run_loop(&old);
+	assert_true(old.mislabelled >= old.n_lights / 2);
+
+	int cfg_latency[2] = { 3, -1 };
+	for (int i = 0; i < 2; i++) {
+		fake_reset();
+		struct loop now = old;
+		now.cfg_latency = cfg_latency[i], now.kept = now.mislabelled = 0;
+		run_loop(&now);
+		assert_int_equal(now.mislabelled, 0);
+	}
+}
+
+/* No usable timestamps: freshness by counting the frames in flight, which
+ * the driver now reports as the buffers granted + 2 (6 + 2 here, where the
+ * sequencer used to assume 4), plus the latency after an exposure change. */
+static void test_loop_frame_counting(void **state)
+{
+	(void)state;
+	struct loop now = { .period_us = 3000, .readout_us = 2500, .latency = -1, .monotonic = false,
+			    .cfg_readout_us = 0, .cfg_latency = -1, .reject_stale = true, .n_lights = 16 };
+	run_loop(&now);
+	assert_int_equal(now.caps.timestamps, FACET_TS_NONE);
+	assert_int_equal(now.caps.pipeline_depth, FAKE_MAX_BUFS + 2);
+	assert_int_equal(now.mislabelled, 0);
+
+	fake_reset();
+	struct loop off = now;
+	off.reject_stale = false, off.kept = off.mislabelled = 0;
+	run_loop(&off);
+	assert_true(off.mislabelled > off.n_lights);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -986,6 +1302,9 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_bayer_to_luminance, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_untrustworthy_timestamps, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_throughput, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_loop_rolling_readout, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_loop_control_latency, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_loop_frame_counting, setup, teardown),
 	};
 	return cmocka_run_group_tests_name("v4l2", tests, NULL, NULL);
 }
