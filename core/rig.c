@@ -10,6 +10,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <unistd.h>
 
 #include "core/pipeline.h"
@@ -24,6 +25,7 @@ struct facet_rig {
 	struct facet_camera *cam;
 	struct facet_lights *lights;
 	struct facet_seq_opts seq;
+	enum facet_acq_fault fault;        /* of the last record / light call */
 	char notes[1024];
 	char text[FACET_PATH_MAX + 128];
 };
@@ -152,6 +154,32 @@ fail:
 
 /* ---- recording ---- */
 
+/* Errors of a write that say the filesystem failed, not the data. */
+static bool storage_errno(int r)
+{
+	return r == -ENOSPC || r == -EIO || r == -EROFS || r == -EDQUOT || r == -EFBIG;
+}
+
+void facet_storage_note(struct facet_err *err, const char *path)
+{
+	char dir[FACET_PATH_MAX], *slash;
+	struct statvfs v;
+
+	if (!err)
+		return;
+	/* The nearest existing directory: a failed write leaves none below. */
+	snprintf(dir, sizeof(dir), "%s", path);
+	while (statvfs(dir, &v) < 0 && (slash = strrchr(dir, '/')) && slash != dir)
+		*slash = '\0';
+	if (statvfs(dir, &v) < 0)
+		return;
+	size_t n = strlen(err->msg);
+	snprintf(err->msg + n, sizeof(err->msg) - n, " (results filesystem %s: %.1f MiB free of %.1f MiB%s)",
+		 dir, (double)v.f_bavail * (double)v.f_frsize / 1048576.0,
+		 (double)v.f_blocks * (double)v.f_frsize / 1048576.0,
+		 (v.f_flag & ST_RDONLY) ? ", read-only" : "");
+}
+
 static int frame_to_writer(void *user, const char *light_id, double exposure_us, double gain_db,
 			   int64_t timestamp_ns, const struct facet_frame *f, struct facet_err *err)
 {
@@ -192,15 +220,17 @@ static int record_into(struct facet_rig *rig, const char *tmp, const struct face
 	struct facet_seq_sink sink = { .frame = frame_to_writer };
 	int r = facet_frameset_writer_new(tmp, cc->width, cc->height, cc->bit_depth, &w, err);
 
-	if (r < 0)
+	if (r < 0) {
+		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 		return r;
+	}
 	sink.user = w;
-	r = facet_sequence_run(rig->cam, rig->lights, rig->cfg, &rig->seq, &sink, hooks, c, err);
-	if (r == 0)
-		r = facet_frameset_writer_finish(w, err);
+	r = facet_sequence_run(rig->cam, rig->lights, rig->cfg, &rig->seq, &sink, hooks, c, &rig->fault, err);
+	if (r == 0 && (r = facet_frameset_writer_finish(w, err)) < 0)
+		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 	facet_frameset_writer_free(w);
-	if (r == 0)
-		r = write_config(rig->cfg, tmp, err);
+	if (r == 0 && (r = write_config(rig->cfg, tmp, err)) < 0)
+		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 	return r;
 }
 
@@ -214,22 +244,38 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 	if (!counters)
 		counters = &local;
 	memset(counters, 0, sizeof(*counters));
+	rig->fault = FACET_ACQ_OK;
 	/* Refuses an existing dir; a missing parent is named. */
 	r = facet_tmpdir_create(dir, tmp, sizeof(tmp), err);
-	if (r < 0)
-		return r;
-	r = record_into(rig, tmp, hooks, counters, err);
-	facet_lights_set(rig->lights, -1, NULL);
-	if (r == 0)
-		r = facet_tmpdir_commit(tmp, dir, err);
-	if (r < 0)
-		facet_rmtree(tmp);
+	if (r < 0) {
+		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+	} else {
+		r = record_into(rig, tmp, hooks, counters, err);
+		if (r == 0 && (r = facet_tmpdir_commit(tmp, dir, err)) < 0)
+			rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+		if (r < 0)
+			facet_rmtree(tmp);
+	}
+	if (rig->fault == FACET_ACQ_STORAGE)
+		facet_storage_note(err, dir);
 	return r;
 }
 
 int facet_rig_light(struct facet_rig *rig, int index, struct facet_err *err)
 {
-	return facet_lights_set(rig->lights, index, err);
+	int r = facet_lights_set(rig->lights, index, err);
+
+	/* A failed switch to one LED is followed by an all-off attempt, so
+	 * that at worst nothing is lit; the state stays unknown if that fails. */
+	if (r < 0 && index >= 0 && facet_lights_set(rig->lights, -1, NULL) < 0)
+		facet_lights_set(rig->lights, -1, NULL);
+	rig->fault = r < 0 ? FACET_ACQ_LIGHTS : FACET_ACQ_OK;
+	return r;
+}
+
+enum facet_acq_fault facet_rig_fault(const struct facet_rig *rig)
+{
+	return rig ? rig->fault : FACET_ACQ_OK;
 }
 
 int facet_rig_light_state(const struct facet_rig *rig)

@@ -1,7 +1,7 @@
 /* The bench: one camera and its lights, opened from a configuration and kept
  * open across measurements (GPIO lines are requested once per session).
- * Owner: acquisition (issue 3). The daemon and `facet record` use only this
- * header; drivers/ stays behind it.
+ * The daemon and `facet record` use only this header (and the types of
+ * core/sequencer.h it includes); drivers/ stays behind it.
  *
  * Safety contract: every LED is off when facet_rig_open() returns, after
  * facet_rig_record() returns (success or error), and after facet_rig_close().
@@ -16,29 +16,9 @@
 
 #include "common/err.h"
 #include "config/config.h"
+#include "core/sequencer.h"   /* counters, hooks, options, failure kinds */
 
 struct facet_rig;
-
-/* Counters of one recording (also copied into report.json "acquisition"). */
-struct facet_acq_counters {
-	uint64_t captured;        /* frames received from the driver */
-	uint64_t kept;            /* frames written to the frame set */
-	uint64_t dropped;         /* sequence gaps reported by the driver */
-	uint64_t stale_rejected;  /* exposed before switch + settle, or wrong LED state */
-	uint64_t incomplete;      /* driver said incomplete/short */
-	uint64_t timeouts;
-	uint64_t retried;
-	/* Driver statistics where the driver has them (Aravis stream stats). */
-	uint64_t drv_completed, drv_failures, drv_underruns, drv_missing_packets;
-};
-
-struct facet_acq_hooks {
-	/* Called after each kept frame; non-zero return aborts (-ECANCELED). */
-	int (*progress)(size_t done, size_t total, void *user);
-	void *user;
-	/* Polled between frames; set (from any thread) to abort (-ECANCELED). */
-	const volatile int *abort;
-};
 
 int facet_rig_open(const struct facet_config *cfg, struct facet_rig **out, struct facet_err *err);
 
@@ -51,8 +31,22 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 /* Alignment: switch exactly one light on (index into cfg lights), or all off
  * with index -1. */
 int facet_rig_light(struct facet_rig *rig, int index, struct facet_err *err);
-/* Index of the light that is on, -1 when all are off. */
+/* Index of the light that is on, -1 when all are off, FACET_LIGHT_UNKNOWN
+ * when a switch failed or the lines cannot be read back. */
 int facet_rig_light_state(const struct facet_rig *rig);
+
+/* Which part failed in the last facet_rig_record() or facet_rig_light():
+ * FACET_ACQ_CAMERA (reopen the camera), FACET_ACQ_LIGHTS (LED state
+ * unknown: a fault until an all-off succeeds), FACET_ACQ_STORAGE (the
+ * results filesystem: the rig is fine; the message names the path and
+ * the free space), FACET_ACQ_OTHER, or FACET_ACQ_OK. */
+enum facet_acq_fault facet_rig_fault(const struct facet_rig *rig);
+
+/* Appends the free space of the filesystem holding path (or its nearest
+ * existing parent) to err's message: " (results filesystem /srv/results:
+ * 0.0 MiB free of 64.0 MiB)". For write errors outside the rig (fit
+ * outputs) that the caller classifies as storage errors. */
+void facet_storage_note(struct facet_err *err, const char *path);
 
 /* "replay (frame set /x)", "aravis 0.8.26 Fake_1", ... for status. */
 const char *facet_rig_describe(const struct facet_rig *rig);
@@ -66,7 +60,6 @@ const char *facet_rig_notes(const struct facet_rig *rig);
 
 /* Sequencer options for the next recordings (tests turn stale rejection
  * off with this to show the result is then wrong). NULL = defaults. */
-struct facet_seq_opts;
 void facet_rig_set_seq_opts(struct facet_rig *rig, const struct facet_seq_opts *opts);
 
 /* LEDs off, lines released, camera closed. Accepts NULL. */

@@ -36,6 +36,7 @@ struct seq {
 	uint64_t last_seq;
 	size_t done, total;
 	double exposure_us;        /* in force on the camera */
+	enum facet_acq_fault fault;
 };
 
 /* What the frames being captured must have been exposed under. */
@@ -188,8 +189,10 @@ static int keep(struct seq *s, const struct step *st, const struct facet_frame *
 
 	r = s->sink->frame(s->sink->user, id, st->exposure_us, s->cfg->camera.gain_db,
 			   t >= s->t0_ns ? t - s->t0_ns : 0, f, err);
-	if (r < 0)
+	if (r < 0) {
+		s->fault = r == -ECANCELED ? FACET_ACQ_OTHER : FACET_ACQ_STORAGE;
 		return r;
+	}
 	s->c->kept++;
 	s->done++;
 	if (s->hooks && s->hooks->progress && s->hooks->progress(s->done, s->total, s->hooks->user))
@@ -197,9 +200,10 @@ static int keep(struct seq *s, const struct step *st, const struct facet_frame *
 	return 0;
 }
 
-static int lost_error(const struct seq *s, const struct step *st, int timeouts, int incomplete,
+static int lost_error(struct seq *s, const struct step *st, int timeouts, int incomplete,
 		      struct facet_err *err)
 {
+	s->fault = FACET_ACQ_CAMERA;
 	if (!incomplete)
 		return facet_err_set(err, -ETIMEDOUT, "%s at %g us: %d timeouts in a row (timeout %d ms)",
 				     step_name(s, st), st->exposure_us, timeouts, s->cfg->camera.timeout_ms);
@@ -239,10 +243,12 @@ static int capture_one(struct seq *s, struct step *st, struct facet_err *err)
 				f.status = FACET_FRAME_STALE;
 				s->c->stale_rejected++;
 				timeouts = incomplete = 0;
-				if (++stale > s->opts->max_stale)
+				if (++stale > s->opts->max_stale) {
+					s->fault = FACET_ACQ_CAMERA;
 					return facet_err_set(err, -EIO, "%s at %g us: %d frames in a row not exposed "
 							     "under this state (LED or exposure not following)",
 							     step_name(s, st), st->exposure_us, stale);
+				}
 				continue;
 			} else
 				return keep(s, st, &f, err);
@@ -252,6 +258,7 @@ static int capture_one(struct seq *s, struct step *st, struct facet_err *err)
 		s->c->retried++;
 	}
 fault:
+	s->fault = FACET_ACQ_CAMERA;
 	facet_err_prefix(err, "%s at %g us", step_name(s, st), st->exposure_us);
 	return r;
 }
@@ -282,6 +289,7 @@ static int run_exposures(struct seq *s, struct step *st, struct facet_err *err)
 
 			r = facet_camera_set_exposure(s->cam, st->exposure_us, cc->gain_db, err);
 			if (r < 0) {
+				s->fault = FACET_ACQ_CAMERA;
 				facet_err_prefix(err, "%s at %g us", step_name(s, st), st->exposure_us);
 				return r;
 			}
@@ -307,8 +315,10 @@ static int run_state(struct seq *s, int light, struct facet_err *err)
 	if (aborted(s))
 		return facet_err_set(err, -ECANCELED, "interrupted");
 	r = facet_lights_set(s->lights, light, err);
-	if (r < 0)
+	if (r < 0) {
+		s->fault = FACET_ACQ_LIGHTS;
 		return r;
+	}
 	t_switch = now_ns();
 	sleep_ms(s->cfg->acquisition.settle_ms);
 	st.not_before_ns = t_switch + (int64_t)s->cfg->acquisition.settle_ms * 1000000;
@@ -337,15 +347,19 @@ static int run_all(struct seq *s, struct facet_err *err)
 {
 	int r = facet_lights_set(s->lights, -1, err);
 
-	if (r < 0)
+	if (r < 0) {
+		s->fault = FACET_ACQ_LIGHTS;
 		return r;
+	}
 	s->exposure_us = facet_camera_settings(s->cam)->exposure_us;
 	r = facet_camera_start(s->cam, err);
 	/* After start: drivers know the buffers they were granted only then. */
 	if (r == 0)
 		r = facet_camera_query(s->cam, &s->caps);
-	if (r < 0)
+	if (r < 0) {
+		s->fault = FACET_ACQ_CAMERA;
 		return r;
+	}
 	timing_model(s);
 	s->t0_ns = now_ns();
 	if (s->cfg->acquisition.dark_frames && (r = run_state(s, -1, err)) < 0)
@@ -358,7 +372,7 @@ static int run_all(struct seq *s, struct facet_err *err)
 
 /* All LEDs off, tried twice: a line that does not follow is an error of
  * its own that outranks any other (the LED state is then unknown). */
-static int all_off(struct facet_lights *lights, int r, struct facet_err *err)
+static int all_off(struct facet_lights *lights, int *r, struct facet_err *err)
 {
 	struct facet_err e2 = { "" };
 	char first[FACET_ERR_MAX];
@@ -367,16 +381,19 @@ static int all_off(struct facet_lights *lights, int r, struct facet_err *err)
 	if (r2 < 0)
 		r2 = facet_lights_set(lights, -1, &e2);
 	if (r2 == 0)
-		return r;
-	snprintf(first, sizeof(first), "%s", r < 0 && err ? err->msg : "");
-	facet_err_set(err, r2, "%s%s%s", e2.msg, first[0] ? "; before that: " : "", first);
+		return 0;
+	snprintf(first, sizeof(first), "%s", *r < 0 && err ? err->msg : "");
+	facet_err_set(err, r2, "all LEDs off failed: %s%s%s", e2.msg, first[0] ? "; before that: " : "",
+		      first);
+	*r = r2;
 	return r2;
 }
 
 int facet_sequence_run(struct facet_camera *cam, struct facet_lights *lights,
 		       const struct facet_config *cfg, const struct facet_seq_opts *opts,
 		       const struct facet_seq_sink *sink, const struct facet_acq_hooks *hooks,
-		       struct facet_acq_counters *counters, struct facet_err *err)
+		       struct facet_acq_counters *counters, enum facet_acq_fault *fault,
+		       struct facet_err *err)
 {
 	struct facet_seq_opts defaults;
 	struct seq s = { .cam = cam, .lights = lights, .cfg = cfg, .sink = sink, .hooks = hooks,
@@ -391,8 +408,13 @@ int facet_sequence_run(struct facet_camera *cam, struct facet_lights *lights,
 	s.opts = opts;
 	facet_camera_stats(cam, &st0[0], &st0[1], &st0[2], &st0[3]);
 	r = run_all(&s, err);
+	if (r < 0 && s.fault == FACET_ACQ_OK)
+		s.fault = FACET_ACQ_OTHER;
 	/* LEDs off and streaming stopped on every path, errors included. */
-	r = all_off(lights, r, err);
+	if (all_off(lights, &r, err) < 0)
+		s.fault = FACET_ACQ_LIGHTS;
+	if (fault)
+		*fault = s.fault;
 	facet_camera_stop(cam);
 	facet_camera_stats(cam, &st1[0], &st1[1], &st1[2], &st1[3]);
 	counters->drv_completed += st1[0] - st0[0];

@@ -1,25 +1,60 @@
 /* The acquisition sequence: which LED is on for which frame, and which
- * frames are thrown away. Owner: acquisition (issue 3).
+ * frames are thrown away.
  *
  * Order: (dark frames at every exposure, all LEDs off, when dark_frames)
  * then for each light in configuration order: on -> wait settle_ms ->
  * frames_per_exposure frames at each exposure of the bracket. A frame is
- * kept only if its exposure began after switch + settle and after the last
- * exposure change (by ts_start_ns; by counting pipeline_depth frames where
- * the driver's timestamps are not trustworthy), its reported LED state is
- * the one that should be on, and its exposure is the one requested. All
- * LEDs are off when facet_sequence_run() returns, whatever happened.
- * docs/acquisition.md explains the rules and the counters. */
+ * kept only if it provably began exposing after switch + settle and at the
+ * exposure requested, judged only from what the driver declares in its
+ * caps (timestamp meaning, readout, control latency, frames in flight)
+ * and the [camera] keys readout_us and control_latency_frames; where they
+ * leave it open the frame is discarded. Its reported LED state (where the
+ * driver reports one) must also be the one that should be on. All LEDs
+ * are off when facet_sequence_run() returns, whatever happened: an all-off
+ * that fails (twice) is an error of its own (FACET_ACQ_LIGHTS).
+ * docs/acquisition.md explains the rule, with a timing diagram, and the
+ * counters. */
 #ifndef FACET_CORE_SEQUENCER_H
 #define FACET_CORE_SEQUENCER_H
 
 #include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
 
 #include "common/err.h"
 #include "config/config.h"
-#include "core/rig.h"
 #include "drivers/camera.h"
 #include "drivers/light.h"
+
+/* Counters of one recording (also copied into report.json "acquisition"). */
+struct facet_acq_counters {
+	uint64_t captured;        /* frames received from the driver */
+	uint64_t kept;            /* frames written to the frame set */
+	uint64_t dropped;         /* sequence gaps reported by the driver */
+	uint64_t stale_rejected;  /* exposed before switch + settle, or wrong LED state */
+	uint64_t incomplete;      /* driver said incomplete/short */
+	uint64_t timeouts;
+	uint64_t retried;
+	/* Driver statistics where the driver has them (Aravis stream stats). */
+	uint64_t drv_completed, drv_failures, drv_underruns, drv_missing_packets;
+};
+
+struct facet_acq_hooks {
+	/* Called after each kept frame; non-zero return aborts (-ECANCELED). */
+	int (*progress)(size_t done, size_t total, void *user);
+	void *user;
+	/* Polled between frames; set (from any thread) to abort (-ECANCELED). */
+	const volatile int *abort;
+};
+
+/* Why a recording stopped, for the caller to decide what to do. */
+enum facet_acq_fault {
+	FACET_ACQ_OK,
+	FACET_ACQ_CAMERA,     /* the camera failed or stopped delivering: reopen it */
+	FACET_ACQ_LIGHTS,     /* switching failed: the LED state is unknown */
+	FACET_ACQ_STORAGE,    /* the frames could not be written (disk full, EIO, read-only) */
+	FACET_ACQ_OTHER,      /* anything else (abort, bad configuration, memory) */
+};
 
 struct facet_seq_opts {
 	/* Reject frames exposed before the LED settled or under the wrong
@@ -48,10 +83,13 @@ size_t facet_sequence_total(const struct facet_config *cfg);
 /* Runs one sequence on an open, configured camera: starts it, captures,
  * stops it; LEDs off on every return. Counters are added to *counters
  * (zero it first). Errors name the light and exposure: "L7 at 8000 us:
- * 3 timeouts in a row". Abort (hooks) gives -ECANCELED, "interrupted". */
+ * 3 timeouts in a row". Abort (hooks) gives -ECANCELED, "interrupted".
+ * *fault (may be NULL) says which part failed; a sink error counts as
+ * FACET_ACQ_STORAGE. */
 int facet_sequence_run(struct facet_camera *cam, struct facet_lights *lights,
 		       const struct facet_config *cfg, const struct facet_seq_opts *opts,
 		       const struct facet_seq_sink *sink, const struct facet_acq_hooks *hooks,
-		       struct facet_acq_counters *counters, struct facet_err *err);
+		       struct facet_acq_counters *counters, enum facet_acq_fault *fault,
+		       struct facet_err *err);
 
 #endif

@@ -308,6 +308,29 @@ static int gpiod_set(void *priv, int index, struct facet_err *err)
 	return 0;
 }
 
+/* The lines as the kernel has them: exactly one lit, or none. */
+static int gpiod_get(void *priv, int *index)
+{
+	struct gpiod_lights *g = priv;
+	int lit = -1;
+
+	if (!g->be->get_value)
+		return -ENOTSUP;
+	for (int i = 0; i < g->n_leds; i++) {
+		int v, r;
+		if (!g->leds[i].line)
+			return -EIO;
+		if ((r = g->be->get_value(g->leds[i].line, &v)) < 0)
+			return r;
+		if (v && lit >= 0)
+			return -EIO;     /* two lit: not a state facet sets */
+		if (v)
+			lit = i;
+	}
+	*index = lit;
+	return 0;
+}
+
 static void gpiod_close(void *priv)
 {
 	struct gpiod_lights *g = priv;
@@ -386,6 +409,7 @@ const struct facet_light_ops facet_light_gpiod_ops = {
 	.name = "gpiod",
 	.open = gpiod_open,
 	.set = gpiod_set,
+	.get = gpiod_get,
 	.close = gpiod_close,
 	.describe = gpiod_describe,
 };

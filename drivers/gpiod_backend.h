@@ -5,8 +5,7 @@
  * A test installs a fake with facet_gpiod_backend_set() before opening the
  * lights, so the driver logic is tested identically with either version.
  * All functions return 0 or a negative errno. Values are logical (1 = LED
- * on): the backend asks the kernel to invert active-low lines.
- * Owner: acquisition (issue 3, drivers). */
+ * on): the backend asks the kernel to invert active-low lines. */
 #ifndef FACET_DRIVERS_GPIOD_BACKEND_H
 #define FACET_DRIVERS_GPIOD_BACKEND_H
 
@@ -35,6 +34,8 @@ struct facet_gpiod_backend {
 	int (*request_output)(void *chip, unsigned offset, bool active_low, const char *consumer,
 			      void **line);
 	int (*set_value)(void *line, int value);
+	/* Reads the line back (logical value) into *value. */
+	int (*get_value)(void *line, int *value);
 	void (*release)(void *line);
 	void (*chip_close)(void *chip);
 	const char *(*version)(void);   /* "libgpiod 1.6.3" */

@@ -61,6 +61,16 @@ static int v1_set_value(void *line, int value)
 	return gpiod_line_set_value(line, value) < 0 ? (errno ? -errno : -EIO) : 0;
 }
 
+static int v1_get_value(void *line, int *value)
+{
+	errno = 0;
+	int v = gpiod_line_get_value(line);
+	if (v < 0)
+		return errno ? -errno : -EIO;
+	*value = v;
+	return 0;
+}
+
 static void v1_release(void *line)
 {
 	gpiod_line_release(line);
@@ -85,6 +95,7 @@ const struct facet_gpiod_backend facet_gpiod_backend_lib = {
 	.line_name = v1_line_name,
 	.request_output = v1_request_output,
 	.set_value = v1_set_value,
+	.get_value = v1_get_value,
 	.release = v1_release,
 	.chip_close = v1_chip_close,
 	.version = v1_version,

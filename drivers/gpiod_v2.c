@@ -113,6 +113,17 @@ static int v2_set_value(void *line, int value)
 	return 0;
 }
 
+static int v2_get_value(void *line, int *value)
+{
+	struct v2_line *l = line;
+	errno = 0;
+	enum gpiod_line_value v = gpiod_line_request_get_value(l->request, l->offset);
+	if (v == GPIOD_LINE_VALUE_ERROR)
+		return err_or(-EIO);
+	*value = v == GPIOD_LINE_VALUE_ACTIVE;
+	return 0;
+}
+
 static void v2_release(void *line)
 {
 	struct v2_line *l = line;
@@ -139,6 +150,7 @@ const struct facet_gpiod_backend facet_gpiod_backend_lib = {
 	.line_name = v2_line_name,
 	.request_output = v2_request_output,
 	.set_value = v2_set_value,
+	.get_value = v2_get_value,
 	.release = v2_release,
 	.chip_close = v2_chip_close,
 	.version = v2_version,

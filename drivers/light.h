@@ -2,7 +2,7 @@
  * "sim" (drivers/sim_lights.c; its state is readable by the replay camera)
  * and "gpiod" (drivers/gpiod.c over libgpiod v1.6 or v2, chosen at build
  * time). Lines are requested once in open and released in close; close
- * switches everything off first. No logging. Owner: acquisition (issue 3). */
+ * switches everything off first. No logging. */
 #ifndef FACET_DRIVERS_LIGHT_H
 #define FACET_DRIVERS_LIGHT_H
 
@@ -23,6 +23,10 @@ struct facet_light_ops {
 	/* index in [0, n_lights) switches that one on and every other off
 	 * (off first, then on: never two at once); -1 switches all off. */
 	int (*set)(void *priv, int index, struct facet_err *err);
+	/* Optional: reads the lines back; *index = the one lit, -1 none.
+	 * A negative errno when they cannot be read (or more than one is
+	 * lit): the state is then reported as FACET_LIGHT_UNKNOWN. */
+	int (*get)(void *priv, int *index);
 	void (*close)(void *priv);           /* all off, then release */
 	const char *(*describe)(void *priv);
 };
@@ -31,7 +35,9 @@ const struct facet_light_ops *facet_light_driver(enum facet_light_driver d);
 
 int facet_lights_open(const struct facet_config *cfg, struct facet_lights **out, struct facet_err *err);
 int facet_lights_set(struct facet_lights *l, int index, struct facet_err *err);
-int facet_lights_state(const struct facet_lights *l);   /* -1 all off */
+/* The index lit, -1 all off, FACET_LIGHT_UNKNOWN after a failed switch or
+ * when the driver cannot read its lines back. */
+int facet_lights_state(const struct facet_lights *l);
 const char *facet_lights_describe(const struct facet_lights *l);
 void facet_lights_close(struct facet_lights *l);        /* all off; accepts NULL */
 

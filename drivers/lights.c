@@ -21,7 +21,7 @@ struct facet_lights {
 	const struct facet_light_ops *ops;
 	void *priv;
 	int n_lights;
-	int state;                 /* -1 all off; -3 unknown after a failed switch */
+	int state;                 /* -1 all off; FACET_LIGHT_UNKNOWN after a failed switch */
 };
 
 const struct facet_light_ops *facet_light_driver(enum facet_light_driver d)
@@ -55,7 +55,7 @@ int facet_lights_open(const struct facet_config *cfg, struct facet_lights **out,
 		free(l);
 		return r;
 	}
-	l->state = -3;
+	l->state = FACET_LIGHT_UNKNOWN;
 	r = facet_lights_set(l, -1, err);
 	if (r < 0) {
 		facet_lights_close(l);
@@ -77,15 +77,20 @@ int facet_lights_set(struct facet_lights *l, int index, struct facet_err *err)
 	r = l->ops->set(l->priv, index, err);
 	/* After a failure the hardware state is unknown: report it as such
 	 * rather than claiming the old or the new one. */
-	l->state = r < 0 ? -3 : index;
+	l->state = r < 0 ? FACET_LIGHT_UNKNOWN : index;
 	return r;
 }
 
 int facet_lights_state(const struct facet_lights *l)
 {
+	int index;
+
 	if (!l)
 		return -1;
-	return l->state == -3 ? -1 : l->state;
+	if (l->state == FACET_LIGHT_UNKNOWN || !l->ops->get)
+		return l->state;
+	/* What the lines say, where the driver can read them. */
+	return l->ops->get(l->priv, &index) < 0 ? FACET_LIGHT_UNKNOWN : index;
 }
 
 const char *facet_lights_describe(const struct facet_lights *l)

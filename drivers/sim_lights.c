@@ -123,6 +123,13 @@ static int sim_set(void *priv, int index, struct facet_err *err)
 	return 0;
 }
 
+static int sim_get(void *priv, int *index)
+{
+	(void)priv;
+	*index = atomic_load(&sim_state);
+	return 0;
+}
+
 static void sim_close(void *priv)
 {
 	if (!priv)
@@ -142,6 +149,7 @@ const struct facet_light_ops facet_light_sim_ops = {
 	.name = "sim",
 	.open = sim_open,
 	.set = sim_set,
+	.get = sim_get,
 	.close = sim_close,
 	.describe = sim_describe,
 };

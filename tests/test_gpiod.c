@@ -53,6 +53,7 @@ static struct {
 	int n_log;
 	int n_sets;
 	int fail_set_at;          /* the n-th set_value (from 1) fails with -EIO */
+	bool fail_get;            /* get_value fails with -EIO */
 	int max_lit;              /* most LEDs lit at one instant */
 	int n_requests, n_releases;
 } F;
@@ -171,6 +172,17 @@ static int fake_set(void *line, int value)
 	return 0;
 }
 
+static int fake_get(void *line, int *value)
+{
+	struct fake_handle *h = line;
+	struct fake_line *l = &F.chips[h->chip].lines[h->offset];
+	assert_true(l->requested);
+	if (F.fail_get)
+		return -EIO;
+	*value = l->physical ^ (int)l->active_low;
+	return 0;
+}
+
 static void fake_release(void *line)
 {
 	struct fake_handle *h = line;
@@ -199,6 +211,7 @@ static const struct facet_gpiod_backend fake_backend = {
 	.line_name = fake_line_name,
 	.request_output = fake_request,
 	.set_value = fake_set,
+	.get_value = fake_get,
 	.release = fake_release,
 	.chip_close = fake_chip_close,
 	.version = fake_version,
@@ -534,6 +547,38 @@ static void test_library_backend_missing_chip(void **state)
 					"(tried name, path and label)"));
 }
 
+/* The state reported is what the lines say; a line that cannot be read,
+ * or a failed switch, is "unknown", never "all off". */
+static void test_state_read_back_or_unknown(void **state)
+{
+	(void)state;
+	four_lights();
+	struct facet_lights *l = NULL;
+	struct facet_err err = { "" };
+	if (facet_lights_open(&cfg, &l, &err) < 0)
+		fail_msg("open: %s", err.msg);
+	assert_int_equal(facet_lights_state(l), -1);
+	assert_int_equal(facet_lights_set(l, 2, &err), 0);
+	assert_int_equal(facet_lights_state(l), 2);
+	/* someone else drove line 0 as well: two lit is no state of facet's */
+	F.chips[0].lines[0].physical = 1;
+	assert_int_equal(facet_lights_state(l), FACET_LIGHT_UNKNOWN);
+	F.chips[0].lines[0].physical = 0;
+	assert_int_equal(facet_lights_state(l), 2);
+	F.fail_get = true;
+	assert_int_equal(facet_lights_state(l), FACET_LIGHT_UNKNOWN);
+	F.fail_get = false;
+	/* an all-off that fails leaves the state unknown until one succeeds */
+	F.fail_set_at = F.n_sets + 1;
+	assert_int_equal(facet_lights_set(l, -1, &err), -EIO);
+	assert_non_null(strstr(err.msg, "cannot switch off"));
+	assert_int_equal(facet_lights_state(l), FACET_LIGHT_UNKNOWN);
+	assert_int_equal(facet_lights_set(l, -1, &err), 0);
+	assert_int_equal(facet_lights_state(l), -1);
+	facet_lights_close(l);
+	assert_released();
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -553,6 +598,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_missing_chip_key, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_bad_index, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_library_backend_missing_chip, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_state_read_back_or_unknown, setup, teardown),
 	};
 	return cmocka_run_group_tests_name("gpiod", tests, NULL, NULL);
 }

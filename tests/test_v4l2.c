@@ -1207,7 +1207,7 @@ static void run_loop(struct loop *L)
 	    facet_camera_configure(cam, &st, &err) < 0)
 		fail_msg("open: %s", err.msg);
 	memset(&L->c, 0, sizeof(L->c));
-	if (facet_sequence_run(cam, lights, &lc, &so, &sink, NULL, &L->c, &err) < 0)
+	if (facet_sequence_run(cam, lights, &lc, &so, &sink, NULL, &L->c, NULL, &err) < 0)
 		fail_msg("sequence: %s", err.msg);
 	assert_int_equal(facet_camera_start(cam, &err), 0);
 	assert_int_equal(facet_camera_query(cam, &L->caps), 0);
