@@ -62,6 +62,8 @@ struct facet_camera_cfg {
 	double position[3], look_at[3], up[3];
 	double rvec[3], tvec[3];
 	int timeout_ms;               /* frame timeout, default 2000 (extension) */
+	double readout_us;            /* rolling readout; 0 = the driver's (extension) */
+	int control_latency_frames;   /* exposure latch delay; -1 = the driver's (extension) */
 };
 
 struct facet_sample_cfg {
@@ -187,6 +189,10 @@ bool facet_config_equal(const struct facet_config *a, const struct facet_config 
  * numeric host into host (may be NULL), port, whether it is loopback. */
 int facet_http_listen_parse(const char *listen, char *host, size_t host_len, int *port,
 			    bool *loopback);
+
+/* "mono8", "mono16", "bayer_rggb8", "bayer_rggb16" (the pixel_format key's
+ * values); "?" for a value out of range. */
+const char *facet_pixel_format_name(enum facet_pixel_format f);
 
 /* Index of the light with this id, or -1. */
 int facet_config_light_index(const struct facet_config *cfg, const char *id);
