@@ -105,6 +105,9 @@ struct facet_fit_cfg {
 	int min_samples;
 	bool fit_normals;
 	int threads;                  /* 0 = one per online CPU (extension) */
+	double model_error;           /* relative model-error floor of the weights (extension) */
+	double max_sigma_rel_err;     /* identifiability: largest std error / sigma (extension) */
+	double max_chi2_red;          /* goodness of fit: largest reduced chi^2 (extension) */
 };
 
 struct facet_output_cfg {

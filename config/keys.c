@@ -138,6 +138,12 @@ const struct cfg_key facet_cfg_keys[] = {
 	  NULL, "false", "true: estimate per-pixel normals too" },
 	{ G_FIT, "threads", T_INT, 0, 0, 1024, C(fit.threads), 0, 0, 0,
 	  NULL, "0", "fit threads (0 = one per online CPU)" },
+	{ G_FIT, "model_error", T_DOUBLE, 0, 0, 1, C(fit.model_error), 0, 0, 0,
+	  NULL, "0.03", "relative model-error floor of the weights: var = shot + read + (model_error * S)^2" },
+	{ G_FIT, "max_sigma_rel_err", T_DOUBLE, KF_MIN_EXCL, 0, 10, C(fit.max_sigma_rel_err), 0, 0, 0,
+	  NULL, "0.1", "sigma is reported only where its standard error / sigma is at most this" },
+	{ G_FIT, "max_chi2_red", T_DOUBLE, KF_MIN_EXCL, 0, 1e6, C(fit.max_chi2_red), 0, 0, 0,
+	  NULL, "4", "reduced chi^2 above which a pixel is a model mismatch (sigma NaN)" },
 
 	/* [output] */
 	{ G_OUTPUT, "directory", T_STRING, KF_PATH | KF_NONEMPTY, 0, 0, C(output.directory), CSZ(output.directory), 0, 0,

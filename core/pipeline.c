@@ -19,6 +19,7 @@
 
 #include "io/frameset.h"
 #include "io/merge.h"
+#include "core/fit_setup.h"
 #include "model/fit.h"
 #include "model/reflectance.h"
 
@@ -171,44 +172,58 @@ static int load_frameset_config(const char *frameset_dir, struct facet_config **
 	return r;
 }
 
+/* The summary carries the same statistics as report.json: one routine. */
 static void summarise(const struct facet_fit_maps *m, struct facet_pipeline_summary *s)
 {
-	size_t npix = (size_t)m->width * (size_t)m->height;
-	float *tmp = malloc(npix * sizeof(float));
+	struct facet_fit_stats st;
 
+	facet_fit_stats_compute(m, &st);
 	s->pixels = m->n_pixels;
 	s->fitted = m->n_fitted;
-	if (!tmp)
-		return;
-	for (size_t i = 0; i < npix; i++)
-		tmp[i] = isfinite(m->sigma[i]) ? (float)(m->sigma[i] / FACET_DEG) : NAN;
-	facet_stat_compute(tmp, npix, &s->sigma_deg);
-	for (size_t i = 0; i < npix; i++)
-		tmp[i] = isfinite(m->sigma[i]) ? (float)facet_sdq(m->sigma[i]) : NAN;
-	facet_stat_compute(tmp, npix, &s->sdq);
-	facet_stat_compute(m->kd, npix, &s->kd);
-	facet_stat_compute(m->ks, npix, &s->ks);
-	facet_stat_compute(m->residual, npix, &s->residual_rel);
-	free(tmp);
+	s->sigma_defined = m->n_sigma_defined;
+	s->sigma_deg = st.sigma_deg;
+	s->sdq = st.sdq;
+	s->kd = st.kd;
+	s->ks = st.ks;
+	s->residual_rel = st.residual_rel;
 }
 
-/* Warnings that a metrologist should see in report.json. */
+/* Warnings that a metrologist should see in report.json; each says what
+ * would help, and advice is given only where it would. */
 static size_t collect_warnings(const struct facet_config *cfg, const struct facet_fit_maps *m,
 			       char warn[][256], size_t max)
 {
+	const size_t *c = m->n_status;
 	size_t n = 0;
 	if (m->n_pixels > 0 && m->n_fitted == 0 && n < max)
 		snprintf(warn[n++], 256, "no pixel could be fitted (check exposure, geometry and min_samples)");
-	if (m->n_at_sigma_bound > 0 && n < max)
+	/* Widening a bound helps only where the lobe is sampled and the fit is
+	 * good (both are checked before the bound), and only up to the model's
+	 * range: sigma_min can go down to 0.05 deg, sigma_max up to 45 deg. */
+	if (m->n_at_sigma_min > 0 && n < max)
+		snprintf(warn[n++], 256, "%zu fitted pixels have sigma_alpha on sigma_min_deg = %g: NaN there%s",
+			 m->n_at_sigma_min, cfg->fit.sigma_min_deg,
+			 cfg->fit.sigma_min_deg > 0.05 ? "; lower [fit] sigma_min_deg to measure them" : "");
+	if (m->n_at_sigma_max > 0 && n < max)
+		snprintf(warn[n++], 256, "%zu fitted pixels have sigma_alpha on sigma_max_deg = %g: NaN there%s",
+			 m->n_at_sigma_max, cfg->fit.sigma_max_deg,
+			 cfg->fit.sigma_max_deg < 45 ? "; raise [fit] sigma_max_deg to measure them" : "");
+	if (c[FACET_PX_NO_LOBE] > 0 && n < max)
+		snprintf(warn[n++], 256, "%zu pixels show no significant specular reflection: roughness undefined there (NaN)",
+			 c[FACET_PX_NO_LOBE]);
+	if (c[FACET_PX_NOT_SAMPLED] > 0 && n < max)
 		snprintf(warn[n++], 256,
-			 "%zu fitted pixels have sigma_alpha on a bound of [%g, %g] deg: widen [fit] sigma_min_deg/sigma_max_deg",
-			 m->n_at_sigma_bound, cfg->fit.sigma_min_deg, cfg->fit.sigma_max_deg);
-	if (m->n_no_specular > 0 && n < max)
-		snprintf(warn[n++], 256, "%zu pixels show no specular reflection: roughness undefined there (NaN)",
-			 m->n_no_specular);
-	if (m->n_too_few > 0 && n < max)
+			 "%zu pixels have a specular lobe that fewer than 2 lights sample near its peak: roughness NaN there (lights closer to those mirror directions would measure them)",
+			 c[FACET_PX_NOT_SAMPLED]);
+	if (c[FACET_PX_TOO_FEW] > 0 && n < max)
 		snprintf(warn[n++], 256, "%zu pixels have fewer than %d usable samples (saturated or unlit): not fitted",
-			 m->n_too_few, cfg->fit.min_samples);
+			 c[FACET_PX_TOO_FEW], cfg->fit.min_samples);
+	if (c[FACET_PX_NO_SIGNAL] > 0 && n < max)
+		snprintf(warn[n++], 256, "%zu pixels have no sample above noise: not fitted%s",
+			 c[FACET_PX_NO_SIGNAL], cfg->sample.mask[0] ? "" : " (a [sample] mask would leave them out)");
+	if (c[FACET_PX_BAD_NORMAL] > 0 && n < max)
+		snprintf(warn[n++], 256, "%zu pixels: the normal could not be determined (or faces away from the camera): not fitted",
+			 c[FACET_PX_BAD_NORMAL]);
 	for (int j = 0; j < cfg->n_lights && n < max; j++)
 		if (m->usable_per_light[j] == 0 && m->n_pixels > 0)
 			snprintf(warn[n++], 256, "light %s gave no usable sample (saturated, unlit or missing)",

@@ -21,7 +21,8 @@ struct facet_pipeline_opts {
 
 /* Summary of a finished fit (for status and the CLI). */
 struct facet_pipeline_summary {
-	size_t pixels, fitted;
+	size_t pixels, fitted, sigma_defined;
+	/* facet_fit_stats_compute(): the sets of report.json */
 	struct facet_stat sigma_deg, sdq, kd, ks, residual_rel;
 	double merge_seconds, fit_seconds;
 };

@@ -290,8 +290,9 @@ static int write_maps(const char *dir, const struct facet_fit_maps *m, struct fa
 	"beta_rms_deg is the RMS facet tilt of that model and sdq = tan(beta_rms) is an " \
 	"approximation of ISO 25178 Sdq derived from the reflectance model, not a " \
 	"profilometer reading. k_d and k_s are in DN/s of the merged signal (camera scale " \
-	"included). Statistics are over fitted pixels inside the ROI and mask; maps are " \
-	"float32 TIFF, angles in radians, NaN where not fitted."
+	"included). Statistics of sigma_alpha_deg, beta_rms_deg, sdq and k_s are over " \
+	"sigma-defined pixels, those of k_d and residual_rel over fitted pixels; maps are " \
+	"float32 TIFF, angles in radians, NaN where the quantity is not determined."
 
 static json_t *jnum(double v)
 {
@@ -322,55 +323,101 @@ static json_t *iso_time(int64_t ns)
 	return json_string(buf);
 }
 
-enum quantity { Q_SIGMA_DEG, Q_BETA_RMS_DEG, Q_SDQ, Q_KD, Q_KS, Q_RESIDUAL, Q_COUNT };
-
-static const char *const q_names[Q_COUNT] = {
-	"sigma_alpha_deg", "beta_rms_deg", "sdq", "k_d", "k_s", "residual_rel",
-};
-
-static float quantity(const struct facet_fit_maps *m, enum quantity q, size_t p)
+static int is_fitted(uint8_t st)
 {
-	double s = m->sigma[p];
-
-	switch (q) {
-	case Q_SIGMA_DEG:
-		return (float)(s * RAD2DEG);
-	case Q_BETA_RMS_DEG:
-		return (float)(facet_beta_rms(s) * RAD2DEG);
-	case Q_SDQ:
-		return (float)facet_sdq(s);
-	case Q_KD:
-		return m->kd[p];
-	case Q_KS:
-		return m->ks[p];
-	default:
-		return m->residual[p];
-	}
+	return st >= FACET_PX_NO_LOBE && st <= FACET_PX_SIGMA_DEFINED;
 }
 
-/* Every quantity over the pixels with a fitted sigma. */
-static json_t *stats_json(const struct facet_fit_maps *m)
-{
-	size_t npix = (size_t)m->width * (size_t)m->height, n;
-	float *buf = malloc(npix * sizeof(float));
-	json_t *o = json_object();
-	struct facet_stat st;
+/* Values of one quantity over one set of pixels into buf; returns the count. */
+enum quantity { Q_SIGMA_DEG, Q_BETA_RMS_DEG, Q_SDQ, Q_KS, Q_KD, Q_RESIDUAL, Q_COUNT };
 
-	if (!buf || !o) {
-		free(buf);
-		json_decref(o);
-		return NULL;
+static size_t gather(const struct facet_fit_maps *m, enum quantity q, float *buf)
+{
+	size_t npix = (size_t)m->width * (size_t)m->height, n = 0;
+
+	for (size_t p = 0; p < npix; p++) {
+		uint8_t st = m->status[p];
+		double s = m->sigma[p];
+		if (q <= Q_KS ? st != FACET_PX_SIGMA_DEFINED : !is_fitted(st))
+			continue;
+		switch (q) {
+		case Q_SIGMA_DEG:
+			buf[n++] = (float)(s * RAD2DEG);
+			break;
+		case Q_BETA_RMS_DEG:
+			buf[n++] = (float)(facet_beta_rms(s) * RAD2DEG);
+			break;
+		case Q_SDQ:
+			buf[n++] = (float)facet_sdq(s);
+			break;
+		case Q_KS:
+			buf[n++] = m->ks[p];
+			break;
+		case Q_KD:
+			buf[n++] = m->kd[p];
+			break;
+		default:
+			buf[n++] = m->residual[p];
+			break;
+		}
 	}
+	return n;
+}
+
+int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_stats *out)
+{
+	size_t npix = (size_t)m->width * (size_t)m->height;
+	float *buf = malloc((npix ? npix : 1) * sizeof(float));
+	struct facet_stat *dst[Q_COUNT] = { &out->sigma_deg, &out->beta_rms_deg, &out->sdq,
+					    &out->ks, &out->kd, &out->residual_rel };
+
+	memset(out, 0, sizeof(*out));
+	out->pixels = m->n_pixels;
+	for (int q = 0; q < Q_COUNT; q++)
+		facet_stat_compute(NULL, 0, dst[q]);
+	if (!buf)
+		return -ENOMEM;
 	for (int q = 0; q < Q_COUNT; q++) {
-		n = 0;
-		for (size_t p = 0; p < npix; p++)
-			if (isfinite(m->sigma[p]))
-				buf[n++] = quantity(m, (enum quantity)q, p);
-		facet_stat_compute(buf, n, &st);
-		json_object_set_new(o, q_names[q], stat_json(&st, n));
+		size_t n = gather(m, (enum quantity)q, buf);
+		facet_stat_compute(buf, n, dst[q]);
+		if (q == Q_SIGMA_DEG)
+			out->n_sigma = n;
+		if (q == Q_KD)
+			out->n_fitted = n;
 	}
 	free(buf);
+	return 0;
+}
+
+static json_t *stats_json(const struct facet_fit_maps *m)
+{
+	struct facet_fit_stats st;
+	json_t *o;
+
+	if (facet_fit_stats_compute(m, &st) < 0)
+		return NULL;
+	o = json_object();
+	json_object_set_new(o, "sigma_alpha_deg", stat_json(&st.sigma_deg, st.n_sigma));
+	json_object_set_new(o, "beta_rms_deg", stat_json(&st.beta_rms_deg, st.n_sigma));
+	json_object_set_new(o, "sdq", stat_json(&st.sdq, st.n_sigma));
+	json_object_set_new(o, "k_d", stat_json(&st.kd, st.n_fitted));
+	json_object_set_new(o, "k_s", stat_json(&st.ks, st.n_sigma));
+	json_object_set_new(o, "residual_rel", stat_json(&st.residual_rel, st.n_fitted));
 	return o;
+}
+
+/* Why pixels inside ROI and mask carry NaN (docs/fit.md). */
+static json_t *nan_reasons_json(const struct facet_fit_maps *m)
+{
+	const size_t *c = m->n_status;
+	return json_pack("{s:I,s:I,s:I,s:I,s:I,s:I,s:I}",
+			 "too_few_samples", (json_int_t)c[FACET_PX_TOO_FEW],
+			 "no_signal", (json_int_t)c[FACET_PX_NO_SIGNAL],
+			 "normal_not_determined", (json_int_t)c[FACET_PX_BAD_NORMAL],
+			 "no_lobe", (json_int_t)c[FACET_PX_NO_LOBE],
+			 "lobe_not_sampled", (json_int_t)c[FACET_PX_NOT_SAMPLED],
+			 "sigma_on_bound", (json_int_t)c[FACET_PX_AT_BOUND],
+			 "model_mismatch", (json_int_t)c[FACET_PX_MISMATCH]);
 }
 
 static json_t *per_light_json(const struct facet_config *cfg, const struct facet_fit_maps *m)
@@ -385,13 +432,21 @@ static json_t *per_light_json(const struct facet_config *cfg, const struct facet
 static json_t *warnings_json(const struct facet_fit_maps *m, const struct facet_report_info *info)
 {
 	json_t *a = json_array();
-	char buf[160];
+	char buf[320];
 
 	for (size_t i = 0; a && info->warnings && i < info->n_warnings; i++)
 		json_array_append_new(a, json_string(info->warnings[i]));
 	if (a && m->n_pixels > 0 && 2 * m->n_fitted < m->n_pixels) {
 		snprintf(buf, sizeof(buf), "only %zu of %zu pixels (%.1f%%) could be fitted",
 			 m->n_fitted, m->n_pixels, 100.0 * (double)m->n_fitted / (double)m->n_pixels);
+		json_array_append_new(a, json_string(buf));
+	}
+	if (a && m->n_fitted > 0 && m->n_status[FACET_PX_MISMATCH] > 0) {
+		snprintf(buf, sizeof(buf),
+			 "%.1f%% of fitted pixels (%zu) fit the model poorly (reduced chi2 > %g with "
+			 "model_error %g): their roughness is NaN (see chi2 in docs/fit.md)",
+			 100.0 * (double)m->n_status[FACET_PX_MISMATCH] / (double)m->n_fitted,
+			 m->n_status[FACET_PX_MISMATCH], m->max_chi2_red, m->model_error);
 		json_array_append_new(a, json_string(buf));
 	}
 	return a;
@@ -430,7 +485,7 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 	const char *id = info->sample_id && *info->sample_id ? info->sample_id : cfg->sample.id;
 
 	return json_pack("{s:s,s:o,s:o,s:I,s:o,s:I,s:o,s:o,s:o,s:o,s:i,s:i,"
-			 "s:{s:I,s:I},s:o,s:{s:s,s:s,s:s,s:s,s:s,s:s},s:o,s:o,s:o,s:s}",
+			 "s:{s:I,s:I,s:I,s:o},s:o,s:{s:s,s:s,s:s,s:s,s:s,s:s},s:o,s:o,s:o,s:s}",
 			 "format", "facet-report/1",
 			 "sample_id", jstr(id),
 			 "started", iso_time(info->started_unix_ns),
@@ -443,6 +498,8 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 			 "frameset", jstr(info->frameset),
 			 "width", m->width, "height", m->height,
 			 "counts", "pixels", (json_int_t)m->n_pixels, "fitted", (json_int_t)m->n_fitted,
+			 "sigma_defined", (json_int_t)m->n_sigma_defined,
+			 "nan_reasons", nan_reasons_json(m),
 			 "stats", stats_json(m),
 			 "units", "sigma_alpha_deg", "deg", "beta_rms_deg", "deg", "sdq", "1",
 			 "k_d", "DN/s", "k_s", "DN/s", "residual_rel", "1",
@@ -477,7 +534,7 @@ int facet_output_write(const char *dir, const struct facet_config *cfg,
 	char path[FACET_PATH_MAX + 64];
 	int r;
 
-	if (!maps || !maps->sigma || maps->width <= 0 || maps->height <= 0)
+	if (!maps || !maps->sigma || !maps->status || maps->width <= 0 || maps->height <= 0)
 		return facet_err_set(err, -EINVAL, "%s: no fit maps to write", dir);
 	if ((r = write_maps(dir, maps, err)) < 0)
 		return r;

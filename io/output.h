@@ -1,6 +1,6 @@
 /* Outputs of one measurement (SPEC §6), written into a directory that the
  * caller created under a temporary name (core/pipeline renames it when
- * complete). Owner: io/. */
+ * complete), and the one statistics routine every summary uses. */
 #ifndef FACET_IO_OUTPUT_H
 #define FACET_IO_OUTPUT_H
 
@@ -8,7 +8,7 @@
 
 #include "common/err.h"
 #include "config/config.h"
-#include "model/fit.h"
+#include "model/fit_types.h"
 
 struct facet_stat {
 	double mean, median, std, p05, p95;
@@ -28,6 +28,18 @@ struct facet_report_info {
 
 /* Statistics over finite values (NaN skipped); n = 0 gives NaNs. */
 void facet_stat_compute(const float *v, size_t n, struct facet_stat *out);
+
+/* The statistics of one fit, as report.json, the daemon's answers and
+ * every printed summary give them (SPEC §6): sigma_deg, beta_rms_deg, sdq
+ * and ks over the sigma-defined pixels, kd and residual_rel over the
+ * fitted pixels. n_sigma and n_fitted are the sizes of those two sets. */
+struct facet_fit_stats {
+	size_t pixels, n_fitted, n_sigma;
+	struct facet_stat sigma_deg, beta_rms_deg, sdq, ks, kd, residual_rel;
+};
+
+/* Returns 0 or -ENOMEM (then every statistic is NaN). */
+int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_stats *out);
 
 /* report.json, the float32 TIFF maps, preview.png. */
 int facet_output_write(const char *dir, const struct facet_config *cfg,

@@ -33,6 +33,7 @@
 
 #include "model/fit_kernel.h"
 #include "model/reflectance.h"
+#include "model/spd.h"
 
 #define MAX_GRID 64
 #define CHUNK_PIXELS 1024
@@ -73,7 +74,9 @@ struct fit_job {
 	atomic_int failed;
 	size_t total;
 	pthread_mutex_t count_lock;
-	size_t counts[4];          /* fitted, at bound, no specular, too few samples */
+	/* Pixels per enum facet_pixel_status; the last slot counts those on
+	 * the sigma_min bound. */
+	size_t counts[FACET_PX_STATUS_COUNT + 1];
 	int *usable;               /* [n_lights], merged under count_lock */
 };
 
@@ -227,10 +230,14 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 
 /* Gathers S and the weights of one pixel. Returns the number of usable
  * samples (unsaturated, finite and, with require_lit, lit under the
- * current bases). */
-FK_INLINE int gather_signal(const struct facet_signals *sig, size_t pix, struct scratch *s,
-			    int require_lit, int *usable_flags, const double *mask_T, const int *mask_N)
+ * current bases); *signal is set when at least one usable sample lies
+ * 5 noise standard deviations above zero (else the pixel sees nothing). */
+FK_INLINE int gather_signal(const struct fit_job *job, size_t pix, struct scratch *s,
+			    int require_lit, int *usable_flags, int *signal)
 {
+	const struct facet_signals *sig = job->sig;
+	const double *mask_T = job->mask_T;
+	const int *mask_N = job->mask_N;
 	const int n = sig->n_lights;
 	double *restrict T = s->ek, *restrict N = s->F;   /* free until the search */
 	double *restrict Sj = s->S, *restrict w = s->w;
@@ -250,22 +257,30 @@ FK_INLINE int gather_signal(const struct facet_signals *sig, size_t pix, struct 
 		T[j] = ok ? mask_T[used] : 0.0;
 		N[j] = ok ? mask_N[used] : 0.0;
 	}
-	/* var(S) = (S T / g + N read_var) / T^2, with S floored at 0 so a
-	 * negative (dark-subtracted) sample does not lower the variance;
-	 * vectorised (one division per sample). Pads have T = 0 -> w = 0. */
+	/* var(S) T^2 = S T / g + N read_var + (f S T)^2, with S floored at 0
+	 * so a negative (dark-subtracted) sample does not lower the variance;
+	 * vectorised (one division per sample). Pads have T = 0 -> w = 0.
+	 * snr2 keeps the largest S^2 / var_noise (no floor) for the signal test. */
 	const double inv_g = 1.0 / sig->electrons_per_dn, rv = sig->read_var_dn2;
+	const double f2 = job->setup->model_error * job->setup->model_error;
 	const fk_v4d zero = { 0 };
+	fk_v4d snr_hit = { 0 };
 	for (int j = 0; j < n; j += 4) {
 		fk_v4d Tj = fk_load(T + j), S4 = fk_load(Sj + j);
 		fk_v4d Sp = (fk_v4d)((__typeof__(zero < S4))(S4 > zero) & (__typeof__(zero < S4))S4);
-		fk_v4d num = Tj * Tj, var_T2 = Sp * Tj * inv_g + fk_load(N + j) * rv;
+		fk_v4d ST = Sp * Tj;
+		fk_v4d noise_T2 = ST * inv_g + fk_load(N + j) * rv;
+		fk_v4d num = Tj * Tj, var_T2 = noise_T2 + f2 * ST * ST;
 		fk_v4d valid = (fk_v4d)((Tj > zero) & (var_T2 > zero));
 		fk_v4d safe = (fk_v4d)(((__typeof__(zero < S4))valid & (__typeof__(zero < S4))var_T2) |
 				       (~(__typeof__(zero < S4))valid & (__typeof__(zero < S4))(zero + 1.0)));
 		fk_v4d wj = num / safe;
 		*(fk_v4d *)__builtin_assume_aligned(w + j, 32) =
 			(fk_v4d)((__typeof__(zero < S4))valid & (__typeof__(zero < S4))wj);
+		snr_hit += (fk_v4d)((__typeof__(zero < S4))((ST * ST > 25.0 * noise_T2) & (Tj > zero)) &
+				    (__typeof__(zero < S4))(zero + 1.0));
 	}
+	*signal = fk_hsum(snr_hit) > 0;
 	return count;
 }
 
@@ -513,7 +528,6 @@ FK_INLINE double sigma_std_error(int n, const struct scratch *s, double kd, doub
 				 double sigma, double chi2, int n_usable)
 {
 	double c = facet_c_norm(sigma), dc = facet_c_norm_deriv(sigma);
-	double M[3][3];
 	int use_kd = kd > 0;
 	fk_v4d m00 = { 0 }, m01 = { 0 }, m02 = { 0 }, m11 = { 0 }, m12 = { 0 }, m22 = { 0 };
 	const double k2 = c * 2.0 / (sigma * sigma * sigma);
@@ -527,23 +541,17 @@ FK_INLINE double sigma_std_error(int n, const struct scratch *s, double kd, doub
 		m12 += w * J1 * J2;
 		m22 += w * J2 * J2;
 	}
+	double M[SPD_MAX][SPD_MAX];
 	M[0][0] = fk_hsum(m00);
-	M[0][1] = M[1][0] = fk_hsum(m01);
-	M[0][2] = M[2][0] = fk_hsum(m02);
+	M[1][0] = fk_hsum(m01);
+	M[2][0] = fk_hsum(m02);
 	M[1][1] = fk_hsum(m11);
-	M[1][2] = M[2][1] = fk_hsum(m12);
+	M[2][1] = fk_hsum(m12);
 	M[2][2] = fk_hsum(m22);
+	const int use[3] = { use_kd, 1, 1 };
 	int dof = n_usable - (use_kd ? 3 : 2);
 	double scale = dof > 0 ? chi2 / dof : NAN;
-	double var;
-	if (use_kd) {
-		double a = M[0][0], b = M[0][1], cc = M[0][2], d = M[1][1], e = M[1][2], f = M[2][2];
-		double det = a * (d * f - e * e) - b * (b * f - e * cc) + cc * (b * e - d * cc);
-		var = det > 0 ? (a * d - b * b) / det : NAN;
-	} else {
-		double det = M[1][1] * M[2][2] - M[1][2] * M[1][2];
-		var = det > 0 ? M[1][1] / det : NAN;
-	}
+	double var = spd_inverse_diag(3, M, use, 2);
 	return var >= 0 ? sqrt(var * scale) : NAN;
 }
 
@@ -567,69 +575,172 @@ FK_INLINE double residual_rel(int n, const struct scratch *s, double kd, double 
 }
 
 /* ------------------------------------------------------------------ */
-/* Normals                                                              */
+/* Which numbers a pixel gets (docs/fit.md, "Identifiability")          */
+
+/* The peak specular prediction may exceed the brightest usable sample by
+ * at most this factor: a brighter lobe is one no sample has seen. */
+#define KS_PEAK_RATIO 16.0
+/* A sample "near the peak" has alpha <= PEAK_ALPHA sigma (the lobe is at
+ * least exp(-2) of its peak there); at least PEAK_SAMPLES are needed. */
+#define PEAK_ALPHA 2.0
+#define PEAK_SAMPLES 2
 
 struct pixel_out {
-	float sigma, sigma_err, kd, ks, residual;
+	float sigma, sigma_err, kd, ks, residual, chi2_red;
 	float normal[3];
-	int fitted;
-	int at_bound, no_specular, too_few;
+	int status;                /* enum facet_pixel_status */
+	int bound;                 /* -1 at sigma_max, +1 at sigma_min */
 };
+
+/* Brightest usable sample and largest lit specular basis of a pixel
+ * (weights w, bases B of the current normal). */
+FK_INLINE void peak_scales(int n, const struct scratch *s, const double *w, double *smax,
+			   double *bmax)
+{
+	double a = 0, b = 0;
+	for (int j = 0; j < n; j++) {
+		if (!(w[j] > 0))
+			continue;
+		a = s->S[j] > a ? s->S[j] : a;
+		b = s->B[j] > b ? s->B[j] : b;
+	}
+	*smax = a;
+	*bmax = b;
+}
+
+/* Usable, lit samples within PEAK_ALPHA sigma of the lobe's peak. */
+FK_INLINE int peak_samples(int n, const struct scratch *s, const double *w, double t)
+{
+	const double amax = 0.5 * PEAK_ALPHA * PEAK_ALPHA / t;   /* a = alpha^2 / 2 */
+	int k = 0;
+	for (int j = 0; j < n; j++)
+		k += w[j] > 0 && s->B[j] > 0 && s->a[j] <= amax;
+	return k;
+}
+
+/* What the fit of one pixel determined. */
+struct pixel_verdict {
+	double chi2, chi2_diffuse;  /* full model; best with k_s = 0 */
+	int dof;                    /* usable samples - free parameters */
+	double q, t, sigma_err;     /* q = k_s c(sigma), t = 1/sigma^2 */
+	int bound;                  /* -1 at sigma_max, +1 at sigma_min, 0 inside */
+	int n_peak;                 /* samples near the peak */
+	double smax, bmax;          /* peak_scales() */
+};
+
+/* The rule of docs/fit.md, in this order: model mismatch (reduced chi^2
+ * above the limit), no significant lobe (3 standard deviations: chi^2
+ * must improve by 9, scaled by the reduced chi^2 when the data are
+ * noisier than the weights say), sigma on a bound, lobe not sampled
+ * (fewer than PEAK_SAMPLES near the peak, a peak brighter than
+ * KS_PEAK_RATIO times the brightest sample, or a relative standard error
+ * above the limit). */
+FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel_verdict *v,
+			    double sigma)
+{
+	double chi2_red = v->dof > 0 ? v->chi2 / v->dof : 1.0;
+	if (v->dof > 0 && chi2_red > st->max_chi2_red)
+		return FACET_PX_MISMATCH;
+	if (!(v->q > 0) || v->chi2_diffuse - v->chi2 < 9.0 * fmax(1.0, chi2_red))
+		return FACET_PX_NO_LOBE;
+	if (v->bound)
+		return FACET_PX_AT_BOUND;
+	if (v->n_peak < PEAK_SAMPLES || !(v->q * v->bmax <= KS_PEAK_RATIO * v->smax))
+		return FACET_PX_NOT_SAMPLED;
+	if (!(v->sigma_err <= st->max_sigma_rel_err * sigma))
+		return FACET_PX_NOT_SAMPLED;
+	return FACET_PX_SIGMA_DEFINED;
+}
+
+/* A double that is a finite float32, or NaN. */
+FK_INLINE float finite_f32(double v)
+{
+	return fabs(v) <= 3.4028234663852886e38 ? (float)v : NAN;
+}
+
+/* Stores kd, residual, chi2 (fitted) and sigma, its error and ks (only
+ * when sigma-defined); the status says which. A fitted value that does
+ * not fit float32 makes the pixel unfitted: no map ever holds inf. */
+FK_INLINE void pixel_finish(struct pixel_out *o, int status, double kd, double ks, double sigma,
+			    double sigma_err, double residual, double chi2_red)
+{
+	o->kd = finite_f32(kd);
+	o->residual = finite_f32(residual);
+	o->chi2_red = finite_f32(chi2_red);
+	if (isnan(o->kd) || isnan(o->residual) || isnan(o->chi2_red)) {
+		/* No degree of freedom left (chi2 undefined), or a value beyond float32. */
+		o->status = isnan(o->chi2_red) && !isnan(o->kd) ? FACET_PX_TOO_FEW : FACET_PX_BAD_NORMAL;
+		o->kd = o->residual = o->chi2_red = NAN;
+		o->normal[0] = o->normal[1] = o->normal[2] = NAN;
+		return;
+	}
+	o->status = status;
+	if (status != FACET_PX_SIGMA_DEFINED)
+		return;
+	o->sigma = finite_f32(sigma);
+	o->sigma_err = finite_f32(sigma_err);
+	o->ks = finite_f32(ks);
+	if (isnan(o->sigma) || isnan(o->sigma_err) || isnan(o->ks)) {
+		o->sigma = o->sigma_err = o->ks = NAN;
+		o->status = FACET_PX_NOT_SAMPLED;
+	}
+}
+
+/* ------------------------------------------------------------------ */
+/* Normals                                                              */
 
 #include "model/fit_normals.inc"
 
 /* ------------------------------------------------------------------ */
 /* Pixel loop                                                           */
 
-FK_INLINE void pixel_not_fitted(struct pixel_out *o)
+FK_INLINE void pixel_not_fitted(struct pixel_out *o, int status)
 {
-	o->sigma = o->sigma_err = o->kd = o->ks = o->residual = NAN;
+	o->sigma = o->sigma_err = o->kd = o->ks = o->residual = o->chi2_red = NAN;
 	o->normal[0] = o->normal[1] = o->normal[2] = NAN;
-	o->fitted = 0;
-	o->at_bound = o->no_specular = o->too_few = 0;
+	o->status = status;
+	o->bound = 0;
 }
 
 FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int n_usable,
 			      struct pixel_out *o)
 {
+	const int n = job->L.n;
 	struct planar_result pr;
+	struct pixel_verdict v;
 	solve_planar(job, s, &pr);
 	/* e at the solution for the error and residual. */
 	if (!pr.ek_valid)
-		fk_exp_all(job->L.n, s->a, pr.t, s->ek);
+		fk_exp_all(n, s->a, pr.t, s->ek);
 	double sigma = 1.0 / sqrt(pr.t);
 	double ks = pr.q / facet_c_norm(sigma);
-	o->kd = (float)pr.kd;
-	o->ks = (float)ks;
-	o->residual = (float)residual_rel(job->L.n, s, pr.kd, pr.q);
-	/* The specular lobe must be significant (3 standard deviations, with
-	 * the noise scale taken from the data when it is worse than the
-	 * model says); otherwise the roughness is undefined here and any
-	 * value would be noise. */
-	int dof = n_usable - 3;
-	double chi2_red = dof > 0 ? pr.chi2 / dof : 1.0;
-	if (pr.q <= 0 || pr.chi2_diffuse - pr.chi2 < 9.0 * fmax(1.0, chi2_red)) {
-		/* No specular signal: roughness is undefined here. */
-		o->sigma = o->sigma_err = NAN;
-		o->fitted = 0;
-		o->no_specular = 1;
-		return;
-	}
-	o->at_bound = pr.at_bound != 0;
-	o->sigma = (float)sigma;
-	o->sigma_err = (float)sigma_std_error(job->L.n, s, pr.kd, ks, sigma, pr.chi2, n_usable);
-	o->fitted = 1;
+	int p = pr.kd > 0 ? 3 : 2;
+
+	v.chi2 = pr.chi2;
+	v.chi2_diffuse = pr.chi2_diffuse;
+	v.dof = n_usable - p;
+	v.q = pr.q;
+	v.t = pr.t;
+	v.bound = pr.at_bound;
+	v.n_peak = peak_samples(n, s, s->w, pr.t);
+	peak_scales(n, s, s->w, &v.smax, &v.bmax);
+	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, pr.chi2, n_usable) : NAN;
+	o->bound = pr.at_bound;
+	pixel_finish(o, sigma_verdict(job->setup, &v, sigma), pr.kd, ks, sigma, v.sigma_err,
+		     residual_rel(n, s, pr.kd, pr.q), v.dof > 0 ? pr.chi2 / v.dof : NAN);
 }
 
+#if defined(__x86_64__)
 __attribute__((target_clones("arch=x86-64-v3", "default")))
+#endif
 static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t row1,
-		     int *usable_acc, size_t counts[4])
+		     int *usable_acc, size_t *counts)
 {
 	const struct facet_fit_setup *st = job->setup;
 	const struct facet_signals *sig = job->sig;
 	struct facet_fit_maps *maps = job->maps;
 	const int n = job->L.n;
-	int flags[FACET_MAX_LIGHTS];
+	int flags[FACET_FIT_MAX_LIGHTS];
 
 	for (size_t y = row0; y < row1; y++) {
 		for (size_t x = 0; x < (size_t)sig->width; x++) {
@@ -637,8 +748,9 @@ static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t
 			struct pixel_out o;
 			struct facet_pixel_geom g;
 			struct pixel_in px;
+			int signal = 0;
 
-			pixel_not_fitted(&o);
+			pixel_not_fitted(&o, FACET_PX_OUTSIDE);
 			if (st->pixel_mask && !st->pixel_mask[pix])
 				goto store;
 			if (facet_camera_pixel(&st->cam, (double)x, (double)y, &g) < 0 || g.v[2] <= 0)
@@ -651,26 +763,27 @@ static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t
 			px.n[2] = 1;
 			light_vectors(&job->L, px.P, s);
 			model_bases(n, &px, st->eta_n, st->eta_k, s);
-			int n_usable = gather_signal(sig, pix, s, !st->fit_normals, flags, job->mask_T, job->mask_N);
+			int n_usable = gather_signal(job, pix, s, !st->fit_normals, flags, &signal);
 			for (int j = 0; j < n; j++)
 				usable_acc[j] += flags[j];
-			if (n_usable < st->min_samples) {
-				counts[3]++;
-				goto store;
-			}
-			if (st->fit_normals)
+			if (n_usable < st->min_samples)
+				o.status = FACET_PX_TOO_FEW;
+			else if (!signal)
+				o.status = FACET_PX_NO_SIGNAL;
+			else if (st->fit_normals)
 				fit_one_normal(job, s, &px, n_usable, &o);
 			else
 				fit_one_planar(job, s, n_usable, &o);
-			counts[0] += o.fitted;
-			counts[1] += o.at_bound;
-			counts[2] += o.no_specular;
 store:
+			counts[o.status]++;
+			counts[FACET_PX_STATUS_COUNT] += o.status == FACET_PX_AT_BOUND && o.bound > 0;
+			maps->status[pix] = (uint8_t)o.status;
 			maps->sigma[pix] = o.sigma;
 			maps->sigma_err[pix] = o.sigma_err;
 			maps->kd[pix] = o.kd;
 			maps->ks[pix] = o.ks;
 			maps->residual[pix] = o.residual;
+			maps->chi2_red[pix] = o.chi2_red;
 			if (maps->normal) {
 				maps->normal[3 * pix + 0] = o.normal[0];
 				maps->normal[3 * pix + 1] = o.normal[1];
@@ -686,7 +799,7 @@ static void *worker(void *arg)
 	const struct facet_fit_setup *st = job->setup;
 	struct scratch s;
 	int *usable = calloc((size_t)job->L.n, sizeof(int));
-	size_t counts[4] = { 0 };
+	size_t counts[FACET_PX_STATUS_COUNT + 1] = { 0 };
 	size_t rows = (size_t)job->sig->height;
 	size_t rows_per_chunk = CHUNK_PIXELS / (size_t)job->sig->width + 1;
 
@@ -711,7 +824,7 @@ static void *worker(void *arg)
 			atomic_store(&job->cancelled, 1);
 	}
 	pthread_mutex_lock(&job->count_lock);
-	for (int i = 0; i < 4; i++)
+	for (int i = 0; i <= FACET_PX_STATUS_COUNT; i++)
 		job->counts[i] += counts[i];
 	for (int j = 0; j < job->L.n; j++)
 		job->usable[j] += usable[j];
@@ -732,6 +845,8 @@ void facet_fit_maps_free(struct facet_fit_maps *m)
 	free(m->kd);
 	free(m->ks);
 	free(m->residual);
+	free(m->chi2_red);
+	free(m->status);
 	free(m->normal);
 	free(m->usable_per_light);
 	free(m);
@@ -750,10 +865,12 @@ static struct facet_fit_maps *maps_new(int w, int h, int n_lights, bool normals)
 	m->kd = malloc(npix * sizeof(float));
 	m->ks = malloc(npix * sizeof(float));
 	m->residual = malloc(npix * sizeof(float));
+	m->chi2_red = malloc(npix * sizeof(float));
+	m->status = malloc(npix);
 	m->usable_per_light = calloc((size_t)n_lights, sizeof(int));
 	if (normals)
 		m->normal = malloc(3 * npix * sizeof(float));
-	if (!m->sigma || !m->sigma_err || !m->kd || !m->ks || !m->residual ||
+	if (!m->sigma || !m->sigma_err || !m->kd || !m->ks || !m->residual || !m->chi2_red || !m->status ||
 	    !m->usable_per_light || (normals && !m->normal)) {
 		facet_fit_maps_free(m);
 		return NULL;
@@ -785,9 +902,11 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 
 	*out = NULL;
 	if (!setup || !sig || sig->n_lights != setup->n_lights || sig->n_lights <= 0 ||
-	    sig->n_lights > FACET_MAX_LIGHTS || sig->width <= 0 || sig->height <= 0)
+	    sig->n_lights > FACET_FIT_MAX_LIGHTS || sig->width <= 0 || sig->height <= 0)
 		return -EINVAL;
 	if (!(setup->sigma_min > 0 && setup->sigma_min < setup->sigma_max))
+		return -EINVAL;
+	if (!(setup->model_error >= 0) || !(setup->max_sigma_rel_err > 0) || !(setup->max_chi2_red > 0))
 		return -EINVAL;
 	memset(&job, 0, sizeof(job));
 	job.setup = setup;
@@ -797,7 +916,7 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 		return -EINVAL;
 	for (int m = 0; m < 256; m++) {
 		double T = 0;
-		for (int e = 0; e < sig->n_exposures && e < 8; e++)
+		for (int e = 0; e < sig->n_exposures && e < FACET_FIT_MAX_EXPOSURES; e++)
 			if (m & (1 << e))
 				T += sig->exposure_s[e];
 		job.mask_T[m] = T * sig->frames_per_exposure;
@@ -840,40 +959,21 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 		facet_fit_maps_free(job.maps);
 		return r;
 	}
-	job.maps->n_fitted = job.counts[0];
-	job.maps->n_at_sigma_bound = job.counts[1];
-	job.maps->n_no_specular = job.counts[2];
-	job.maps->n_too_few = job.counts[3];
-	job.maps->n_pixels = 0;
+	struct facet_fit_maps *m = job.maps;
+	for (int i = 0; i < FACET_PX_STATUS_COUNT; i++)
+		m->n_status[i] = job.counts[i];
+	m->n_at_sigma_min = job.counts[FACET_PX_STATUS_COUNT];
+	m->n_at_sigma_max = m->n_status[FACET_PX_AT_BOUND] - m->n_at_sigma_min;
+	m->n_sigma_defined = m->n_status[FACET_PX_SIGMA_DEFINED];
+	m->n_fitted = 0;
+	for (int i = FACET_PX_NO_LOBE; i <= FACET_PX_SIGMA_DEFINED; i++)
+		m->n_fitted += m->n_status[i];
+	m->n_pixels = 0;
 	for (size_t p = 0; p < sig->npix; p++)
 		if (!setup->pixel_mask || setup->pixel_mask[p])
-			job.maps->n_pixels++;
+			m->n_pixels++;
+	m->max_chi2_red = setup->max_chi2_red;
+	m->model_error = setup->model_error;
 	*out = job.maps;
-	return 0;
-}
-
-int facet_fit_setup_from_config(const struct facet_config *cfg, struct facet_fit_setup *setup)
-{
-	struct facet_light_model *lights;
-	int r;
-
-	memset(setup, 0, sizeof(*setup));
-	r = facet_camera_from_config(&cfg->camera, &setup->cam);
-	if (r < 0)
-		return r;
-	lights = calloc((size_t)(cfg->n_lights > 0 ? cfg->n_lights : 1), sizeof(*lights));
-	if (!lights)
-		return -ENOMEM;
-	for (int j = 0; j < cfg->n_lights; j++)
-		facet_light_from_config(&cfg->lights[j], &lights[j]);
-	setup->lights = lights;
-	setup->n_lights = cfg->n_lights;
-	setup->eta_n = cfg->sample.refractive_index;
-	setup->eta_k = cfg->sample.extinction;
-	setup->sigma_min = cfg->fit.sigma_min_deg * FACET_DEG;
-	setup->sigma_max = cfg->fit.sigma_max_deg * FACET_DEG;
-	setup->min_samples = cfg->fit.min_samples;
-	setup->fit_normals = cfg->fit.fit_normals;
-	setup->threads = cfg->fit.threads;
 	return 0;
 }

@@ -4,7 +4,8 @@
  * Unknowns per pixel: k_d >= 0, k_s >= 0, sigma in [sigma_min, sigma_max]
  * (and, with fit_normals, the normal). k_d and k_s enter linearly, so the
  * planar fit is a bounded 1-D search in sigma with the 2x2 non-negative
- * least squares solved inside (variable projection); see docs/fit.md. */
+ * least squares solved inside (variable projection); see docs/fit.md for
+ * that, the weights, and which pixels get which numbers. */
 #ifndef FACET_MODEL_FIT_H
 #define FACET_MODEL_FIT_H
 
@@ -12,8 +13,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "model/fit_types.h"
 #include "model/geometry.h"
-#include "io/merge.h"
 
 struct facet_fit_setup {
 	struct facet_camera_model cam;
@@ -23,6 +24,13 @@ struct facet_fit_setup {
 	double sigma_min, sigma_max;             /* radians */
 	int min_samples;
 	bool fit_normals;
+	/* Weights 1/var with var = noise + (model_error * S)^2. */
+	double model_error;
+	/* Identifiability: sigma is reported only where its standard error
+	 * relative to sigma is at most this (docs/fit.md). */
+	double max_sigma_rel_err;
+	/* Goodness of fit: a reduced chi^2 above this is a model mismatch. */
+	double max_chi2_red;
 	int threads;                             /* 0 = online CPUs */
 	const uint8_t *pixel_mask;               /* npix, non-zero = fit; NULL = all */
 	/* Called from worker threads with the number of pixels done so far;
@@ -31,25 +39,10 @@ struct facet_fit_setup {
 	void *user;
 };
 
-struct facet_fit_maps {
-	int width, height;
-	float *sigma;        /* radians, NaN where not fitted */
-	float *sigma_err;    /* standard error of sigma, radians */
-	float *kd, *ks;      /* DN/s units of the signal */
-	float *residual;     /* residual_rel of SPEC §6 */
-	float *normal;       /* 3 * npix when fit_normals, else NULL */
-	size_t n_pixels;     /* pixels considered (inside ROI and mask) */
-	size_t n_fitted;
-	int *usable_per_light; /* [n_lights]: usable samples inside ROI and mask */
-	size_t n_at_sigma_bound; /* fitted pixels whose sigma sits on a bound of [sigma_min, sigma_max] */
-	size_t n_no_specular;  /* pixels with k_s = 0: roughness undefined (NaN) */
-	size_t n_too_few;      /* pixels with fewer than min_samples usable samples */
-};
-
-/* Builds the setup's camera and light models from a configuration (sigma
- * bounds, material, min_samples, fit_normals, threads). The light array is
- * malloc'd and owned by the caller (free(setup->lights)). */
-int facet_fit_setup_from_config(const struct facet_config *cfg, struct facet_fit_setup *setup);
+/* Defaults of the tunables above (the config keys of docs/config.md). */
+#define FACET_FIT_MODEL_ERROR 0.03
+#define FACET_FIT_MAX_SIGMA_REL_ERR 0.1
+#define FACET_FIT_MAX_CHI2_RED 4.0
 
 int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signals *sig,
 		  struct facet_fit_maps **out);

@@ -34,30 +34,11 @@ static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 	t2[2] = n[0] * t1[1] - n[1] * t1[0];
 }
 
-static inline int solve3(double M[3][3], const double b[3], double x[3])
-{
-	double det = M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1]) -
-		     M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0]) +
-		     M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0]);
-	if (!(fabs(det) > 1e-300))
-		return -1;
-	for (int c = 0; c < 3; c++) {
-		double T[3][3];
-		memcpy(T, M, sizeof(T));
-		for (int r = 0; r < 3; r++)
-			T[r][c] = b[r];
-		x[c] = (T[0][0] * (T[1][1] * T[2][2] - T[1][2] * T[2][1]) -
-			T[0][1] * (T[1][0] * T[2][2] - T[1][2] * T[2][0]) +
-			T[0][2] * (T[1][0] * T[2][1] - T[1][1] * T[2][0])) / det;
-	}
-	return 0;
-}
-
 /* Photometric stereo with trimming. keep[] marks samples in use. */
 static int photometric_normal(int n, const struct scratch *s, double cam, double nout[3],
 			      double *kd_out)
 {
-	unsigned char keep[FACET_MAX_LIGHTS];
+	unsigned char keep[FACET_FIT_MAX_LIGHTS];
 	double b[3] = { 0, 0, 1 };
 	int m = 0;
 
@@ -66,7 +47,7 @@ static int photometric_normal(int n, const struct scratch *s, double cam, double
 		m += keep[j];
 	}
 	for (int round = 0; round < 4; round++) {
-		double M[3][3] = { { 0 } }, r[3] = { 0 };
+		double M[SPD_MAX][SPD_MAX] = { { 0 } }, r[3] = { 0 };
 		double l3[3];
 		if (m < 3)
 			return -1;
@@ -83,11 +64,11 @@ static int photometric_normal(int n, const struct scratch *s, double cam, double
 					M[a][c] += l3[a] * l3[c];
 			}
 		}
-		if (solve3(M, r, b) < 0)
+		if (spd_solve(3, M, r, b) < 0)
 			return -1;
 		/* Leave out the samples far above the Lambertian prediction
 		 * (specular) and the ones the current normal says are unlit. */
-		double res[FACET_MAX_LIGHTS], absres[FACET_MAX_LIGHTS];
+		double res[FACET_FIT_MAX_LIGHTS], absres[FACET_FIT_MAX_LIGHTS];
 		int q = 0;
 		for (int j = 0; j < n; j++) {
 			if (!keep[j])
@@ -221,8 +202,8 @@ static inline void normal_from_tilt(const double n0[3], const double t1[3], cons
 FK_INLINE void lm_normal_matrix(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
 				const double n0[3], const double t1[3], const double t2[3],
 				const double nrm[3], const double x[5], const double *wall,
-				const double *Sall, const double *pred, double J[5][FACET_MAX_LIGHTS],
-				double M[5][5], double g[5])
+				const double *Sall, const double *pred, double J[5][FACET_FIT_MAX_LIGHTS],
+				double M[SPD_MAX][SPD_MAX], double g[5])
 {
 	const int n = job->L.n;
 	const double h = 1e-6;
@@ -260,63 +241,62 @@ FK_INLINE void lm_normal_matrix(const struct fit_job *job, struct scratch *s, st
 			M[a][b] = M[b][a];
 }
 
-/* (M^-1)[k][k] for the parameters flagged in use[] (the others held fixed),
- * by Gauss–Jordan on the reduced matrix. NAN when singular. */
-static inline double inverse_diag(const double M[5][5], const int use[5], int k)
+/* chi^2 of the best diffuse-only model (k_s = 0) for the current bases. */
+FK_INLINE double diffuse_chi2(int n, const struct scratch *s, const double *w)
 {
-	int idx[5], m = 0, kk = -1;
-	double A[5][10];
-	for (int i = 0; i < 5; i++)
-		if (use[i]) {
-			if (i == k)
-				kk = m;
-			idx[m++] = i;
-		}
-	if (kk < 0)
-		return NAN;
-	for (int r = 0; r < m; r++)
-		for (int c = 0; c < 2 * m; c++)
-			A[r][c] = c < m ? M[idx[r]][idx[c]] : (c - m == r);
-	for (int col = 0; col < m; col++) {
-		int piv = col;
-		for (int r = col + 1; r < m; r++)
-			if (fabs(A[r][col]) > fabs(A[piv][col]))
-				piv = r;
-		if (!(fabs(A[piv][col]) > 0))
-			return NAN;
-		for (int c = 0; c < 2 * m; c++) {
-			double tmp = A[col][c];
-			A[col][c] = A[piv][c];
-			A[piv][c] = tmp;
-		}
-		double d = A[col][col];
-		for (int c = 0; c < 2 * m; c++)
-			A[col][c] /= d;
-		for (int r = 0; r < m; r++) {
-			if (r == col)
-				continue;
-			double f = A[r][col];
-			for (int c = 0; c < 2 * m; c++)
-				A[r][c] -= f * A[col][c];
-		}
+	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d wS = fk_load(w + j) * fk_load(s->S + j), Aj = fk_load(s->A + j);
+		vSS += wS * fk_load(s->S + j);
+		vSA += wS * Aj;
+		vAA += fk_load(w + j) * Aj * Aj;
 	}
-	return A[kk][m + kk];
+	double SS = fk_hsum(vSS), SA = fk_hsum(vSA), AA = fk_hsum(vAA);
+	return AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
 }
 
-/* Levenberg–Marquardt on x = (kd, ks, sigma, p, q). */
+FK_INLINE double nv_of(const double n[3], const double v[3])
+{
+	return n[0] * v[0] + n[1] * v[1] + n[2] * v[2];
+}
+
+/* Largest k_s the data can support at sigma (KS_PEAK_RATIO), for the
+ * current bases; INFINITY when no lit sample has a specular basis. */
+FK_INLINE double ks_cap(int n, const struct scratch *s, const double *w, double sigma)
+{
+	double smax, bmax;
+	peak_scales(n, s, w, &smax, &bmax);
+	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * facet_c_norm(sigma)) : INFINITY;
+}
+
+/* One damped Gauss–Newton step: (M + lambda diag M) dx = g. */
+FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], double lambda,
+		      double dx[5])
+{
+	double A[SPD_MAX][SPD_MAX];
+	for (int a = 0; a < 5; a++)
+		for (int b = 0; b <= a; b++)
+			A[a][b] = M[a][b] + (a == b ? lambda * (M[a][a] > 0 ? M[a][a] : 1e-30) : 0);
+	return spd_solve(5, A, g, dx);
+}
+
+/* Levenberg–Marquardt on x = (kd, ks, sigma, p, q). Steps that tilt the
+ * normal to n.v <= NV_MIN are refused (the camera could not see such a
+ * facet); k_s is held below ks_cap(). */
+#define NV_MIN 0.02
+
 FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
 			      int n_usable, struct pixel_out *o)
 {
 	const int n = job->L.n;
 	const struct facet_fit_setup *st = job->setup;
-	double wall[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
-	double Sall[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
-	double pred[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
-	double J[5][FACET_MAX_LIGHTS] __attribute__((aligned(32)));
+	double wall[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
+	double Sall[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
+	double pred[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
+	double J[5][FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
 	double n0[3] = { 0, 0, 1 }, t1[3], t2[3], kd_ps = 0;
 	struct planar_result pr = { 0 };
 
-	(void)n_usable;
 	/* Copies padded to a multiple of 4 with zero weight (the 4-lane loops
 	 * read the pads; scratch arrays are zero there already). */
 	const int n4 = (n + 3) & ~3;
@@ -333,12 +313,13 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 		ncand++;
 	if (peak_half_vector(n, s, px, cand[ncand]) == 0)
 		ncand++;
-	double best_chi2 = INFINITY;
+	double best_chi2 = INFINITY, chi2_diff = INFINITY;
 	for (int c = 0; c < ncand; c++) {
 		struct planar_result cpr;
-		if (cand[c][0] * px->v[0] + cand[c][1] * px->v[1] + cand[c][2] * px->v[2] <= 0)
+		if (nv_of(cand[c], px->v) <= NV_MIN)
 			continue;
 		bases_for_normal(job, s, px, cand[c]);
+		chi2_diff = fmin(chi2_diff, diffuse_chi2(n, s, wall));
 		/* The planar search uses only samples lit under that normal. */
 		for (int j = 0; j < n; j++)
 			s->w[j] = s->A[j] > 0 ? wall[j] : 0;
@@ -351,14 +332,16 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 			memcpy(n0, cand[c], sizeof(n0));
 		}
 	}
-	if (!isfinite(best_chi2))
+	if (!isfinite(best_chi2)) {
+		o->status = FACET_PX_BAD_NORMAL;
 		return;
+	}
 	bases_for_normal(job, s, px, n0);
 
 	double x[5];
 	x[0] = pr.kd;
 	x[2] = 1.0 / sqrt(pr.t);
-	x[1] = pr.q / facet_c_norm(x[2]);
+	x[1] = fmin(pr.q / facet_c_norm(x[2]), ks_cap(n, s, wall, x[2]));
 	x[3] = x[4] = 0;
 	tangent_basis(n0, t1, t2);
 	double nrm[3];
@@ -367,50 +350,13 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 	double chi2 = chi2_at(n, s, wall, x[0], x[1] * facet_c_norm(x[2]), 1.0 / (x[2] * x[2]), pred);
 
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
-		double M[5][5], g[5];
+		double M[SPD_MAX][SPD_MAX], g[5];
 		lm_normal_matrix(job, s, px, n0, t1, t2, nrm, x, wall, Sall, pred, J, M, g);
 
 		int accepted = 0;
 		for (int tries = 0; tries < 10 && !accepted; tries++) {
-			double A5[5][6];
-			for (int a = 0; a < 5; a++) {
-				for (int b = 0; b < 5; b++)
-					A5[a][b] = M[a][b] + (a == b ? lambda * (M[a][a] > 0 ? M[a][a] : 1e-30) : 0);
-				A5[a][5] = g[a];
-			}
-			/* Gaussian elimination with partial pivoting. */
-			int ok = 1;
-			for (int col = 0; col < 5 && ok; col++) {
-				int piv = col;
-				for (int r = col + 1; r < 5; r++)
-					if (fabs(A5[r][col]) > fabs(A5[piv][col]))
-						piv = r;
-				if (!(fabs(A5[piv][col]) > 0)) {
-					ok = 0;
-					break;
-				}
-				if (piv != col)
-					for (int k = 0; k < 6; k++) {
-						double tmp = A5[col][k];
-						A5[col][k] = A5[piv][k];
-						A5[piv][k] = tmp;
-					}
-				for (int r = col + 1; r < 5; r++) {
-					double f = A5[r][col] / A5[col][col];
-					for (int k = col; k < 6; k++)
-						A5[r][k] -= f * A5[col][k];
-				}
-			}
 			double dx[5];
-			if (ok) {
-				for (int r = 4; r >= 0; r--) {
-					double v = A5[r][5];
-					for (int k = r + 1; k < 5; k++)
-						v -= A5[r][k] * dx[k];
-					dx[r] = v / A5[r][r];
-				}
-			}
-			if (!ok) {
+			if (lm_step(M, g, lambda, dx) < 0) {
 				lambda *= 10;
 				continue;
 			}
@@ -418,14 +364,17 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 			for (int a = 0; a < 5; a++)
 				xn[a] = x[a] + dx[a];
 			xn[0] = fmax(xn[0], 0.0);
-			xn[1] = fmax(xn[1], 0.0);
 			xn[2] = fmin(fmax(xn[2], st->sigma_min), st->sigma_max);
 			double nn[3];
 			normal_from_tilt(n0, t1, t2, xn[3], xn[4], nn);
-			bases_for_normal(job, s, px, nn);
-			double newpred[FACET_MAX_LIGHTS] __attribute__((aligned(32)));
-			double c2 = chi2_at(n, s, wall, xn[0], xn[1] * facet_c_norm(xn[2]),
-					    1.0 / (xn[2] * xn[2]), newpred);
+			double c2 = INFINITY;
+			double newpred[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
+			if (nv_of(nn, px->v) > NV_MIN) {
+				bases_for_normal(job, s, px, nn);
+				xn[1] = fmin(fmax(xn[1], 0.0), ks_cap(n, s, wall, xn[2]));
+				c2 = chi2_at(n, s, wall, xn[0], xn[1] * facet_c_norm(xn[2]),
+					     1.0 / (xn[2] * xn[2]), newpred);
+			}
 			if (c2 <= chi2) {
 				double rel = (chi2 - c2) / (chi2 > 0 ? chi2 : 1);
 				memcpy(x, xn, sizeof(x));
@@ -445,40 +394,42 @@ FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, stru
 			break;
 	}
 
-	/* Outputs at the final normal; sigma error from the same 5-parameter
-	 * normal matrix as the planar case uses for 3. */
+	/* Outputs at the final normal. */
+	if (nv_of(nrm, px->v) <= NV_MIN) {
+		o->status = FACET_PX_BAD_NORMAL;
+		return;
+	}
 	bases_for_normal(job, s, px, nrm);
+	chi2_diff = fmin(chi2_diff, diffuse_chi2(n, s, wall));
 	double t = 1.0 / (x[2] * x[2]);
 	fk_exp_all(n, s->a, t, s->ek);
 	double q = x[1] * facet_c_norm(x[2]);
-	int m = 0;
-	for (int j = 0; j < n; j++)
-		m += wall[j] > 0;
-	o->kd = (float)x[0];
-	o->ks = (float)x[1];
-	o->residual = (float)residual_rel(n, s, x[0], q);
+	const int use[5] = { x[0] > 0, 1, 1, 1, 1 };
+	const int p = 4 + use[0];
+	struct pixel_verdict v;
+	v.chi2 = chi2;
+	v.chi2_diffuse = chi2_diff;
+	v.dof = n_usable - p;
+	v.q = q;
+	v.t = t;
+	v.bound = x[2] <= st->sigma_min * (1 + 1e-9) ? 1 : x[2] >= st->sigma_max * (1 - 1e-9) ? -1 : 0;
+	v.n_peak = peak_samples(n, s, wall, t);
+	peak_scales(n, s, wall, &v.smax, &v.bmax);
+	/* Standard error of sigma from the full 5-parameter Fisher matrix (the
+	 * normal's uncertainty included), scaled by the reduced chi2; k_d held
+	 * when it sits on its bound. */
+	v.sigma_err = NAN;
+	if (q > 0 && v.dof > 0) {
+		double M[SPD_MAX][SPD_MAX], g[5];
+		chi2_at(n, s, wall, x[0], q, t, pred);
+		lm_normal_matrix(job, s, px, n0, t1, t2, nrm, x, wall, Sall, pred, J, M, g);
+		double var = spd_inverse_diag(5, M, use, 2);
+		v.sigma_err = var >= 0 ? sqrt(var * chi2 / v.dof) : NAN;
+	}
 	o->normal[0] = (float)nrm[0];
 	o->normal[1] = (float)nrm[1];
 	o->normal[2] = (float)nrm[2];
-	if (x[1] <= 0) {
-		o->sigma = o->sigma_err = NAN;
-		o->fitted = 0;
-		o->no_specular = 1;
-		return;
-	}
-	o->at_bound = x[2] <= st->sigma_min * (1 + 1e-9) || x[2] >= st->sigma_max * (1 - 1e-9);
-	o->sigma = (float)x[2];
-	/* Standard error of sigma from the full 5-parameter normal matrix
-	 * (the normal's uncertainty included), scaled by the reduced chi2;
-	 * k_d held when it sits on its bound. */
-	{
-		double M[5][5], g[5];
-		const int use[5] = { x[0] > 0, 1, 1, 1, 1 };
-		int p = 4 + use[0];
-		chi2_at(n, s, wall, x[0], q, t, pred);
-		lm_normal_matrix(job, s, px, n0, t1, t2, nrm, x, wall, Sall, pred, J, M, g);
-		double v = inverse_diag(M, use, 2);
-		o->sigma_err = m > p && v >= 0 ? (float)sqrt(v * chi2 / (m - p)) : NAN;
-	}
-	o->fitted = 1;
+	o->bound = v.bound;
+	pixel_finish(o, sigma_verdict(st, &v, x[2]), x[0], x[1], x[2], v.sigma_err,
+		     residual_rel(n, s, x[0], q), v.dof > 0 ? chi2 / v.dof : NAN);
 }

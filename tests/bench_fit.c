@@ -28,6 +28,7 @@
 #include "io/frameset.h"
 #include "io/image.h"
 #include "io/merge.h"
+#include "core/fit_setup.h"
 #include "model/fit.h"
 #include "model/geometry.h"
 #include "model/reflectance.h"

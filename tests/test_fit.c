@@ -14,6 +14,7 @@
 
 #include "config/config.h"
 #include "io/merge.h"
+#include "core/fit_setup.h"
 #include "model/fit.h"
 #include "model/fit_kernel.h"
 #include "model/geometry.h"
@@ -302,7 +303,8 @@ static void test_min_samples_mask_and_bounds(void **state)
 		sy.sig.used[(size_t)j * sy.sig.npix + 0] = 0;
 	struct facet_fit_maps *m = run_fit(&sy, mask);
 	assert_true(isnan(m->sigma[0]) && isnan(m->kd[0]));
-	assert_int_equal(m->n_too_few, 1);
+	assert_int_equal(m->n_status[FACET_PX_TOO_FEW], 1);
+	assert_int_equal(m->status[0], FACET_PX_TOO_FEW);
 	for (size_t p = 1; p < sy.sig.npix; p++) {
 		if (mask[p])
 			assert_true(fabs(m->sigma[p] - 8 * FACET_DEG) < 1e-4 * 8 * FACET_DEG);
@@ -312,11 +314,17 @@ static void test_min_samples_mask_and_bounds(void **state)
 	assert_int_equal(m->n_pixels, sy.sig.npix / 2);
 	facet_fit_maps_free(m);
 
-	/* Bounds tighter than the truth: sigma lands on the bound, flagged. */
-	sy.cfg->fit.sigma_max_deg = 5;
+	/* Bounds tighter than the truth: sigma would land on the bound; a
+	 * bound is not a measurement, so sigma, its error and k_s are NaN
+	 * there, k_d and the residual are still written, and the count says why. */
+	sy.cfg->fit.sigma_max_deg = 7.6;
 	m = run_fit(&sy, NULL);
-	assert_true(fabs(m->sigma[5] - 5 * FACET_DEG) < 1e-7 * 5 * FACET_DEG);
-	assert_true(m->n_at_sigma_bound > sy.sig.npix / 2);
+	assert_true(isnan(m->sigma[5]) && isnan(m->sigma_err[5]) && isnan(m->ks[5]));
+	assert_true(isfinite(m->kd[5]) && isfinite(m->residual[5]));
+	assert_int_equal(m->status[5], FACET_PX_AT_BOUND);
+	assert_true(m->n_at_sigma_max > sy.sig.npix / 2);
+	assert_int_equal(m->n_at_sigma_min, 0);
+	assert_int_equal(m->n_at_sigma_max, m->n_status[FACET_PX_AT_BOUND]);
 	facet_fit_maps_free(m);
 	free(mask);
 	synth_free(&sy);
@@ -332,10 +340,12 @@ static void test_pure_diffuse(void **state)
 	char *conf = conf_with_dome(planar_conf, false);
 	synth_make(&sy, conf, constant_8deg, up, 0.0);
 	struct facet_fit_maps *m = run_fit(&sy, NULL);
-	assert_int_equal(m->n_fitted, 0);
-	assert_int_equal(m->n_no_specular, sy.sig.npix);
-	assert_true(isnan(m->sigma[7]));
+	assert_int_equal(m->n_fitted, sy.sig.npix);
+	assert_int_equal(m->n_sigma_defined, 0);
+	assert_int_equal(m->n_status[FACET_PX_NO_LOBE], sy.sig.npix);
+	assert_true(isnan(m->sigma[7]) && isnan(m->sigma_err[7]) && isnan(m->ks[7]));
 	assert_true(fabs(m->kd[7] - 400000) < 1);
+	assert_true(isfinite(m->residual[7]));
 	facet_fit_maps_free(m);
 	synth_free(&sy);
 	free(conf);

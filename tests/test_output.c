@@ -120,31 +120,40 @@ static double beta_rms_numeric(double sigma)
 }
 
 struct fixture {
-	float sigma[32], err[32], kd[32], ks[32], res[32], normal[96];
+	float sigma[32], err[32], kd[32], ks[32], res[32], chi2[32], normal[96];
+	uint8_t status[32];
 	int usable[2];
 	struct facet_fit_maps maps;
 	struct facet_config cfg;
 	struct facet_light_cfg lights[2];
 };
 
-static void fixture_init(struct fixture *f, size_t n_fitted)
+/* Pixels 0..n_sigma-1 sigma-defined, up to n_fitted-1 fitted without a
+ * lobe, the rest with too few samples. */
+static void fixture_init(struct fixture *f, size_t n_sigma, size_t n_fitted)
 {
 	memset(f, 0, sizeof(*f));
 	for (int p = 0; p < 32; p++) {
-		bool fitted = (size_t)p < n_fitted;
-		f->sigma[p] = fitted ? (float)((1 + 0.1 * p) * DEG) : NAN;
-		f->err[p] = fitted ? 0.001f : NAN;
+		bool def = (size_t)p < n_sigma, fitted = (size_t)p < n_fitted;
+		f->sigma[p] = def ? (float)((1 + 0.1 * p) * DEG) : NAN;
+		f->err[p] = def ? 0.001f : NAN;
+		f->ks[p] = def ? 2.0f * p : NAN;
 		f->kd[p] = fitted ? (float)p : NAN;
-		f->ks[p] = fitted ? 2.0f * p : NAN;
 		f->res[p] = fitted ? 0.01f * p : NAN;
+		f->chi2[p] = fitted ? 1.0f : NAN;
+		f->status[p] = def ? FACET_PX_SIGMA_DEFINED : fitted ? FACET_PX_NO_LOBE : FACET_PX_TOO_FEW;
 		f->normal[3 * p + 2] = 1;
 	}
 	f->usable[0] = 100;
 	f->usable[1] = 200;
 	f->maps = (struct facet_fit_maps){ .width = 8, .height = 4, .sigma = f->sigma,
 					   .sigma_err = f->err, .kd = f->kd, .ks = f->ks,
-					   .residual = f->res, .normal = f->normal, .n_pixels = 32,
-					   .n_fitted = n_fitted, .usable_per_light = f->usable };
+					   .residual = f->res, .chi2_red = f->chi2, .normal = f->normal,
+					   .status = f->status, .n_pixels = 32, .n_fitted = n_fitted,
+					   .n_sigma_defined = n_sigma, .usable_per_light = f->usable };
+	f->maps.n_status[FACET_PX_SIGMA_DEFINED] = n_sigma;
+	f->maps.n_status[FACET_PX_NO_LOBE] = n_fitted - n_sigma;
+	f->maps.n_status[FACET_PX_TOO_FEW] = 32 - n_fitted;
 	snprintf(f->lights[0].id, sizeof(f->lights[0].id), "L1");
 	snprintf(f->lights[1].id, sizeof(f->lights[1].id), "north");
 	f->cfg.lights = f->lights;
@@ -213,7 +222,7 @@ static void test_report(void **state)
 	char path[700];
 
 	mkdir(dir, 0755);
-	fixture_init(&f, 24);
+	fixture_init(&f, 24, 28);
 	assert_int_equal(facet_output_write(dir, &f.cfg, &f.maps, &info, &err), 0);
 	json_t *r = load_report(dir);
 	assert_string_equal(json_string_value(json_object_get(r, "format")), "facet-report/1");
@@ -224,7 +233,13 @@ static void test_report(void **state)
 	assert_int_equal(json_integer_value(json_object_get(r, "started_unix_ns")), 1700000000123456789LL);
 	assert_string_equal(json_string_value(json_object_get(r, "finished")), "2023-11-14T22:13:25.000Z");
 	assert_int_equal(json_integer_value(json_object_get(json_object_get(r, "counts"), "pixels")), 32);
-	assert_int_equal(json_integer_value(json_object_get(json_object_get(r, "counts"), "fitted")), 24);
+	json_t *counts = json_object_get(r, "counts");
+	assert_int_equal(json_integer_value(json_object_get(counts, "fitted")), 28);
+	assert_int_equal(json_integer_value(json_object_get(counts, "sigma_defined")), 24);
+	json_t *why = json_object_get(counts, "nan_reasons");
+	assert_int_equal(json_integer_value(json_object_get(why, "no_lobe")), 4);
+	assert_int_equal(json_integer_value(json_object_get(why, "too_few_samples")), 4);
+	assert_int_equal(json_integer_value(json_object_get(why, "model_mismatch")), 0);
 
 	/* sigma_deg = 1 + 0.1 p over p = 0..23 */
 	assert_near(jget(r, "stats", "sigma_alpha_deg", "mean"), 2.15, 1e-5);
@@ -232,9 +247,21 @@ static void test_report(void **state)
 	assert_near(jget(r, "stats", "sigma_alpha_deg", "p05"), 1.115, 1e-5);
 	assert_near(jget(r, "stats", "sigma_alpha_deg", "p95"), 1 + 0.1 * 21.85, 1e-5);
 	assert_near(jget(r, "stats", "sigma_alpha_deg", "std"), 0.1 * sqrt((24.0 * 24 - 1) / 12), 1e-5);
-	assert_near(jget(r, "stats", "k_d", "mean"), 11.5, 1e-9);
+	/* k_d and residual_rel over the 28 fitted pixels, k_s over the 24
+	 * sigma-defined ones (SPEC §6), and the same sets in the summary
+	 * routine every other consumer uses. */
+	assert_near(jget(r, "stats", "k_d", "mean"), 13.5, 1e-9);
+	assert_int_equal(jget(r, "stats", "k_d", "n"), 28);
 	assert_near(jget(r, "stats", "k_s", "median"), 23, 1e-9);
-	assert_near(jget(r, "stats", "residual_rel", "p95"), 0.2185, 1e-6);
+	assert_int_equal(jget(r, "stats", "k_s", "n"), 24);
+	assert_near(jget(r, "stats", "residual_rel", "p95"), 0.2565, 1e-6);
+	struct facet_fit_stats st;
+	assert_int_equal(facet_fit_stats_compute(&f.maps, &st), 0);
+	assert_int_equal(st.n_fitted, 28);
+	assert_int_equal(st.n_sigma, 24);
+	assert_near(st.kd.mean, 13.5, 1e-9);
+	assert_near(st.sigma_deg.median, jget(r, "stats", "sigma_alpha_deg", "median"), 1e-12);
+	assert_near(st.residual_rel.p95, 0.2565, 1e-6);
 	double sdq = 0, brms = 0;
 	for (int p = 0; p < 24; p++) {
 		double b = beta_rms_numeric((1 + 0.1 * p) * DEG);
@@ -280,7 +307,7 @@ static void test_report_edge_cases(void **state)
 	char path[700];
 
 	mkdir(dir, 0755);
-	fixture_init(&f, 0); /* nothing fitted: stats are null, a warning says so */
+	fixture_init(&f, 0, 0); /* nothing fitted: stats are null, a warning says so */
 	f.maps.normal = NULL;
 	assert_int_equal(facet_output_write(dir, &f.cfg, &f.maps, &info, &err), 0);
 	json_t *r = load_report(dir);

@@ -1,0 +1,74 @@
+/* Plain data shared by the fit and the layers above it: the merged signals
+ * the fit reads and the maps it writes. No functions, no includes beyond
+ * the C library, so io/ can use these types without the fit's interface. */
+#ifndef FACET_MODEL_FIT_TYPES_H
+#define FACET_MODEL_FIT_TYPES_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define FACET_FIT_MAX_LIGHTS 256
+#define FACET_FIT_MAX_EXPOSURES 8
+
+/* One signal per light and pixel, in DN/s (io/merge.c builds it).
+ * used[] says which exposures of the bracket contributed to each sample
+ * (bit e set: exposure e, all of its frames_per_exposure frames
+ * unsaturated; an exposure with any saturated frame at that pixel is
+ * dropped whole); 0 = unusable. With T = frames_per_exposure * sum_{e in
+ * mask} t_e (s), N = frames_per_exposure * popcount(mask) and g =
+ * electrons_per_dn, the noise variance of a sample is
+ *   var_noise(S) = (max(S,0) * T / g + N * read_var_dn2) / T^2
+ * (docs/fit.md adds the model-error floor). One byte per sample keeps peak
+ * memory low. */
+struct facet_signals {
+	int width, height;
+	int n_lights;                   /* same order as the lights of the setup */
+	size_t npix;                    /* width * height */
+	float *S;                       /* [n_lights][npix], DN/s, NaN = unusable */
+	uint8_t *used;                  /* [n_lights][npix] */
+	double exposure_s[FACET_FIT_MAX_EXPOSURES];
+	int n_exposures;
+	int frames_per_exposure;
+	double read_var_dn2;            /* read^2 + variance of the dark estimate */
+	double electrons_per_dn;
+};
+
+/* Why a pixel has the numbers it has (docs/fit.md). FITTED and
+ * SIGMA_DEFINED are the two kinds of SPEC pixels; every other value says
+ * why a quantity is NaN there. */
+enum facet_pixel_status {
+	FACET_PX_OUTSIDE = 0,     /* outside ROI/mask, or the ray misses the sample */
+	FACET_PX_TOO_FEW,         /* fewer than min_samples usable samples: not fitted */
+	FACET_PX_NO_SIGNAL,       /* no sample above noise: not fitted */
+	FACET_PX_BAD_NORMAL,      /* normal fit failed or n.v <= 0: not fitted */
+	FACET_PX_NO_LOBE,         /* fitted; no significant specular lobe */
+	FACET_PX_NOT_SAMPLED,     /* fitted; lobe present but too few samples near its peak */
+	FACET_PX_AT_BOUND,        /* fitted; sigma on a bound of [sigma_min, sigma_max] */
+	FACET_PX_MISMATCH,        /* fitted; reduced chi^2 above the limit (model mismatch) */
+	FACET_PX_SIGMA_DEFINED,   /* fitted and sigma determined */
+	FACET_PX_STATUS_COUNT
+};
+
+struct facet_fit_maps {
+	int width, height;
+	/* Finite exactly at sigma-defined pixels (SPEC §6): */
+	float *sigma;        /* radians */
+	float *sigma_err;    /* standard error of sigma, radians */
+	float *ks;           /* DN/s units of the signal */
+	/* Finite exactly at fitted pixels: */
+	float *kd;           /* DN/s units of the signal */
+	float *residual;     /* residual_rel of SPEC §6 */
+	float *chi2_red;     /* reduced chi^2 under the noise + model-error weights */
+	float *normal;       /* 3 * npix when fit_normals, else NULL */
+	uint8_t *status;     /* enum facet_pixel_status per pixel */
+	size_t n_pixels;     /* pixels considered (inside ROI and mask) */
+	size_t n_fitted;
+	size_t n_sigma_defined;
+	size_t n_status[FACET_PX_STATUS_COUNT];  /* pixels per status */
+	size_t n_at_sigma_min, n_at_sigma_max;   /* FACET_PX_AT_BOUND split by bound */
+	int *usable_per_light; /* [n_lights]: usable samples inside ROI and mask */
+	double max_chi2_red;   /* the goodness-of-fit limit in force */
+	double model_error;    /* the relative model-error floor in force */
+};
+
+#endif
