@@ -3,13 +3,14 @@
  * frame sets, prints what was found and writes snippets; the work is in
  * calib/. */
 #include <errno.h>
-#include <getopt.h>
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "calib/calib.h"
+#include "cli/args.h"
 #include "cli/cli_util.h"
 #include "cli/commands.h"
 #include "common/parse.h"
@@ -33,27 +34,95 @@ struct cal_opts {
 
 static int fail(const char *sub, const char *msg)
 {
-	fprintf(stderr, "facet calibrate %s: %s\n", sub, msg);
-	return 1;
+	(void)sub;  /* the current command, "calibrate SUB", names it */
+	return facet_fail(FACET_EXIT_FAILURE, "%s", msg);
 }
 
-static int usage_calibrate(void)
+/* The findings: on stdout, or on stderr with --json (stdout is the JSON). */
+static void info(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+static void info(const char *fmt, ...)
 {
-	fprintf(stderr,
-		"usage: facet calibrate camera --board COLSxROWS --square MM [--fit-k3] [-o SNIPPET] [--write-config FILE] IMAGES...\n"
-		"       facet calibrate pose --board COLSxROWS --square MM [--thickness MM] [-c FILE] [-o SNIPPET] [--write-config FILE] IMAGE\n"
-		"       facet calibrate lights --sphere-radius MM [--centre U,V[,R_PX] | --sphere-image FILE] [-c FILE]\n"
-		"                              [-o SNIPPET] [--write-config FILE] FRAMESET\n"
-		"                              [FRAMESET2 [--centre2 U,V[,R_PX] | --sphere2-image FILE | --sphere2-offset X,Y,Z]]\n"
-		"       facet calibrate intensity [-c FILE] [--normalise first|mean] [-o SNIPPET] [--write-config FILE] FRAMESET\n");
-	return 2;
+	va_list ap;
+
+	va_start(ap, fmt);
+	vfprintf(facet_json() ? stderr : stdout, fmt, ap);
+	va_end(ap);
+}
+
+enum {
+	K_BOARD = 256, K_SQUARE, K_THICKNESS, K_WRITE, K_RADIUS, K_CENTRE, K_CENTER, K_CENTRE2,
+	K_SIMAGE, K_S2IMAGE, K_S2OFFSET, K_NORMALISE, K_FITK3,
+};
+
+#define O_BOARD { "board", K_BOARD, "COLSxROWS", "inner corners of the chessboard, e.g. 9x6" }
+#define O_SQUARE { "square", K_SQUARE, "MM", "chessboard square size, mm" }
+#define O_CONFIG { "config", 'c', "FILE", "bench configuration (default " DEFAULT_CONF ")" }
+#define O_OUTPUT { "output", 'o', "SNIPPET", "write the facet.conf lines found to SNIPPET (default: stdout)" }
+#define O_WRITE { "write-config", K_WRITE, "FILE", "update those keys in FILE in place (comments kept)" }
+
+static const struct facet_opt camera_opts[] = {
+	O_BOARD, O_SQUARE,
+	{ "fit-k3", K_FITK3, NULL, "fit the third radial distortion term too" },
+	O_OUTPUT, O_WRITE, { 0 },
+};
+static const struct facet_opt pose_opts[] = {
+	O_BOARD, O_SQUARE,
+	{ "thickness", K_THICKNESS, "MM", "board thickness above the sample plane, mm (default 0)" },
+	O_CONFIG, O_OUTPUT, O_WRITE, { 0 },
+};
+static const struct facet_opt lights_opts[] = {
+	{ "sphere-radius", K_RADIUS, "MM", "radius of the mirror sphere, mm (required)" },
+	{ "centre", K_CENTRE, "U,V[,R_PX]", "sphere centre (and radius) in the image, pixels" },
+	{ "center", K_CENTER, "U,V[,R_PX]", NULL },
+	{ "sphere-image", K_SIMAGE, "FILE", "find the sphere in this image instead of --centre" },
+	{ "centre2", K_CENTRE2, "U,V[,R_PX]", "the same for FRAMESET2 (sphere moved)" },
+	{ "sphere2-image", K_S2IMAGE, "FILE", "find the moved sphere in this image" },
+	{ "sphere2-offset", K_S2OFFSET, "X,Y,Z", "how far the sphere moved for FRAMESET2, mm" },
+	O_CONFIG, O_OUTPUT, O_WRITE, { 0 },
+};
+static const struct facet_opt intensity_opts[] = {
+	{ "normalise", K_NORMALISE, "first|mean", "relative to the first light (default) or the mean" },
+	O_CONFIG, O_OUTPUT, O_WRITE, { 0 },
+};
+
+#define CAL_DETAILS "See docs/calibration.md for the procedure. With --json the snippet is printed\n" \
+	"as {\"ok\":true,\"groups\":{\"camera\":{\"fx\":\"...\",...}}} and the findings go to stderr.\n"
+
+static const struct facet_cmd cal_cmds[] = {
+	{ "calibrate camera", "--board COLSxROWS --square MM [--fit-k3] [-o SNIPPET] [--write-config FILE]\n"
+	  "                          [--json] IMAGES...",
+	  "Camera intrinsics (fx, fy, cx, cy, distortion) from images of a chessboard.", camera_opts,
+	  CAL_DETAILS, FACET_ARGS_JSON },
+	{ "calibrate pose", "--board COLSxROWS --square MM [--thickness MM] [-c FILE] [-o SNIPPET]\n"
+	  "                        [--write-config FILE] [--json] IMAGE",
+	  "Camera pose (rvec, tvec) from one image of a chessboard lying on the sample plane.", pose_opts,
+	  CAL_DETAILS, FACET_ARGS_JSON },
+	{ "calibrate lights", "--sphere-radius MM [--centre U,V[,R_PX] | --sphere-image FILE] [-c FILE]\n"
+	  "                          [-o SNIPPET] [--write-config FILE] [--json] FRAMESET\n"
+	  "                          [FRAMESET2 [--centre2 U,V[,R_PX] | --sphere2-image FILE |\n"
+	  "                          --sphere2-offset X,Y,Z]]",
+	  "LED positions from the highlights on a mirror sphere (one frame set: directions;\n"
+	  "two with the sphere moved: positions).", lights_opts, CAL_DETAILS, FACET_ARGS_JSON },
+	{ "calibrate intensity", "[-c FILE] [--normalise first|mean] [-o SNIPPET] [--write-config FILE]\n"
+	  "                             [--json] FRAMESET",
+	  "Relative LED intensities from a frame set of a flat diffuse (Lambertian) target.",
+	  intensity_opts, CAL_DETAILS, FACET_ARGS_JSON },
+};
+
+static int usage_calibrate(FILE *f)
+{
+	fprintf(f, "usage: facet calibrate camera|pose|lights|intensity [OPTIONS] ARGS...\n"
+		   "Bench calibration; 'facet calibrate TARGET --help' lists the options of each:\n");
+	for (size_t i = 0; i < sizeof(cal_cmds) / sizeof(cal_cmds[0]); i++)
+		fprintf(f, "  %-22s %s\n", cal_cmds[i].name + 10, cal_cmds[i].summary);
+	return f == stdout ? FACET_EXIT_OK : FACET_EXIT_USAGE;
 }
 
 static int parse_num(const char *sub, const char *opt, const char *s, double *out, bool positive)
 {
 	if (facet_parse_double(s, out) || (positive && !(*out > 0))) {
-		fprintf(stderr, "facet calibrate %s: %s '%s': must be a number%s\n", sub, opt, s,
-			positive ? " > 0" : "");
+		(void)sub;
+		facet_usage_error("%s '%s': must be a number%s", opt, s, positive ? " > 0" : "");
 		return -EINVAL;
 	}
 	return 0;
@@ -63,70 +132,71 @@ static int parse_vec(const char *sub, const char *opt, const char *s, double *ou
 {
 	int n = facet_parse_double_list(s, out, (size_t)max);
 	if (n < min) {
-		fprintf(stderr, "facet calibrate %s: %s '%s': expected %d%s comma-separated numbers\n", sub, opt, s,
-			min, max > min ? " or more" : "");
+		(void)sub;
+		facet_usage_error("%s '%s': expected %d%s comma-separated numbers", opt, s, min,
+				  max > min ? " or more" : "");
 		return -EINVAL;
 	}
 	return n;
 }
 
+struct cal_ctx {
+	const char *sub;
+	struct cal_opts *o;
+};
+
+static int on_opt(void *ctx, const struct facet_opt *opt, const char *arg)
+{
+	struct cal_ctx *cc = ctx;
+	struct cal_opts *o = cc->o;
+	const char *sub = cc->sub;
+	double tmp[3];
+	bool second;
+
+	switch (opt->key) {
+	case K_BOARD: o->board = arg; return 0;
+	case K_SQUARE: return parse_num(sub, "--square", arg, &o->square_mm, true) ? 2 : 0;
+	case K_THICKNESS: return parse_num(sub, "--thickness", arg, &o->thickness_mm, false) ? 2 : 0;
+	case K_RADIUS: return parse_num(sub, "--sphere-radius", arg, &o->radius_mm, true) ? 2 : 0;
+	case 'c': o->conf = arg; return 0;
+	case 'o': o->snippet = arg; return 0;
+	case K_WRITE: o->write_config = arg; return 0;
+	case K_SIMAGE: o->sphere_image = arg; return 0;
+	case K_S2IMAGE: o->sphere2_image = arg; return 0;
+	case K_NORMALISE: o->normalise = arg; return 0;
+	case K_FITK3: o->fit_k3 = true; return 0;
+	case K_CENTRE:
+	case K_CENTER:
+	case K_CENTRE2:
+		second = opt->key == K_CENTRE2;
+		if (parse_vec(sub, second ? "--centre2" : "--centre", arg, tmp, 2, 3) < 0)
+			return 2;
+		memcpy(second ? o->centre2 : o->centre, tmp, sizeof(tmp));
+		*(second ? &o->has_centre2 : &o->has_centre) = true;
+		return 0;
+	case K_S2OFFSET:
+		if (parse_vec(sub, "--sphere2-offset", arg, o->offset2, 3, 3) < 0)
+			return 2;
+		o->has_offset2 = true;
+		return 0;
+	}
+	return facet_args_bad_option(opt);
+}
+
+/* Returns FACET_ARGS_CONTINUE or the exit status. */
 static int parse_opts(const char *sub, int argc, char **argv, struct cal_opts *o)
 {
-	static const struct option lo[] = {
-		{ "board", required_argument, NULL, 'b' },
-		{ "square", required_argument, NULL, 's' },
-		{ "thickness", required_argument, NULL, 't' },
-		{ "config", required_argument, NULL, 'c' },
-		{ "output", required_argument, NULL, 'o' },
-		{ "write-config", required_argument, NULL, 'w' },
-		{ "sphere-radius", required_argument, NULL, 'r' },
-		{ "centre", required_argument, NULL, 'C' },
-		{ "center", required_argument, NULL, 'C' },
-		{ "centre2", required_argument, NULL, 'D' },
-		{ "sphere-image", required_argument, NULL, 'I' },
-		{ "sphere2-image", required_argument, NULL, 'J' },
-		{ "sphere2-offset", required_argument, NULL, 'O' },
-		{ "normalise", required_argument, NULL, 'n' },
-		{ "fit-k3", no_argument, NULL, 'k' },
-		{ "help", no_argument, NULL, 'h' },
-		{ 0 },
-	};
-	int c;
-	optind = 1;
-	opterr = 1;
-	while ((c = getopt_long(argc, argv, "c:o:h", lo, NULL)) != -1) {
-		double tmp[3];
-		switch (c) {
-		case 'b': o->board = optarg; break;
-		case 's': if (parse_num(sub, "--square", optarg, &o->square_mm, true)) return -EINVAL; break;
-		case 't': if (parse_num(sub, "--thickness", optarg, &o->thickness_mm, false)) return -EINVAL; break;
-		case 'r': if (parse_num(sub, "--sphere-radius", optarg, &o->radius_mm, true)) return -EINVAL; break;
-		case 'c': o->conf = optarg; break;
-		case 'o': o->snippet = optarg; break;
-		case 'w': o->write_config = optarg; break;
-		case 'I': o->sphere_image = optarg; break;
-		case 'J': o->sphere2_image = optarg; break;
-		case 'n': o->normalise = optarg; break;
-		case 'k': o->fit_k3 = true; break;
-		case 'C':
-		case 'D':
-			if (parse_vec(sub, c == 'C' ? "--centre" : "--centre2", optarg, tmp, 2, 3) < 0)
-				return -EINVAL;
-			memcpy(c == 'C' ? o->centre : o->centre2, tmp, sizeof(tmp));
-			*(c == 'C' ? &o->has_centre : &o->has_centre2) = true;
-			break;
-		case 'O':
-			if (parse_vec(sub, "--sphere2-offset", optarg, o->offset2, 3, 3) < 0)
-				return -EINVAL;
-			o->has_offset2 = true;
-			break;
-		default:
-			return -EINVAL;
-		}
-	}
-	o->nargs = argc - optind;
-	o->args = argv + optind;
-	return 0;
+	struct cal_ctx cc = { sub, o };
+	const struct facet_cmd *cmd = NULL;
+	int next, rc;
+
+	for (size_t i = 0; i < sizeof(cal_cmds) / sizeof(cal_cmds[0]); i++)
+		if (!strcmp(cal_cmds[i].name + 10, sub))
+			cmd = &cal_cmds[i];
+	rc = facet_args_parse(cmd, argc, argv, on_opt, &cc, &next);
+	o->nargs = argc - next;
+	o->args = argv + next;
+	return rc;
 }
 
 /* ---- output: snippet file / stdout, and in-place config update ---- */
@@ -172,22 +242,37 @@ static void snip_print(const struct snippet *s, int n, FILE *f)
 	}
 }
 
+/* {"ok":true, "groups":{"camera":{"fx":"812.3", ...}, ...}}: values as
+ * written to facet.conf, null for a key the snippet removes. */
+static void snip_json(const struct snippet *s, int n)
+{
+	json_t *groups = json_object(), *o;
+
+	for (int g = 0; g < n; g++) {
+		json_t *kv = json_object();
+		for (int i = 0; i < s[g].n; i++)
+			json_object_set_new(kv, s[g].kv[i].key, s[g].kv[i].value ?
+					    json_string(s[g].kv[i].value) : json_null());
+		json_object_set_new(groups, s[g].group, kv);
+	}
+	o = json_pack("{s:b, s:o}", "ok", 1, "groups", groups);
+	facet_json_print(o);
+	json_decref(o);
+}
+
 static int emit(const char *sub, const struct cal_opts *o, const struct snippet *s, int n)
 {
+	(void)sub;
 	if (o->snippet) {
 		FILE *f = fopen(o->snippet, "we");
-		if (!f) {
-			fprintf(stderr, "facet calibrate %s: %s: %s\n", sub, o->snippet, strerror(errno));
-			return 1;
-		}
+		if (!f)
+			return facet_fail(FACET_EXIT_FAILURE, "%s: %s", o->snippet, strerror(errno));
 		snip_print(s, n, f);
-		if (fclose(f)) {
-			fprintf(stderr, "facet calibrate %s: %s: %s\n", sub, o->snippet, strerror(errno));
-			return 1;
-		}
-		printf("snippet written to %s\n", o->snippet);
-	} else if (!o->write_config) {
-		printf("\n");
+		if (fclose(f))
+			return facet_fail(FACET_EXIT_FAILURE, "%s: %s", o->snippet, strerror(errno));
+		info("snippet written to %s\n", o->snippet);
+	} else if (!o->write_config && !facet_json()) {
+		info("\n");
 		snip_print(s, n, stdout);
 	}
 	if (o->write_config) {
@@ -196,8 +281,10 @@ static int emit(const char *sub, const struct cal_opts *o, const struct snippet 
 			if (facet_conf_update(o->write_config, s[g].group, s[g].kv, s[g].n, &err))
 				return fail(sub, err.msg);
 		}
-		printf("updated %s (other lines and comments kept)\n", o->write_config);
+		info("updated %s (other lines and comments kept)\n", o->write_config);
 	}
+	if (facet_json())
+		snip_json(s, n);
 	return 0;
 }
 
@@ -229,9 +316,8 @@ static int read_float_image(const char *path, float **out, int *w, int *h, struc
 
 static int load_conf(const char *sub, const char *path, struct facet_config **cfg)
 {
-	char who[64];
-	snprintf(who, sizeof(who), "facet calibrate %s", sub);
-	return facet_cli_load_config(who, path, cfg) ? 1 : 0;
+	(void)sub;
+	return facet_cli_load_config(path, cfg) ? 1 : 0;
 }
 
 #ifdef FACET_HAVE_OPENCV
@@ -268,8 +354,8 @@ static int check_board(const char *sub, const struct cal_opts *o, struct facet_c
 
 static void print_intrinsics(const struct facet_calib_intrinsics *K)
 {
-	printf("fx %.3f  fy %.3f  cx %.3f  cy %.3f (pixels)\n", K->fx, K->fy, K->cx, K->cy);
-	printf("distortion k1 %.6f  k2 %.6f  p1 %.6f  p2 %.6f  k3 %.6f\n", K->dist[0], K->dist[1], K->dist[2],
+	info("fx %.3f  fy %.3f  cx %.3f  cy %.3f (pixels)\n", K->fx, K->fy, K->cx, K->cy);
+	info("distortion k1 %.6f  k2 %.6f  p1 %.6f  p2 %.6f  k3 %.6f\n", K->dist[0], K->dist[1], K->dist[2],
 	       K->dist[3], K->dist[4]);
 }
 
@@ -290,15 +376,15 @@ static int run_camera(const struct cal_opts *o, const struct facet_calib_board *
 		fail("camera", err.msg);
 		goto out;
 	}
-	printf("chessboard %dx%d inner corners, %g mm squares: found in %d of %d images\n", b->cols, b->rows,
+	info("chessboard %dx%d inner corners, %g mm squares: found in %d of %d images\n", b->cols, b->rows,
 	       b->square_mm, res.n_used, res.n_views);
 	for (int i = 0; i < nv; i++)
 		if (!res.found[i])
-			printf("  rejected %s: no %dx%d chessboard found\n", v[i].name, b->cols, b->rows);
+			info("  rejected %s: no %dx%d chessboard found\n", v[i].name, b->cols, b->rows);
 		else
-			printf("  %s: reprojection RMS %.3f px\n", v[i].name, res.view_rms_px[i]);
+			info("  %s: reprojection RMS %.3f px\n", v[i].name, res.view_rms_px[i]);
 	print_intrinsics(&res.K);
-	printf("reprojection RMS %.3f px over %d views (below 0.5 px is good; above 1 px: blur, a bent board or a wrong --square)\n",
+	info("reprojection RMS %.3f px over %d views (below 0.5 px is good; above 1 px: blur, a bent board or a wrong --square)\n",
 	       res.rms_px, res.n_used);
 	struct snippet s = { .group = "camera" };
 	double wh[2] = { res.K.width, res.K.height };
@@ -347,19 +433,19 @@ static int run_pose(const struct cal_opts *o, const struct facet_calib_board *b)
 		fail("pose", err.msg);
 		goto out;
 	}
-	printf("board %dx%d found in %s; world origin at its first inner corner, x along the first row, z towards the camera\n",
+	info("board %dx%d found in %s; world origin at its first inner corner, x along the first row, z towards the camera\n",
 	       b->cols, b->rows, v.name);
-	printf("camera centre %.2f, %.2f, %.2f mm; optical axis %.2f deg from straight down; reprojection RMS %.3f px\n",
+	info("camera centre %.2f, %.2f, %.2f mm; optical axis %.2f deg from straight down; reprojection RMS %.3f px\n",
 	       r.centre[0], r.centre[1], r.centre[2], r.tilt_deg, r.rms_px);
-	printf("uncertainty from the residual (1 sigma): rotation %.3f deg, camera centre %.2f mm\n", r.rot_sigma_deg,
+	info("uncertainty from the residual (1 sigma): rotation %.3f deg, camera centre %.2f mm\n", r.rot_sigma_deg,
 	       r.centre_sigma_mm);
 	if (r.rot_sigma_deg > 0.05)
-		printf("warning: the pose is poorly determined (board small in the image or seen face-on): use a bigger "
+		info("warning: the pose is poorly determined (board small in the image or seen face-on): use a bigger "
 		       "board that fills more of the image, or tilt the camera a little\n");
 	if (o->thickness_mm > 0)
-		printf("corrected for a %.3g mm thick board: z = 0 is the sample surface\n", o->thickness_mm);
+		info("corrected for a %.3g mm thick board: z = 0 is the sample surface\n", o->thickness_mm);
 	if (r.rms_px > 0.5)
-		printf("warning: reprojection RMS above 0.5 px: check the intrinsics ([camera] fx.. distortion) or the board\n");
+		info("warning: reprojection RMS above 0.5 px: check the intrinsics ([camera] fx.. distortion) or the board\n");
 	struct snippet s = { .group = "camera" };
 	snip_set(&s, "rvec", 8, r.rvec, 3);
 	snip_set(&s, "tvec", 5, r.tvec, 3);
@@ -431,7 +517,7 @@ static int find_sphere(const char *which, const struct facet_calib_cam *c, const
 	if (has_centre) {
 		if ((rc = facet_calib_sphere_at_pixel(c, centre[0], centre[1], radius, sph, &err)))
 			return fail("lights", err.msg) ? rc : rc;
-		printf("%s: sphere centre given at pixel %.2f, %.2f -> %.3f, %.3f, %.3f mm\n", which, centre[0], centre[1],
+		info("%s: sphere centre given at pixel %.2f, %.2f -> %.3f, %.3f, %.3f mm\n", which, centre[0], centre[1],
 		       sph->centre[0], sph->centre[1], sph->centre[2]);
 		return 0;
 	}
@@ -453,7 +539,7 @@ static int find_sphere(const char *which, const struct facet_calib_cam *c, const
 		fprintf(stderr, "facet calibrate lights: %s: %s\n", which, err.msg);
 		return rc;
 	}
-	printf("%s: sphere found at pixel %.2f, %.2f (radius %.1f px) -> centre %.3f, %.3f, %.3f mm%s\n", which, u, v,
+	info("%s: sphere found at pixel %.2f, %.2f (radius %.1f px) -> centre %.3f, %.3f, %.3f mm%s\n", which, u, v,
 	       rpx, sph->centre[0], sph->centre[1], sph->centre[2],
 	       image ? "" : " (from the LED frames: give --sphere-image with an evenly lit view for the best centre)");
 	return 0;
@@ -540,7 +626,7 @@ static int report_lights(const struct cal_opts *o, const struct facet_config *cf
 			double cfgdir[3];
 			for (int i = 0; i < 3; i++)
 				cfgdir[i] = lc->distant ? lc->direction[i] : lc->position[i] - r1->P[j][i];
-			printf("light %s: direction %.5f, %.5f, %.5f (%.2f deg from the configured one)\n", lc->id,
+			info("light %s: direction %.5f, %.5f, %.5f (%.2f deg from the configured one)\n", lc->id,
 			       r1->d[j][0], r1->d[j][1], r1->d[j][2], angle_deg(r1->d[j], cfgdir));
 			light_snippet(&s[j], lc, "direction", r1->d[j]);
 			continue;
@@ -557,15 +643,15 @@ static int report_lights(const struct cal_opts *o, const struct facet_config *cf
 			return 1;
 		}
 		double dx = X[0] - lc->position[0], dy = X[1] - lc->position[1], dz = X[2] - lc->position[2];
-		printf("light %s: position %.2f, %.2f, %.2f mm; rays miss each other by %.3f mm%s", lc->id, X[0], X[1], X[2],
+		info("light %s: position %.2f, %.2f, %.2f mm; rays miss each other by %.3f mm%s", lc->id, X[0], X[1], X[2],
 		       miss[0] + miss[1], lc->distant ? "\n" : "");
 		if (!lc->distant)
-			printf(" (%.2f mm from the configured position)\n", sqrt(dx * dx + dy * dy + dz * dz));
+			info(" (%.2f mm from the configured position)\n", sqrt(dx * dx + dy * dy + dz * dz));
 		worst = fmax(worst, miss[0] + miss[1]);
 		light_snippet(&s[j], lc, "position", X);
 	}
 	if (two)
-		printf("largest ray miss distance %.3f mm (a few tenths of a mm is good; more: sphere radius, "
+		info("largest ray miss distance %.3f mm (a few tenths of a mm is good; more: sphere radius, "
 		       "sphere centre or camera pose off)\n", worst);
 	rc = emit("lights", o, s, n);
 	free(s);
@@ -608,7 +694,7 @@ static int run_lights(const struct cal_opts *o)
 			sph2 = sph1;
 			for (int i = 0; i < 3; i++)
 				sph2.centre[i] += o->offset2[i];
-			printf("%s: sphere centre %.3f, %.3f, %.3f mm (first position + --sphere2-offset)\n", o->args[1],
+			info("%s: sphere centre %.3f, %.3f, %.3f mm (first position + --sphere2-offset)\n", o->args[1],
 			       sph2.centre[0], sph2.centre[1], sph2.centre[2]);
 		} else if (find_sphere(o->args[1], &cam, s2, o->radius_mm, o->centre2, o->has_centre2, o->sphere2_image,
 				       &sph2)) {
@@ -617,8 +703,8 @@ static int run_lights(const struct cal_opts *o)
 		bad += sphere_rays(o->args[1], cfg, &cam, s2, &sph2, r2.P, r2.d, r2.ok);
 	}
 	if (bad > 0) {
-		fprintf(stderr, "facet calibrate lights: %d highlight%s not usable (see above); nothing written\n", bad,
-			bad > 1 ? "s" : "");
+		facet_fail(FACET_EXIT_FAILURE, "%d highlight%s not usable (see above); nothing written", bad,
+			   bad > 1 ? "s" : "");
 		goto out;
 	}
 	rc = report_lights(o, cfg, &r1, &r2, two);
@@ -666,11 +752,11 @@ static int run_intensity(const struct cal_opts *o)
 		}
 		ref += mean ? res[j].J / cfg->n_lights : (j == 0 ? res[j].J : 0);
 	}
-	printf("relative intensities (normalised to %s), Lambertian target over %ld pixels:\n",
+	info("relative intensities (normalised to %s), Lambertian target over %ld pixels:\n",
 	       mean ? "the mean of all lights" : cfg->lights[0].id, res[0].n_pix);
 	for (int j = 0; j < cfg->n_lights; j++) {
 		double J = res[j].J / ref, spread = (res[j].p95 - res[j].p05) / res[j].J;
-		printf("light %s: intensity %.4f  (spread across the target p95-p05 %.2f %%%s)\n", cfg->lights[j].id, J,
+		info("light %s: intensity %.4f  (spread across the target p95-p05 %.2f %%%s)\n", cfg->lights[j].id, J,
 		       100 * spread, spread > 0.05 ? ": large - check the light position, target flatness or mask" : "");
 		snprintf(sn[j].group, sizeof(sn[j].group), "light %s", cfg->lights[j].id);
 		snip_set(&sn[j], "intensity", 5, &J, 1);
@@ -689,28 +775,32 @@ int facet_cmd_calibrate(int argc, char **argv)
 {
 	struct cal_opts o = { 0 };
 	struct facet_calib_board b;
+	const char *sub;
+	int rc;
+
+	facet_args_begin("calibrate");
 	if (argc < 2)
-		return usage_calibrate();
-	const char *sub = argv[1];
-	if (!strcmp(sub, "-h") || !strcmp(sub, "--help")) {
-		usage_calibrate();
-		return 0;
+		return usage_calibrate(stderr);
+	sub = argv[1];
+	if (!strcmp(sub, "-h") || !strcmp(sub, "--help"))
+		return usage_calibrate(stdout);
+	if (!strcmp(sub, "--version")) {
+		info("facet %s\n", FACET_CLI_VERSION);
+		return FACET_EXIT_OK;
 	}
 	bool board = !strcmp(sub, "camera") || !strcmp(sub, "pose");
-	if (!board && strcmp(sub, "lights") && strcmp(sub, "intensity")) {
-		fprintf(stderr, "facet calibrate: unknown target '%s' (camera, pose, lights or intensity)\n", sub);
-		return 2;
-	}
-	if (parse_opts(sub, argc - 1, argv + 1, &o))
-		return usage_calibrate();
+	if (!board && strcmp(sub, "lights") && strcmp(sub, "intensity"))
+		return facet_usage_error("unknown target '%s' (camera, pose, lights or intensity)", sub);
+	if ((rc = parse_opts(sub, argc - 1, argv + 1, &o)) != FACET_ARGS_CONTINUE)
+		return rc;
 	if (board) {
 #ifndef FACET_HAVE_OPENCV
 		return fail(sub, "not available in this build (needs the OpenCV calib3d headers at build time)");
 #else
 		if (check_board(sub, &o, &b))
-			return 2;
+			return FACET_EXIT_USAGE;
 		if (o.nargs < 1)
-			return fail(sub, "no images given");
+			return facet_usage_error("no images given");
 		return !strcmp(sub, "camera") ? run_camera(&o, &b) : run_pose(&o, &b);
 #endif
 	}

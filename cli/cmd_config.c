@@ -4,81 +4,82 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "cli/args.h"
+#include "cli/cli_util.h"
 #include "cli/commands.h"
 #include "config/config.h"
 
-#define DEFAULT_CONFIG "/etc/facet/facet.conf"
-
-static void config_usage(FILE *f)
-{
-	fprintf(f, "usage: facet config --dump [-c FILE]   print the effective configuration, defaults included\n"
-		   "       facet config --check [-c FILE]  print every error, or 'configuration OK'\n"
-		   "FILE defaults to " DEFAULT_CONFIG "\n");
-}
-
 enum config_action { ACT_NONE, ACT_DUMP, ACT_CHECK };
 
-static int parse_args(int argc, char **argv, enum config_action *act, const char **path)
+static const struct facet_opt config_opts[] = {
+	{ "config", 'c', "FILE", "configuration file (default " FACET_DEFAULT_CONFIG ")" },
+	{ "dump", 'd', NULL, "print the effective configuration, every default filled in" },
+	{ "check", 'k', NULL, "print every error as FILE:LINE: key: reason, or 'configuration OK'" },
+	{ 0 },
+};
+
+static const struct facet_cmd config_cmd = {
+	.name = "config",
+	.synopsis = "--dump|--check [-c FILE] [--json]",
+	.summary = "Show the configuration as facet and facetd read it, or check it.",
+	.opts = config_opts,
+	.details = "With --json, --check prints {\"ok\":true} or the error object with an \"errors\"\n"
+		   "array; --dump stays the configuration text.\n",
+	.flags = FACET_ARGS_JSON,
+};
+
+struct config_args {
+	enum config_action act;
+	const char *path;
+};
+
+static int on_opt(void *ctx, const struct facet_opt *o, const char *arg)
 {
-	for (int i = 1; i < argc; i++) {
-		const char *a = argv[i];
-		enum config_action want = ACT_NONE;
-		if (!strcmp(a, "--dump"))
-			want = ACT_DUMP;
-		else if (!strcmp(a, "--check"))
-			want = ACT_CHECK;
-		else if (!strcmp(a, "-c") || !strcmp(a, "--config")) {
-			if (++i >= argc) {
-				fprintf(stderr, "facet config: %s needs a file name\n", a);
-				return 2;
-			}
-			*path = argv[i];
-			continue;
-		} else if (!strcmp(a, "-h") || !strcmp(a, "--help")) {
-			config_usage(stdout);
-			return 0;
-		} else {
-			fprintf(stderr, "facet config: unknown argument '%s' (try 'facet config --help')\n", a);
-			return 2;
-		}
-		if (*act != ACT_NONE && *act != want) {
-			fprintf(stderr, "facet config: give one of --dump and --check\n");
-			return 2;
-		}
-		*act = want;
+	struct config_args *a = ctx;
+	enum config_action want = o->key == 'd' ? ACT_DUMP : ACT_CHECK;
+
+	if (o->key == 'c') {
+		a->path = arg;
+		return 0;
 	}
-	if (*act == ACT_NONE) {
-		config_usage(stderr);
-		return 2;
-	}
-	return -1;
+	if (o->key != 'd' && o->key != 'k')
+		return facet_args_bad_option(o);
+	if (a->act != ACT_NONE && a->act != want)
+		return facet_usage_error("give one of --dump and --check");
+	a->act = want;
+	return 0;
 }
 
 int facet_cmd_config(int argc, char **argv)
 {
-	enum config_action act = ACT_NONE;
-	const char *path = DEFAULT_CONFIG;
-	struct facet_config_errors errs = { 0 };
+	struct config_args a = { ACT_NONE, FACET_DEFAULT_CONFIG };
 	struct facet_config *cfg = NULL;
-	int r = parse_args(argc, argv, &act, &path);
+	int next, r = facet_args_parse(&config_cmd, argc, argv, on_opt, &a, &next);
 
-	if (r >= 0)
+	if (r != FACET_ARGS_CONTINUE)
 		return r;
-	r = facet_config_load(path, &cfg, &errs);
-	if (r < 0) {
-		facet_config_errors_print(&errs, stderr);
-		if (!errs.n)
-			fprintf(stderr, "facet config: %s: %s\n", path, strerror(-r));
-		facet_config_errors_free(&errs);
-		return 1;
-	}
-	if (act == ACT_CHECK) {
-		printf("configuration OK\n");
+	if (next < argc)
+		return facet_usage_error("unexpected argument '%s'", argv[next]);
+	if (a.act == ACT_NONE)
+		return facet_usage_error("give --dump or --check");
+	if (facet_cli_load_config(a.path, &cfg) < 0)
+		return FACET_EXIT_FAILURE;
+	if (a.act == ACT_CHECK) {
+		if (facet_json()) {
+			json_t *o = json_pack("{s:b, s:s}", "ok", 1, "config", cfg->path);
+			facet_json_print(o);
+			json_decref(o);
+		} else {
+			printf("configuration OK\n");
+		}
 	} else {
 		r = facet_config_dump(cfg, stdout);
-		if (r < 0)
-			fprintf(stderr, "facet config: cannot write the configuration: %s\n", strerror(-r));
+		if (r < 0) {
+			facet_config_free(cfg);
+			return facet_fail(FACET_EXIT_FAILURE, "cannot write the configuration: %s",
+					  strerror(-r));
+		}
 	}
 	facet_config_free(cfg);
-	return r < 0 ? 1 : 0;
+	return FACET_EXIT_OK;
 }

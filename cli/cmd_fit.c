@@ -1,14 +1,14 @@
-/* facet fit -i FRAMESET -o OUTDIR [-c FILE] [--quiet]: fits a recorded or
- * rendered frame set and writes the outputs of SPEC §6 atomically. */
+/* facet fit -i FRAMESET -o OUTDIR [-c FILE]: fits a recorded or rendered
+ * frame set and writes the outputs of SPEC §6 atomically, then prints a
+ * summary and the report's warnings. */
 #include <errno.h>
-#include <getopt.h>
 #include <signal.h>
 #include <stdio.h>
 #include <string.h>
-#include <unistd.h>
 
-#include "cli/commands.h"
+#include "cli/args.h"
 #include "cli/cli_util.h"
+#include "cli/commands.h"
 #include "config/config.h"
 #include "core/pipeline.h"
 
@@ -20,98 +20,99 @@ static void on_signal(int sig)
 	fit_abort = 1;
 }
 
-static int usage_fit(void)
-{
-	fprintf(stderr, "usage: facet fit -i FRAMESET -o OUTDIR [-c FILE] [--sample ID] [--quiet]\n");
-	return 2;
-}
+enum { OPT_SAMPLE = 256 };
 
-void facet_cli_print_summary(const struct facet_pipeline_summary *s, FILE *f)
-{
-	fprintf(f, "fitted %zu of %zu pixels in %.2f s (%.0f pixel fits/s; merge %.2f s)\n",
-		s->fitted, s->pixels, s->fit_seconds,
-		s->fit_seconds > 0 ? (double)s->pixels / s->fit_seconds : 0.0, s->merge_seconds);
-	if (s->fitted == 0)
-		return;
-	fprintf(f, "sigma_alpha  median %.4f deg  (p05 %.4f, p95 %.4f, mean %.4f, std %.4f)\n",
-		s->sigma_deg.median, s->sigma_deg.p05, s->sigma_deg.p95, s->sigma_deg.mean,
-		s->sigma_deg.std);
-	fprintf(f, "sdq          median %.5f  (RMS facet slope from the model, not a profilometer reading)\n",
-		s->sdq.median);
-	fprintf(f, "k_d          median %.6g   k_s median %.6g   residual_rel median %.4f\n",
-		s->kd.median, s->ks.median, s->residual_rel.median);
-}
+static const struct facet_opt fit_opts[] = {
+	{ "input", 'i', "FRAMESET", "the frame set directory to fit (required)" },
+	{ "output", 'o', "OUTDIR", "result directory to create; must not exist (required)" },
+	{ "config", 'c', "FILE", "configuration to fit with (default: the frame set's own facet.conf)" },
+	{ "sample", OPT_SAMPLE, "ID", "sample id written into report.json" },
+	{ "quiet", 'q', NULL, "no progress, no summary (warnings and errors still on stderr)" },
+	{ 0 },
+};
 
-int facet_cli_progress(const char *stage, size_t done, size_t total, void *user)
+static const struct facet_cmd fit_cmd = {
+	.name = "fit",
+	.synopsis = "-i FRAMESET -o OUTDIR [-c FILE] [--sample ID] [--quiet] [--json]",
+	.summary = "Fit the reflectance model to every pixel of a frame set and write report.json,\n"
+		   "the float32 TIFF maps and preview.png into OUTDIR (created atomically).",
+	.opts = fit_opts,
+	.details = "Progress goes to stderr: one updating line on a terminal, one line per stage\n"
+		   "(merge, fit, write) otherwise, JSON lines with --json. Ctrl-C stops the fit and\n"
+		   "leaves no OUTDIR.\n",
+	.flags = FACET_ARGS_JSON,
+};
+
+struct fit_args {
+	const char *in, *out, *conf, *sample;
+	bool quiet;
+};
+
+static int on_opt(void *ctx, const struct facet_opt *o, const char *arg)
 {
-	static int last_pct = -1;
-	(void)user;
-	if (fit_abort)
-		return 1;
-	if (!isatty(STDERR_FILENO) || total == 0)
-		return 0;
-	int pct = (int)(100.0 * (double)done / (double)total);
-	if (pct != last_pct) {
-		last_pct = pct;
-		fprintf(stderr, "\r%-6s %3d%%", stage, pct);
-		if (done >= total)
-			fprintf(stderr, "\r            \r");
-		fflush(stderr);
+	struct fit_args *a = ctx;
+
+	switch (o->key) {
+	case 'i': a->in = arg; return 0;
+	case 'o': a->out = arg; return 0;
+	case 'c': a->conf = arg; return 0;
+	case OPT_SAMPLE: a->sample = arg; return 0;
+	case 'q': a->quiet = true; return 0;
 	}
-	return 0;
+	return facet_args_bad_option(o);
+}
+
+static int report(const struct facet_pipeline_summary *sum, const char *out, bool quiet)
+{
+	json_t *warnings = facet_cli_report_warnings(out);
+
+	if (facet_json()) {
+		json_t *o = facet_cli_summary_json(sum, out);
+		json_object_set(o, "warnings", warnings);
+		facet_json_print(o);
+		json_decref(o);
+	} else if (!quiet) {
+		facet_cli_print_summary(sum, stdout);
+		printf("results in %s\n", out);
+		fflush(stdout);
+	}
+	facet_cli_print_warnings(warnings);
+	json_decref(warnings);
+	return FACET_EXIT_OK;
 }
 
 int facet_cmd_fit(int argc, char **argv)
 {
-	static const struct option longopts[] = {
-		{ "input", required_argument, NULL, 'i' },
-		{ "output", required_argument, NULL, 'o' },
-		{ "config", required_argument, NULL, 'c' },
-		{ "sample", required_argument, NULL, 's' },
-		{ "quiet", no_argument, NULL, 'q' },
-		{ "help", no_argument, NULL, 'h' },
-		{ NULL, 0, NULL, 0 },
-	};
-	const char *in = NULL, *out = NULL, *conf = NULL, *sample = NULL;
-	int quiet = 0, c;
+	struct fit_args a = { 0 };
 	struct facet_config *cfg = NULL;
 	struct facet_err err = { "" };
 	struct facet_pipeline_summary sum;
+	int next, r = facet_args_parse(&fit_cmd, argc, argv, on_opt, &a, &next);
 
-	optind = 1;
-	while ((c = getopt_long(argc, argv, "i:o:c:qh", longopts, NULL)) != -1) {
-		switch (c) {
-		case 'i': in = optarg; break;
-		case 'o': out = optarg; break;
-		case 'c': conf = optarg; break;
-		case 's': sample = optarg; break;
-		case 'q': quiet = 1; break;
-		case 'h': usage_fit(); return 0;
-		default: return usage_fit();
-		}
-	}
-	if (!in || !out || optind != argc)
-		return usage_fit();
-	if (conf && facet_cli_load_config("facet fit", conf, &cfg) < 0)
-		return 1;
+	if (r != FACET_ARGS_CONTINUE)
+		return r;
+	if (next < argc)
+		return facet_usage_error("unexpected argument '%s'", argv[next]);
+	if (!a.in || !a.out)
+		return facet_usage_error("%s is required", !a.in ? "-i FRAMESET" : "-o OUTDIR");
+	if (a.conf && facet_cli_load_config(a.conf, &cfg) < 0)
+		return FACET_EXIT_FAILURE;
 
 	struct sigaction sa = { .sa_handler = on_signal };
 	sigaction(SIGINT, &sa, NULL);
 	sigaction(SIGTERM, &sa, NULL);
 	struct facet_pipeline_opts opts = {
-		.sample_id = sample,
-		.progress = quiet ? NULL : facet_cli_progress,
+		.sample_id = a.sample,
+		.progress = facet_cli_fit_progress,
 		.abort = &fit_abort,
 	};
-	int r = facet_pipeline_fit(in, cfg, out, &opts, &sum, &err);
+	facet_progress_start(a.quiet);
+	r = facet_pipeline_fit(a.in, cfg, a.out, &opts, &sum, &err);
+	facet_progress_end();
 	facet_config_free(cfg);
-	if (r < 0) {
-		fprintf(stderr, "facet fit: %s\n", err.msg[0] ? err.msg : strerror(-r));
-		return 1;
-	}
-	if (!quiet) {
-		facet_cli_print_summary(&sum, stdout);
-		printf("results in %s\n", out);
-	}
-	return 0;
+	if (r == -ECANCELED || (r < 0 && fit_abort))
+		return facet_fail(FACET_EXIT_ABORTED, "interrupted; %s not written", a.out);
+	if (r < 0)
+		return facet_fail(FACET_EXIT_FAILURE, "%s", err.msg[0] ? err.msg : strerror(-r));
+	return report(&sum, a.out, a.quiet);
 }

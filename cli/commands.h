@@ -1,9 +1,7 @@
 /* Subcommands of the `facet` tool. Each takes argv with argv[0] = its own
- * name, prints errors as one line on stderr ("facet NAME: ..."), and
- * returns the process exit status (0 ok, 1 failure, 2 usage error).
- * Owners: eval/render (model), fit (core), record (acquisition),
- * measure/status/abort/lights (daemon), calibrate (calibration),
- * config (config). */
+ * name, parses it with cli/args.h, prints errors as one line on stderr
+ * ("facet NAME: ...") and returns the exit status of enum facet_exit
+ * (0 ok, 1 failure, 2 usage, 3 daemon unreachable, 4 busy, 5 aborted). */
 #ifndef FACET_CLI_COMMANDS_H
 #define FACET_CLI_COMMANDS_H
 
@@ -15,6 +13,7 @@ int facet_cmd_measure(int argc, char **argv);
 int facet_cmd_status(int argc, char **argv);
 int facet_cmd_abort(int argc, char **argv);
 int facet_cmd_lights(int argc, char **argv);
+int facet_cmd_reload(int argc, char **argv);
 int facet_cmd_calibrate(int argc, char **argv);
 int facet_cmd_config(int argc, char **argv);
 

@@ -341,6 +341,12 @@ static int add_frame(struct scene *sc, struct facet_frameset_writer *wr, const c
 	*t_ns += (int64_t)(exposure_us * 1000.0) + FRAME_GAP_NS +
 		 (int64_t)sc->cfg->acquisition.settle_ms * 1000000LL;
 	sc->frame_no++;
+	if (r == 0 && sc->opts->progress) {
+		const struct facet_camera_cfg *cc = &sc->cfg->camera;
+		size_t total = (size_t)cc->n_exposures * (size_t)cc->frames_per_exposure *
+			       (size_t)(sc->cfg->n_lights + (sc->cfg->acquisition.dark_frames ? 1 : 0));
+		sc->opts->progress((size_t)sc->frame_no, total, sc->opts->progress_user);
+	}
 	return r;
 }
 

@@ -4,6 +4,7 @@
 #define FACET_CORE_RENDER_H
 
 #include <stdbool.h>
+#include <stddef.h>
 #include <stdint.h>
 
 #include "common/err.h"
@@ -34,6 +35,9 @@ struct facet_render_opts {
 	/* Optional ground-truth maps written beside the frames as
 	 * truth_sigma.tiff / truth_kd.tiff / truth_ks.tiff / truth_normal.tiff. */
 	bool write_truth;
+	/* Optional: called after each frame written (done of total frames). */
+	void (*progress)(size_t done, size_t total, void *user);
+	void *progress_user;
 };
 
 /* sigma 5 deg, kd = ks = NAN (auto), no noise, no ambient, seed 1, plane. */

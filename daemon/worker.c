@@ -103,6 +103,11 @@ static int fit_progress(const char *stage, size_t done, size_t total, void *user
 {
 	bool merge = !strcmp(stage, "merge");
 
+	/* The fit's last row done: the outputs are written next. */
+	if (!merge && total && done >= total) {
+		set_progress(user, FACETD_FITTING, "write", 0, 1, 1.0, 1.0);
+		return 0;
+	}
 	set_progress(user, FACETD_FITTING, merge ? "merge" : "fit", done, total, merge ? 0.5 : 0.6,
 		     merge ? 0.6 : 1.0);
 	return 0;
