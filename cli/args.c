@@ -84,13 +84,15 @@ static int fail_v(int status, json_t *extra, const char *fmt, va_list ap)
 
 int facet_usage_error(const char *fmt, ...)
 {
+	char msg[1800];
 	va_list ap;
 
 	va_start(ap, fmt);
-	fail_v(FACET_EXIT_USAGE, NULL, fmt, ap);
+	vsnprintf(msg, sizeof(msg), fmt, ap);
 	va_end(ap);
-	fprintf(stderr, "try 'facet%s%s --help'\n", cur.name[0] ? " " : "", cur.name);
-	return FACET_EXIT_USAGE;
+	/* One line: the reason and where to look. */
+	return facet_fail(FACET_EXIT_USAGE, "%s (try 'facet%s%s --help')", msg, cur.name[0] ? " " : "",
+			  cur.name);
 }
 
 int facet_fail(int status, const char *fmt, ...)

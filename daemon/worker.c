@@ -90,6 +90,10 @@ static void set_progress(struct facetd_worker *w, enum facetd_state st, const ch
 	w->snap.progress = lo + (hi - lo) * (total ? (double)done / (double)total : 0.0);
 	if (changed || mono_ns() - w->last_wake_ns > 50000000LL)
 		wake(w);
+	if (changed && w->snap.current_id && strcmp(stage, "record"))
+		facetd_log_meas(LOG_INFO, &(struct facetd_log_meas){ FACETD_MSGID_STAGE,
+				w->snap.current_id, w->snap.current_sample, stage, NULL },
+				"measurement %llu: %s", (unsigned long long)w->snap.current_id, stage);
 	pthread_mutex_unlock(&w->mtx);
 }
 
@@ -218,7 +222,9 @@ static void run_measure(struct facetd_worker *w)
 	res.id = w->job_id;
 	snprintf(res.sample, sizeof(res.sample), "%s", w->job_sample);
 	pthread_mutex_unlock(&w->mtx);
-	log_info("measurement %llu (sample %s) started", (unsigned long long)res.id, res.sample);
+	facetd_log_meas(LOG_INFO, &(struct facetd_log_meas){ FACETD_MSGID_START, res.id, res.sample,
+							    "record", NULL },
+			"measurement %llu (sample %s) started", (unsigned long long)res.id, res.sample);
 	set_progress(w, FACETD_MEASURING, "record", 0, 0, 0.0, 0.5);
 
 	r = facetd_mkdir_p(cfg->output.directory, 0750);
@@ -239,17 +245,24 @@ static void run_measure(struct facetd_worker *w)
 	res.aborted = r == -ECANCELED || (r < 0 && __atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST));
 	if (res.ok) {
 		snprintf(res.path, sizeof(res.path), "%s", final);
-		log_info("measurement %llu done: %s, sigma median %.3f deg, %zu of %zu pixels fitted, %.2f s",
-			 (unsigned long long)res.id, final, res.summary.sigma_deg.median,
-			 res.summary.fitted, res.summary.pixels, res.seconds);
+		facetd_log_meas(LOG_INFO, &(struct facetd_log_meas){ FACETD_MSGID_FINISH, res.id,
+								    res.sample, "done", final },
+				"measurement %llu done: %s, sigma median %.3f deg, %zu of %zu pixels "
+				"fitted, %.2f s", (unsigned long long)res.id, final,
+				res.summary.sigma_deg.median, res.summary.fitted, res.summary.pixels,
+				res.seconds);
 		apply_retention(cfg);
 	} else if (res.aborted) {
 		snprintf(res.error, sizeof(res.error), "aborted");
-		log_notice("measurement %llu aborted after %.2f s; no result kept",
-			   (unsigned long long)res.id, res.seconds);
+		facetd_log_meas(LOG_NOTICE, &(struct facetd_log_meas){ FACETD_MSGID_ABORT, res.id,
+								      res.sample, "aborted", NULL },
+				"measurement %llu aborted after %.2f s; no result kept",
+				(unsigned long long)res.id, res.seconds);
 	} else {
 		snprintf(res.error, sizeof(res.error), "%s", err.msg[0] ? err.msg : strerror(-r));
-		log_err("measurement %llu failed: %s", (unsigned long long)res.id, res.error);
+		facetd_log_meas(LOG_ERR, &(struct facetd_log_meas){ FACETD_MSGID_FAULT, res.id,
+								   res.sample, "failed", NULL },
+				"measurement %llu failed: %s", (unsigned long long)res.id, res.error);
 		lost = is_device_loss(r);
 	}
 
