@@ -10,7 +10,7 @@
 #include <string.h>
 #include <time.h>
 
-#include "io/colormap.h"
+#include "io/preview.h"
 #include "io/image.h"
 #include "io/jsonfile.h"
 #include "model/reflectance.h"
@@ -100,160 +100,7 @@ void facet_stat_compute(const float *v, size_t n, struct facet_stat *out)
 	free(a);
 }
 
-/* ---- preview ------------------------------------------------------------- */
-
-struct canvas {
-	uint8_t *rgb;
-	int w, h, s;      /* s: font and line scale */
-};
-
-static void put(struct canvas *c, int x, int y, const uint8_t col[3])
-{
-	if (x >= 0 && y >= 0 && x < c->w && y < c->h)
-		memcpy(c->rgb + 3 * ((size_t)y * (size_t)c->w + (size_t)x), col, 3);
-}
-
-static void rect(struct canvas *c, int x0, int y0, int w, int h, const uint8_t col[3])
-{
-	for (int y = y0; y < y0 + h; y++)
-		for (int x = x0; x < x0 + w; x++)
-			put(c, x, y, col);
-}
-
-/* p02..p98 of the finite values, widened when the map is (nearly) flat. */
-static void auto_range(const float *sigma_rad, size_t n, double *lo, double *hi)
-{
-	float *a = malloc((n ? n : 1) * sizeof(float));
-	size_t m = 0;
-
-	*lo = 0;
-	*hi = 1;
-	if (!a)
-		return;
-	for (size_t i = 0; i < n; i++)
-		if (isfinite(sigma_rad[i]))
-			a[m++] = (float)(sigma_rad[i] * RAD2DEG);
-	if (m > 0) {
-		*lo = percentile(a, m, 0.02);
-		*hi = percentile(a, m, 0.98);
-	}
-	free(a);
-	if (!(*hi - *lo > 1e-6 * fmax(1.0, fabs(*hi)))) {
-		double mid = 0.5 * (*lo + *hi);
-		*lo = mid - 0.5;
-		*hi = mid + 0.5;
-	}
-}
-
-static double nice_step(double range)
-{
-	double raw = range / 5, mag = pow(10, floor(log10(raw))), f = raw / mag;
-	return (f < 1.5 ? 1 : f < 3 ? 2 : f < 7 ? 5 : 10) * mag;
-}
-
-static void tick_label(double v, double step, char *buf, size_t size)
-{
-	int dec = step >= 1 ? 0 : (int)ceil(-log10(step) - 1e-9);
-	if (fabs(v) < 0.5 * step * 1e-6)
-		v = 0; /* no "-0" */
-	snprintf(buf, size, "%.*f", dec > 6 ? 6 : dec, v);
-}
-
-struct legend {
-	double lo, hi, step, first;
-	int n_ticks, x0, bar_w, bar_top, bar_bot, label_w;
-};
-
-static void legend_plan(struct legend *L, int scale)
-{
-	char buf[32];
-
-	L->step = nice_step(L->hi - L->lo);
-	L->first = ceil(L->lo / L->step - 1e-9) * L->step;
-	L->n_ticks = 0;
-	L->label_w = facet_font_width("sigma", scale);
-	for (double v = L->first; v <= L->hi + 1e-9 * L->step && L->n_ticks < 40; v += L->step) {
-		tick_label(v, L->step, buf, sizeof(buf));
-		int wl = facet_font_width(buf, scale);
-		L->label_w = wl > L->label_w ? wl : L->label_w;
-		L->n_ticks++;
-	}
-	L->bar_w = 14 * scale;
-}
-
-static int legend_width(const struct legend *L, int s)
-{
-	int ticks = L->bar_w + 4 * s + 3 * s + L->label_w;
-	int title = facet_font_width("not fitted", s) + 12 * s;
-	return 12 * s + (ticks > title ? ticks : title) + 8 * s;
-}
-
-static void draw_legend(struct canvas *c, struct legend *L)
-{
-	static const uint8_t black[3] = { 0, 0, 0 };
-	int s = c->s, x = L->x0, bh = L->bar_bot - L->bar_top;
-	uint8_t col[3];
-	char buf[32];
-
-	facet_font_draw(c->rgb, c->w, c->h, x, 6 * s, s, "sigma", black);
-	facet_font_draw(c->rgb, c->w, c->h, x, 16 * s, s, "[deg]", black);
-	for (int y = L->bar_top; y <= L->bar_bot; y++) {
-		facet_viridis((double)(L->bar_bot - y) / bh, col);
-		rect(c, x, y, L->bar_w, 1, col);
-	}
-	for (int i = 0; i < L->n_ticks; i++) {
-		double v = L->first + i * L->step;
-		int y = L->bar_bot - (int)lrint((v - L->lo) / (L->hi - L->lo) * bh);
-		rect(c, x + L->bar_w, y - (s - 1) / 2, 4 * s, s, black);
-		tick_label(v, L->step, buf, sizeof(buf));
-		facet_font_draw(c->rgb, c->w, c->h, x + L->bar_w + 7 * s, y - 3 * s, s, buf, black);
-	}
-	/* the "not fitted" swatch, below the bar */
-	int ys = L->bar_bot + 10 * s;
-	rect(c, x, ys, 8 * s, 8 * s, facet_nan_grey);
-	facet_font_draw(c->rgb, c->w, c->h, x + 11 * s, ys, s, "not fitted", black);
-}
-
-static void draw_map(struct canvas *c, const float *sigma_rad, int w, int h, double lo, double hi)
-{
-	uint8_t col[3];
-
-	for (int y = 0; y < h; y++)
-		for (int x = 0; x < w; x++) {
-			double deg = sigma_rad[(size_t)y * (size_t)w + (size_t)x] * RAD2DEG;
-			facet_viridis(isfinite(deg) ? (deg - lo) / (hi - lo) : NAN, col);
-			put(c, x, y, col);
-		}
-}
-
-int facet_preview_write(const char *path, const float *sigma_rad, int w, int h, double lo_deg,
-			double hi_deg, struct facet_err *err)
-{
-	struct legend L = { .lo = lo_deg, .hi = hi_deg };
-	struct canvas c;
-	int r;
-
-	if (w <= 0 || h <= 0 || w > 65536 || h > 65536)
-		return facet_err_set(err, -EINVAL, "%s: bad preview size %dx%d", path, w, h);
-	if (!isfinite(lo_deg) || !isfinite(hi_deg) || !(hi_deg > lo_deg))
-		auto_range(sigma_rad, (size_t)w * (size_t)h, &L.lo, &L.hi);
-	c.s = h >= 900 ? 3 : h >= 360 ? 2 : 1; /* legend stays legible on big sensors */
-	legend_plan(&L, c.s);
-	L.x0 = w + 12 * c.s;
-	c.w = w + legend_width(&L, c.s);
-	c.h = h > 150 * c.s ? h : 150 * c.s;
-	L.bar_top = 30 * c.s;
-	L.bar_bot = c.h - 26 * c.s;
-	c.rgb = malloc((size_t)c.w * (size_t)c.h * 3);
-	if (!c.rgb)
-		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
-	memset(c.rgb, 255, (size_t)c.w * (size_t)c.h * 3);
-	draw_map(&c, sigma_rad, w, h, L.lo, L.hi);
-	draw_legend(&c, &L);
-	r = facet_image_write_png_rgb(path, c.w, c.h, c.rgb, err);
-	free(c.rgb);
-	return r;
-}
+/* The preview is drawn by io/preview.c. */
 
 /* ---- maps ---------------------------------------------------------------- */
 
@@ -470,6 +317,22 @@ static int write_report(const char *dir, const struct facet_config *cfg,
 	return r;
 }
 
+static int write_preview(const char *path, const struct facet_config *cfg,
+			 const struct facet_fit_maps *m, const struct facet_report_info *info,
+			 struct facet_err *err)
+{
+	char bench[FACET_PATH_MAX + 64];
+	struct facet_preview_info pi = {
+		.sample_id = info->sample_id && *info->sample_id ? info->sample_id : cfg->sample.id,
+		.bench = bench, .time_unix_ns = info->finished_unix_ns,
+		.pixel_mm = facet_pixel_size_mm(cfg), .n_pixels = m->n_pixels, .kd = m->kd,
+		.lo_deg = NAN, .hi_deg = NAN,
+	};
+
+	facet_preview_bench(cfg, bench, sizeof(bench));
+	return facet_preview_render(path, m->sigma, m->width, m->height, &pi, err);
+}
+
 int facet_output_write(const char *dir, const struct facet_config *cfg,
 		       const struct facet_fit_maps *maps, const struct facet_report_info *info,
 		       struct facet_err *err)
@@ -482,7 +345,7 @@ int facet_output_write(const char *dir, const struct facet_config *cfg,
 	if ((r = write_maps(dir, maps, err)) < 0)
 		return r;
 	snprintf(path, sizeof(path), "%s/preview.png", dir);
-	if ((r = facet_preview_write(path, maps->sigma, maps->width, maps->height, NAN, NAN, err)) < 0)
+	if ((r = write_preview(path, cfg, maps, info, err)) < 0)
 		return r;
 	return write_report(dir, cfg, maps, info, err);
 }

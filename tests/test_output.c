@@ -1,5 +1,5 @@
 /* io/output: statistics against known arrays, report.json parsed back,
- * maps read back with libtiff, and the preview's colours. */
+ * maps read back with libtiff (the preview: tests/test_preview.c). */
 #include <errno.h>
 #include <jansson.h>
 #include <math.h>
@@ -16,10 +16,8 @@
 #include <cmocka.h>
 
 #include "tests/helpers/tmpdir.h"
-#include <png.h>
 #include <tiffio.h>
 
-#include "io/colormap.h"
 #include "io/output.h"
 
 #define DEG (3.14159265358979323846 / 180.0)
@@ -305,65 +303,6 @@ static void test_report_edge_cases(void **state)
 	assert_int_equal(facet_output_write(tpath("no/such/dir"), &f.cfg, &f.maps, &info, &err) < 0, 1);
 }
 
-static uint8_t *read_rgb(const char *path, int *w, int *h)
-{
-	png_image pi;
-	memset(&pi, 0, sizeof(pi));
-	pi.version = PNG_IMAGE_VERSION;
-	assert_true(png_image_begin_read_from_file(&pi, path));
-	pi.format = PNG_FORMAT_RGB;
-	uint8_t *buf = malloc(PNG_IMAGE_SIZE(pi));
-	assert_true(png_image_finish_read(&pi, NULL, buf, 0, NULL));
-	*w = (int)pi.width;
-	*h = (int)pi.height;
-	return buf;
-}
-
-static void test_preview(void **state)
-{
-	(void)state;
-	const int w = 256, h = 64;
-	float *s = malloc((size_t)w * h * sizeof(float));
-	struct facet_err err = { "" };
-	const char *p = tpath("preview.png");
-	int pw, ph;
-
-	for (int y = 0; y < h; y++)
-		for (int x = 0; x < w; x++)
-			s[y * w + x] = (float)(x / 25.5 * DEG); /* 0..10 deg */
-	s[5 * w + 7] = NAN;
-	assert_int_equal(facet_preview_write(p, s, w, h, 0, 10, &err), 0);
-	uint8_t *rgb = read_rgb(p, &pw, &ph);
-	assert_true(pw > w + 40); /* a legend to the right */
-	assert_true(ph >= h);
-	assert_memory_equal(rgb, "\x44\x01\x54", 3);                   /* viridis(0) = #440154 */
-	assert_memory_equal(rgb + 3 * 255, "\xfd\xe7\x25", 3);          /* viridis(1) = #fde725 */
-	assert_memory_equal(rgb + 3 * (5 * pw + 7), facet_nan_grey, 3); /* not fitted */
-	uint8_t mid[3];
-	facet_viridis(0.5, mid);
-	assert_memory_equal(mid, "\x21\x91\x8c", 3);
-	/* the legend has black text and a colour bar */
-	int black = 0;
-	for (int y = 0; y < ph; y++)
-		for (int x = w; x < pw; x++)
-			black += !memcmp(rgb + 3 * (y * pw + x), "\0\0\0", 3);
-	assert_true(black > 100);
-	free(rgb);
-
-	/* automatic range p02..p98: the hottest 2% clamp to the top colour */
-	assert_int_equal(facet_preview_write(p, s, w, h, NAN, NAN, &err), 0);
-	rgb = read_rgb(p, &pw, &ph);
-	assert_memory_equal(rgb + 3 * 255, "\xfd\xe7\x25", 3);
-	assert_memory_equal(rgb + 3 * 1, "\x44\x01\x54", 3);
-	free(rgb);
-	free(s);
-
-	/* all NaN and tiny images still draw */
-	float nan1 = NAN;
-	assert_int_equal(facet_preview_write(p, &nan1, 1, 1, NAN, NAN, &err), 0);
-	assert_int_equal(facet_preview_write(p, &nan1, 0, 1, NAN, NAN, &err), -EINVAL);
-}
-
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -371,7 +310,6 @@ int main(void)
 		cmocka_unit_test(test_stats_random),
 		cmocka_unit_test(test_report),
 		cmocka_unit_test(test_report_edge_cases),
-		cmocka_unit_test(test_preview),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }
