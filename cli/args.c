@@ -91,8 +91,8 @@ int facet_usage_error(const char *fmt, ...)
 	vsnprintf(msg, sizeof(msg), fmt, ap);
 	va_end(ap);
 	/* One line: the reason and where to look. */
-	return facet_fail(FACET_EXIT_USAGE, "%s (try 'facet%s%s --help')", msg, cur.name[0] ? " " : "",
-			  cur.name);
+	return facet_fail(FACET_EXIT_USAGE, "%s (usage: 'facet%s%s --help')", msg,
+			  cur.name[0] ? " " : "", cur.name);
 }
 
 int facet_fail(int status, const char *fmt, ...)

@@ -25,8 +25,8 @@ check "  and says so with priority prefixes" grep -q '^<3>.*bad.conf:[0-9]*: ' "
 
 # --- client without daemon -------------------------------------------------
 err=$("$FACET" status --socket "$T/nothere.sock" 2>&1); rc=$?
-check "client: connection error is one line with a hint" \
-	[ $rc -eq 1 -a "$err" = "facet status: cannot connect to $T/nothere.sock: No such file or directory (is facetd running?)" ]
+check "client: connection error is one line with a hint, exit 3" \
+	[ $rc -eq 3 -a "$err" = "facet status: cannot connect to $T/nothere.sock: No such file or directory (is facetd running?)" ]
 
 # --- measure end to end ---------------------------------------------------
 conf small facet.conf
@@ -62,7 +62,7 @@ check "client finds the socket through -c FILE ([daemon] socket)" "$FACET" statu
 err=$("$FACET" status -c "$T/small/bad.conf" 2>&1); rc=$?
 check "client with a bad -c FILE: its errors, prefixed (rc $rc)" rc_and "$rc" 1 grep -q "^facet status: $T/small/bad.conf:[0-9]*: " <<<"$err"
 err=$("$FACET" status --bogus 2>&1); rc=$?
-check "client usage error: exit 2 (rc $rc)" rc_and "$rc" 2 grep -q "^usage: facet status" <<<"$err"
+check "client usage error: exit 2 (rc $rc)" rc_and "$rc" 2 grep -q "^facet status: unknown option '--bogus' (usage: " <<<"$err"
 human=$("$FACET" status --socket "$S")
 check "human status names state, rig and last result" grep -q "^state: *idle" <<<"$human"
 

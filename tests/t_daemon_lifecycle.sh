@@ -52,7 +52,7 @@ for _ in $(seq 100); do
 done
 kill -INT $cpid
 wait $cpid; rc=$?
-check "Ctrl-C on facet measure: exit 1 saying aborted (rc $rc)" rc_and "$rc" 1 grep -q "measurement [0-9]* (sample CC) aborted" "$T/big/cc.txt"
+check "Ctrl-C on facet measure: exit 5 saying aborted (rc $rc)" rc_and "$rc" 5 grep -q "measurement [0-9]* (sample CC) aborted" "$T/big/cc.txt"
 check "  no result left" [ "$(ls -A "$T/big/results" | wc -l)" -eq "$nres" ]
 
 # Reload during a measurement: validated now, applied after it.
