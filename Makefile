@@ -1,4 +1,4 @@
-# facet — plain GNU Makefile. Targets: all check bench demo install clean.
+# facet — plain GNU Makefile. Targets: all check bench demo install uninstall clean.
 #   make SAN=1 ...   AddressSanitizer + UBSan build in build-san/
 #   make check       builds both and runs every test tier (plain, sanitized)
 PREFIX   ?= /usr/local
@@ -96,7 +96,7 @@ BINS := $(BUILD)/facet $(BUILD)/facetd
 # Keep intermediate objects (test programs' .o files): no rebuild, no "rm" noise.
 .SECONDARY:
 
-.PHONY: all tests check check-plain check-san bench demo install clean deps check-vm
+.PHONY: all tests check check-plain check-san bench demo install uninstall clean deps check-vm
 all: $(BINS)
 
 $(BUILD)/%.o: %.c
@@ -171,6 +171,12 @@ install: all
 	install -m 0755 $(BUILD)/facet $(DESTDIR)$(PREFIX)/bin/facet
 	install -m 0755 $(BUILD)/facetd $(DESTDIR)$(PREFIX)/sbin/facetd
 	scripts/install-data.sh "$(DESTDIR)" "$(PREFIX)"
+
+# Removes what install wrote (an edited /etc/facet/facet.conf stays).
+uninstall:
+	rm -f $(DESTDIR)$(PREFIX)/bin/facet $(DESTDIR)$(PREFIX)/sbin/facetd
+	$(if $(DESTDIR),-rmdir $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/sbin 2>/dev/null)
+	scripts/install-data.sh --uninstall "$(DESTDIR)" "$(PREFIX)"
 
 clean:
 	rm -rf build build-san

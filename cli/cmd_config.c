@@ -5,7 +5,6 @@
 #include <string.h>
 
 #include "cli/args.h"
-#include "cli/cli_util.h"
 #include "cli/commands.h"
 #include "config/config.h"
 
@@ -50,6 +49,33 @@ static int on_opt(void *ctx, const struct facet_opt *o, const char *arg)
 	return 0;
 }
 
+/* Errors exactly as SPEC section 4 has them ("FILE:LINE: key: reason", one
+ * a line, unprefixed, the same as facetd --check-config). */
+static int load(const char *path, struct facet_config **cfg)
+{
+	struct facet_config_errors errs = { 0 };
+	int r = facet_config_load(path, cfg, &errs);
+	json_t *list;
+
+	if (r < 0) {
+		facet_config_errors_print(&errs, stderr);
+		if (!errs.n)
+			fprintf(stderr, "%s: %s\n", path, strerror(-r));
+		if (facet_json()) {
+			list = json_array();
+			for (size_t i = 0; i < errs.n; i++)
+				json_array_append_new(list, json_string(errs.lines[i]));
+			json_t *o = json_pack("{s:b, s:s, s:i, s:o}", "ok", 0, "error",
+					      errs.n ? errs.lines[0] : strerror(-r), "exit",
+					      FACET_EXIT_FAILURE, "errors", list);
+			facet_json_print(o);
+			json_decref(o);
+		}
+	}
+	facet_config_errors_free(&errs);
+	return r;
+}
+
 int facet_cmd_config(int argc, char **argv)
 {
 	struct config_args a = { ACT_NONE, FACET_DEFAULT_CONFIG };
@@ -62,7 +88,7 @@ int facet_cmd_config(int argc, char **argv)
 		return facet_usage_error("unexpected argument '%s'", argv[next]);
 	if (a.act == ACT_NONE)
 		return facet_usage_error("give --dump or --check");
-	if (facet_cli_load_config(a.path, &cfg) < 0)
+	if (load(a.path, &cfg) < 0)
 		return FACET_EXIT_FAILURE;
 	if (a.act == ACT_CHECK) {
 		if (facet_json()) {
