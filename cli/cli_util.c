@@ -160,10 +160,7 @@ void facet_progress(const char *stage, size_t done, size_t total, double overall
 			fprintf(stderr, "\r\033[K%-7s %3d%%", stage, pct);
 		prog.active = true;
 	} else if (new_stage) {
-		if (total)
-			fprintf(stderr, "facet %s: %s (%zu of %zu)\n", facet_cmd_name(), stage, done, total);
-		else
-			fprintf(stderr, "facet %s: %s\n", facet_cmd_name(), stage);
+		fprintf(stderr, "facet %s: %s\n", facet_cmd_name(), stage);
 	}
 	prog.last_pct = pct;
 	fflush(stderr);

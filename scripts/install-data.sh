@@ -6,6 +6,7 @@
 #
 #   PREFIX/lib/systemd/system/facetd.{service,socket}  (binary path filled in)
 #   PREFIX/lib/sysusers.d/facet.conf, PREFIX/lib/tmpfiles.d/facet.conf
+#   PREFIX/lib/udev/rules.d/60-facet-gpio.rules         /dev/gpiochip* for group gpio
 #   PREFIX/share/man/man{1,5,8}/                        facet(1), facet.conf(5), facetd(8)
 #   PREFIX/share/doc/facet/                             README, protocol, bench setup, ...
 #   PREFIX/share/doc/facet/examples/                    replay.conf + its frame set,
@@ -27,6 +28,7 @@ top=$(cd "$(dirname "$0")/.." && pwd)
 unitdir="$destdir$prefix/lib/systemd/system"
 sysusersdir="$destdir$prefix/lib/sysusers.d"
 tmpfilesdir="$destdir$prefix/lib/tmpfiles.d"
+udevdir="$destdir$prefix/lib/udev/rules.d"
 mandir="$destdir$prefix/share/man"
 docdir="$destdir$prefix/share/doc/facet"
 exdir_final="$prefix/share/doc/facet/examples"   # as the installed system sees it
@@ -50,6 +52,8 @@ do_install() {
 	done
 	install -m 0644 "$top/systemd/facet.sysusers" "$sysusersdir/facet.conf"
 	install -m 0644 "$top/systemd/facet.tmpfiles" "$tmpfilesdir/facet.conf"
+	install -d "$udevdir"
+	install -m 0644 "$top/systemd/60-facet-gpio.rules" "$udevdir/60-facet-gpio.rules"
 
 	install -d "$docdir/examples"
 	for f in $docs; do
@@ -97,7 +101,7 @@ prune() {
 
 do_uninstall() {
 	rm -f "$unitdir/facetd.service" "$unitdir/facetd.socket" \
-	      "$sysusersdir/facet.conf" "$tmpfilesdir/facet.conf"
+	      "$sysusersdir/facet.conf" "$tmpfilesdir/facet.conf" "$udevdir/60-facet-gpio.rules"
 	for page in "$top"/docs/man/*.[158]; do
 		rm -f "$mandir/man${page##*.}/$(basename "$page")"
 		prune "$mandir/man${page##*.}"
@@ -111,7 +115,7 @@ do_uninstall() {
 		fi
 	fi
 	rmdir "$confdir" 2>/dev/null || true
-	for d in "$unitdir" "$sysusersdir" "$tmpfilesdir" "$destdir$prefix/share/doc" "$destdir/etc"; do
+	for d in "$unitdir" "$sysusersdir" "$tmpfilesdir" "$udevdir" "$destdir$prefix/share/doc" "$destdir/etc"; do
 		prune "$d"
 	done
 }
