@@ -2,8 +2,10 @@
 
 #include <ctype.h>
 #include <errno.h>
+#include <float.h>
 #include <locale.h>
 #include <math.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
@@ -25,6 +27,13 @@ static const char *skip_blank(const char *s)
 	return s;
 }
 
+static bool is_hex(const char *s)
+{
+	if (*s == '+' || *s == '-')
+		s++;
+	return s[0] == '0' && (s[1] == 'x' || s[1] == 'X');
+}
+
 int facet_parse_double(const char *s, double *out)
 {
 	char *end;
@@ -35,11 +44,17 @@ int facet_parse_double(const char *s, double *out)
 	s = skip_blank(s);
 	if (!*s)
 		return -EINVAL;
+	/* Decimal only: strtod would take "0x1p9" where strtol refuses "0x80". */
+	if (is_hex(s))
+		return -EINVAL;
 	errno = 0;
 	v = strtod_l(s, &end, c_locale());
 	if (end == s || *skip_blank(end))
 		return -EINVAL;
-	if (errno == ERANGE || !isfinite(v))
+	/* ERANGE on underflow still gives the nearest subnormal ("1e-320"):
+	 * a finite number. Only a value that rounds to 0 or overflows is out
+	 * of range. */
+	if (!isfinite(v) || (errno == ERANGE && (fabs(v) > DBL_MIN || v == 0)))
 		return -ERANGE;
 	*out = v;
 	return 0;
@@ -127,4 +142,100 @@ int facet_parse_double_list(const char *s, double *out, size_t max)
 		out[n++] = v;
 	}
 	return (int)n;
+}
+
+/* Length of the UTF-8 sequence starting at s (at most n bytes), 0 when it
+ * is not a valid, shortest-form, non-surrogate one. */
+static size_t utf8_seq(const unsigned char *s, size_t n)
+{
+	unsigned c = s[0];
+	size_t len = c < 0x80 ? 1 : (c & 0xe0) == 0xc0 ? 2 : (c & 0xf0) == 0xe0 ? 3 : (c & 0xf8) == 0xf0 ? 4 : 0;
+	unsigned cp;
+
+	if (len == 0 || len > n || (len == 2 && c < 0xc2))
+		return 0;
+	cp = len == 1 ? c : c & (0x7fu >> len);
+	for (size_t i = 1; i < len; i++) {
+		if ((s[i] & 0xc0) != 0x80)
+			return 0;
+		cp = cp << 6 | (s[i] & 0x3f);
+	}
+	if ((len == 3 && (cp < 0x800 || (cp >= 0xd800 && cp <= 0xdfff))) ||
+	    (len == 4 && (cp < 0x10000 || cp > 0x10ffff)))
+		return 0;
+	return len;
+}
+
+bool facet_utf8_valid(const char *s, size_t len, size_t *bad_at)
+{
+	const unsigned char *u = (const unsigned char *)s;
+
+	for (size_t i = 0; i < len;) {
+		size_t k = utf8_seq(u + i, len - i);
+		if (k == 0 || u[i] == 0) {
+			if (bad_at)
+				*bad_at = i;
+			return false;
+		}
+		i += k;
+	}
+	return true;
+}
+
+size_t facet_utf8_prefix(const char *s, size_t max)
+{
+	const unsigned char *u = (const unsigned char *)s;
+	size_t n = strlen(s), i = 0;
+
+	while (i < n) {
+		size_t k = utf8_seq(u + i, n - i);
+		if (k == 0)
+			k = 1;   /* an invalid byte is one unit */
+		if (i + k > max)
+			break;
+		i += k;
+	}
+	return i;
+}
+
+bool facet_has_ctrl(const char *s)
+{
+	for (const unsigned char *p = (const unsigned char *)s; *p; p++)
+		if (*p < 0x20 || *p == 0x7f)
+			return true;
+	return false;
+}
+
+size_t facet_escape_text(const char *s, size_t len, char *out, size_t size)
+{
+	const unsigned char *u = (const unsigned char *)s;
+	size_t o = 0;
+
+	if (size == 0)
+		return 0;
+	for (size_t i = 0; i < len;) {
+		size_t k = utf8_seq(u + i, len - i);
+		char esc[8];
+		const char *piece = esc;
+		size_t plen;
+		if (k == 1 && u[i] == '\\') {
+			piece = "\\\\";
+			plen = 2;
+		} else if (k == 1 && (u[i] < 0x20 || u[i] == 0x7f)) {
+			plen = (size_t)snprintf(esc, sizeof(esc), "\\x%02x", u[i]);
+		} else if (k == 0) {
+			plen = (size_t)snprintf(esc, sizeof(esc), "\\x%02x", u[i]);
+			k = 1;
+		} else {
+			piece = s + i;
+			plen = k;
+		}
+		if (o + plen >= size)
+			break;   /* whole characters or escapes only */
+		memcpy(out + o, piece, plen);
+		o += plen;
+		i += k;
+	}
+	out[o] = '\0';
+	return o;
 }

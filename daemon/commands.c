@@ -9,18 +9,41 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "common/parse.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
 
+json_t *facetd_internal_error_reply(void)
+{
+	json_t *o = json_object();
+
+	if (o && (json_object_set_new(o, "ok", json_false()) ||
+		  json_object_set_new(o, "error", json_string("internal error: cannot build the reply")))) {
+		json_decref(o);
+		o = NULL;
+	}
+	return o;
+}
+
+/* Cannot fail but for memory: the message is made valid UTF-8 (bytes that
+ * are not become \xNN; a cut never splits a character), and a reply that
+ * still cannot be built is the internal-error reply. */
 json_t *facetd_error_reply(const char *fmt, ...)
 {
-	char msg[FACET_ERR_MAX + 128];
+	char raw[FACET_ERR_MAX + 128], msg[FACET_ERR_MAX + 128];
 	va_list ap;
+	json_t *o;
+	int n;
 
 	va_start(ap, fmt);
-	vsnprintf(msg, sizeof(msg), fmt, ap);
+	n = vsnprintf(raw, sizeof(raw), fmt, ap);
 	va_end(ap);
-	return json_pack("{s:b, s:s}", "ok", 0, "error", msg);
+	if (n < 0)
+		return facetd_internal_error_reply();
+	n = n >= (int)sizeof(raw) ? (int)facet_utf8_prefix(raw, sizeof(raw) - 1) : n;
+	facet_escape_text(raw, (size_t)n, msg, sizeof(msg));
+	o = json_pack("{s:b, s:s}", "ok", 0, "error", msg);
+	return o ? o : facetd_internal_error_reply();
 }
 
 /* JSON has no NaN: a statistic over zero pixels is null. */
@@ -258,8 +281,8 @@ json_t *facetd_handle_request(struct facetd *d, const char *line, size_t len, ui
 	else if (!strcmp(cmd, "reload"))
 		reply = cmd_reload(d);
 	else
-		reply = facetd_error_reply("bad request: unknown cmd \"%.64s\" (status, measure, "
-					   "abort, lights, reload)", cmd);
+		reply = facetd_error_reply("bad request: unknown cmd \"%.*s\" (status, measure, "
+					   "abort, lights, reload)", (int)facet_utf8_prefix(cmd, 64), cmd);
 	json_decref(req);
 	return reply;
 }

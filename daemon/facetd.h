@@ -56,6 +56,9 @@ json_t *facetd_handle_request(struct facetd *d, const char *line, size_t len, ui
 json_t *facetd_status_json(struct facetd *d);
 json_t *facetd_result_json(const struct facetd_result *r);
 json_t *facetd_error_reply(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+/* {"ok":false,"error":"internal error: cannot build the reply"}; NULL only
+ * when out of memory. */
+json_t *facetd_internal_error_reply(void);
 
 /* server.c */
 int facetd_server_new(struct facetd *d, struct facetd_server **out, struct facet_err *err);

@@ -34,6 +34,7 @@ struct client {
 	char *out;
 	size_t out_len, out_cap;
 	uint64_t wait_id;
+	uint64_t active_usec;      /* accept or last complete line (CLOCK_MONOTONIC) */
 	bool waiting, read_eof, closing;
 	struct client *prev, *next;
 };
@@ -74,8 +75,19 @@ static void client_free(struct client *c)
 
 static void client_update(struct client *c);
 
+static uint64_t now_usec(void)
+{
+	struct timespec ts;
+
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return (uint64_t)ts.tv_sec * 1000000ULL + (uint64_t)ts.tv_nsec / 1000;
+}
+
+/* The idle timer runs from the last complete line (or the accept), not the
+ * last byte: a client dribbling a request that never ends times out. */
 static void client_touch(struct client *c)
 {
+	c->active_usec = now_usec();
 	if (c->waiting) {
 		sd_event_source_set_enabled(c->timer, SD_EVENT_OFF);
 		return;
@@ -102,12 +114,17 @@ static bool client_flush(struct client *c)
 	return true;
 }
 
+static const char internal_error_line[] =
+	"{\"ok\":false,\"error\":\"internal error: cannot build the reply\"}";
+
 static int client_send(struct client *c, json_t *reply)
 {
-	char *text = json_dumps(reply, JSON_COMPACT | JSON_ENSURE_ASCII);
+	char *text = reply ? json_dumps(reply, JSON_COMPACT | JSON_ENSURE_ASCII) : NULL;
 	size_t n;
 
 	json_decref(reply);
+	if (!text)
+		text = strdup(internal_error_line);
 	if (!text)
 		return -ENOMEM;
 	n = strlen(text);
@@ -143,15 +160,19 @@ static void handle_line(struct client *c, char *line, size_t len)
 
 	while (len > 0 && (line[len - 1] == '\r' || line[len - 1] == ' ' || line[len - 1] == '\t'))
 		len--;
+	client_touch(c);
 	if (len == 0)
 		return;   /* blank lines are keep-alives */
 	d->counters.requests++;
 	reply = facetd_handle_request(d, line, len, &wait_id);
-	if (!reply) {
+	if (!reply && wait_id != 0) {
 		c->waiting = true;
 		c->wait_id = wait_id;
+		client_touch(c);
 		return;
 	}
+	if (!reply)
+		reply = facetd_internal_error_reply();   /* never silence */
 	if (json_is_false(json_object_get(reply, "ok")))
 		d->counters.bad_requests++;
 	if (client_send(c, reply) < 0)
@@ -272,7 +293,6 @@ static int on_client_io(sd_event_source *src, int fd, uint32_t revents, void *us
 		}
 		client_process(c);
 	}
-	client_touch(c);
 	client_update(c);
 	return 0;
 }
@@ -288,11 +308,42 @@ static int on_client_idle(sd_event_source *src, uint64_t usec, void *user)
 	return 0;
 }
 
+/* The client longest without a complete line that is not waiting for a
+ * measurement (its reply is owed), or NULL. */
+static struct client *stalest_client(struct facetd_server *s)
+{
+	struct client *best = NULL;
+
+	for (struct client *c = s->clients; c; c = c->next)
+		if (!c->waiting && (!best || c->active_usec < best->active_usec))
+			best = c;
+	return best;
+}
+
+/* Table (or descriptors) full: the stalest client makes room for a new
+ * one, so idle or dribbling connections cannot lock everybody out. */
+static bool evict_stalest(struct facetd_server *s)
+{
+	static const char msg[] = "{\"ok\":false,\"error\":\"too many clients: closing the "
+				  "longest idle connection\"}\n";
+	struct client *c = stalest_client(s);
+
+	if (!c)
+		return false;
+	s->d->counters.rejected_clients++;
+	if (send(c->fd, msg, sizeof(msg) - 1, MSG_NOSIGNAL | MSG_DONTWAIT) < 0)
+		log_debug("evict: %s", strerror(errno));
+	client_free(c);
+	return true;
+}
+
 static void accept_one(struct facetd_server *s, int fd)
 {
 	struct client *c;
 
 	s->d->counters.connections++;
+	if (s->n_clients >= MAX_CLIENTS)
+		evict_stalest(s);
 	if (s->n_clients >= MAX_CLIENTS) {
 		static const char msg[] = "{\"ok\":false,\"error\":\"too many clients\"}\n";
 		s->d->counters.rejected_clients++;
@@ -320,6 +371,7 @@ static void accept_one(struct facetd_server *s, int fd)
 	}
 	c->srv = s;
 	c->fd = fd;
+	c->active_usec = now_usec();
 	c->next = s->clients;
 	if (s->clients)
 		s->clients->prev = c;
@@ -365,6 +417,9 @@ static int on_listen(sd_event_source *src, int fd, uint32_t revents, void *user)
 	for (int i = 0; i < 256; i++) {   /* bounded: let clients run in between */
 		int cfd = accept4(fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
 		if (cfd < 0) {
+			/* Out of descriptors counts as a full table. */
+			if ((errno == EMFILE || errno == ENFILE) && evict_stalest(s))
+				continue;
 			if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM)
 				pause_accept(s, errno);
 			else if (errno != EAGAIN && errno != EINTR && errno != ECONNABORTED)
