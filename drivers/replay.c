@@ -368,7 +368,7 @@ static int load_frame(struct replay *r, size_t i, struct facet_err *err)
 	int rc;
 
 	snprintf(path, sizeof(path), "%s/%s", r->dir, r->fs->frames[i].file);
-	rc = facet_image_read(path, &img, err);
+	rc = facet_frameset_read_frame(r->fs, i, &img, err);   /* openat, no symlinks, no FIFOs */
 	if (rc < 0)
 		return rc;
 	if (img.width != r->fs->width || img.height != r->fs->height || img.channels != 1) {

@@ -11,6 +11,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "common/parse.h"
 #include "io/image.h"
 #include "io/jsonfile.h"
 
@@ -67,9 +68,12 @@ static int get_int(const struct mctx *m, const json_t *obj, const char *key, lon
 
 /* ---- reading ------------------------------------------------------------- */
 
+/* A plain name inside the directory: no '/', not "." or "..", nothing a
+ * terminal would act on ("a..b.png" is fine). */
 static bool file_name_ok(const char *s, size_t len)
 {
-	return len > 0 && len == strlen(s) && !strchr(s, '/') && !strstr(s, "..");
+	return len > 0 && len == strlen(s) && !strchr(s, '/') && strcmp(s, ".") != 0 &&
+	       strcmp(s, "..") != 0 && !facet_has_ctrl(s);
 }
 
 static int read_frame_file(const struct mctx *m, const json_t *fo, const char *field,
@@ -87,7 +91,7 @@ static int read_frame_file(const struct mctx *m, const json_t *fo, const char *f
 		return merr(m, name, "longer than 255 characters");
 	if (!file_name_ok(json_string_value(v), json_string_length(v)))
 		return merr(m, name, "must be a plain file name in the frame-set directory "
-				     "(no '/' or '..')");
+				     "(no '/', '.' or '..', no control characters)");
 	memcpy(fi->file, json_string_value(v), json_string_length(v) + 1);
 	return 0;
 }
@@ -110,8 +114,10 @@ static int read_frame_light(const struct mctx *m, const json_t *fo, const char *
 	if (!json_is_string(v) || json_string_length(v) == 0)
 		return merr(m, name, "must be a light id string or null");
 	if (json_string_length(v) >= sizeof(fi->light) ||
-	    json_string_length(v) != strlen(json_string_value(v)))
-		return merr(m, name, "not a valid light id (at most 63 characters)");
+	    json_string_length(v) != strlen(json_string_value(v)) ||
+	    facet_has_ctrl(json_string_value(v)))
+		return merr(m, name, "not a valid light id (at most 63 characters, no control "
+				     "characters)");
 	memcpy(fi->light, json_string_value(v), json_string_length(v) + 1);
 	return 0;
 }
@@ -199,8 +205,13 @@ static int read_header(const struct mctx *m, const json_t *root, struct facet_fr
 	if (!fmt)
 		return merr(m, "format", "missing");
 	if (!json_is_string(fmt) || strcmp(json_string_value(fmt), FACET_FRAMESET_FORMAT) != 0) {
-		snprintf(reason, sizeof(reason), "%s%.200s%s, expected \"" FACET_FRAMESET_FORMAT "\"",
-			 json_is_string(fmt) ? "\"" : "", json_is_string(fmt) ? json_string_value(fmt) :
+		char shown[208];
+		/* Escaped: a manifest's newlines or ESC never reach the terminal. */
+		if (json_is_string(fmt))
+			facet_escape_text(json_string_value(fmt), json_string_length(fmt), shown,
+					  sizeof(shown));
+		snprintf(reason, sizeof(reason), "%s%s%s, expected \"" FACET_FRAMESET_FORMAT "\"",
+			 json_is_string(fmt) ? "\"" : "", json_is_string(fmt) ? shown :
 			 "not a string", json_is_string(fmt) ? "\"" : "");
 		return merr(m, "format", reason);
 	}
@@ -235,17 +246,85 @@ static int read_frames(const struct mctx *m, const json_t *root, struct facet_fr
 	return check_unique_files(m, fs);
 }
 
-static int load_json(const struct mctx *m, json_t **root)
+/* Opens a file of the set: openat on the set's directory, never following
+ * a symbolic link, never blocking (a FIFO fails at once), a regular file. */
+static int open_in_set(int dir_fd, const char *name, const char *path, struct facet_err *err)
 {
-	json_error_t jerr;
-	int e, fd = open(m->path, O_RDONLY | O_CLOEXEC);
+	int e, fd = openat(dir_fd, name, O_RDONLY | O_CLOEXEC | O_NOFOLLOW | O_NONBLOCK | O_NOCTTY);
+	struct stat st;
 
 	if (fd < 0) {
 		e = errno;
-		return facet_err_set(m->err, -e, "%s: %s", m->path, strerror(e));
+		if (e == ELOOP)
+			return facet_err_set(err, -ELOOP, "%s: is a symbolic link; the files of a frame "
+					     "set must be plain files inside its directory", path);
+		return facet_err_set(err, -e, "%s: %s", path, strerror(e));
 	}
-	*root = json_loadfd(fd, JSON_REJECT_DUPLICATES, &jerr);
+	if (fstat(fd, &st) < 0) {
+		e = errno;
+		close(fd);
+		return facet_err_set(err, -e, "%s: %s", path, strerror(e));
+	}
+	if (!S_ISREG(st.st_mode)) {
+		close(fd);
+		return facet_err_set(err, S_ISDIR(st.st_mode) ? -EISDIR : -EINVAL,
+				     "%s: %s, not a regular file", path, S_ISDIR(st.st_mode) ? "a directory" :
+				     S_ISFIFO(st.st_mode) ? "a FIFO" : "a special file");
+	}
+	return fd;
+}
+
+/* The whole manifest in one buffer (big reads), refused above the limit
+ * before a byte of it is parsed. */
+static int slurp(const struct mctx *m, int fd, char **buf, size_t *len)
+{
+	struct stat st;
+	size_t cap, n = 0;
+
+	if (fstat(fd, &st) < 0)
+		return facet_err_set(m->err, -errno, "%s: %s", m->path, strerror(errno));
+	if (st.st_size > FACET_FRAMESET_MANIFEST_MAX)
+		return facet_err_set(m->err, -EFBIG, "%s: %lld bytes, more than the %d-byte limit "
+				     "for a manifest", m->path, (long long)st.st_size,
+				     FACET_FRAMESET_MANIFEST_MAX);
+	cap = (size_t)st.st_size + 1;
+	*buf = malloc(cap);
+	if (!*buf)
+		return facet_err_set(m->err, -ENOMEM, "%s: out of memory", m->path);
+	for (;;) {
+		ssize_t r = read(fd, *buf + n, cap - n);
+		if (r < 0 && errno == EINTR)
+			continue;
+		if (r < 0)
+			return facet_err_set(m->err, -errno, "%s: %s", m->path, strerror(errno));
+		if (r == 0)
+			break;
+		n += (size_t)r;
+		if (n == cap)   /* grew while we read it */
+			return facet_err_set(m->err, -EFBIG, "%s: changed size while being read",
+					     m->path);
+	}
+	*len = n;
+	return 0;
+}
+
+static int load_json(const struct mctx *m, int dir_fd, json_t **root)
+{
+	json_error_t jerr;
+	char *buf = NULL;
+	size_t len = 0;
+	int r, fd = open_in_set(dir_fd, FACET_FRAMESET_MANIFEST, m->path, m->err);
+
+	if (fd < 0)
+		return fd;
+	r = slurp(m, fd, &buf, &len);
 	close(fd);
+	if (r < 0) {
+		free(buf);
+		return r;
+	}
+	*root = json_loadb(buf, len, JSON_REJECT_DUPLICATES, &jerr);
+	free(buf);
 	if (!*root)
 		return facet_err_set(m->err, -EINVAL, "%s:%d: %s", m->path, jerr.line, jerr.text);
 	if (!json_is_object(*root)) {
@@ -267,11 +346,24 @@ int facet_frameset_read(const char *dir, struct facet_frameset **out, struct fac
 	if (strlen(dir) >= sizeof(fs->dir) ||
 	    facet_frameset_path(dir, FACET_FRAMESET_MANIFEST, m.path, sizeof(m.path)) < 0)
 		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", dir);
+	if (!facet_utf8_valid(dir, strlen(dir), NULL)) {
+		char shown[FACET_PATH_MAX];
+		facet_escape_text(dir, strlen(dir), shown, sizeof(shown));
+		return facet_err_set(err, -EINVAL, "%s: the frame-set path is not valid UTF-8", shown);
+	}
 	fs = calloc(1, sizeof(*fs));
 	if (!fs)
 		return facet_err_set(err, -ENOMEM, "out of memory");
 	snprintf(fs->dir, sizeof(fs->dir), "%s", dir);
-	r = load_json(&m, &root);
+	fs->dir_fd = open(dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+	if (fs->dir_fd < 0) {
+		int e = errno;
+		r = e == ENOENT ? facet_err_set(err, -e, "%s: %s", m.path, strerror(e))
+				: facet_err_set(err, -e, "%s: %s", dir, strerror(e));
+		free(fs);
+		return r;
+	}
+	r = load_json(&m, fs->dir_fd, &root);
 	if (r == 0)
 		r = read_header(&m, root, fs);
 	if (r == 0)
@@ -289,8 +381,93 @@ void facet_frameset_free(struct facet_frameset *fs)
 {
 	if (!fs)
 		return;
+	if (fs->dir_fd >= 0)
+		close(fs->dir_fd);
 	free(fs->frames);
 	free(fs);
+}
+
+/* ---- the frames' files ---------------------------------------------------- */
+
+int facet_frameset_open_file(const struct facet_frameset *fs, const char *name, char *path,
+			     size_t size, struct facet_err *err)
+{
+	int fd, r;
+
+	if (facet_frameset_path(fs->dir, name, path, size) < 0)
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", fs->dir);
+	if (fs->dir_fd < 0)
+		return facet_err_set(err, -EBADF, "%s: frame set not open for reading", fs->dir);
+	fd = open_in_set(fs->dir_fd, name, path, err);
+	if (fd < 0)
+		return fd;
+	if ((r = facet_image_check_fd(fd, path, NULL, err)) < 0) {
+		close(fd);
+		return r;
+	}
+	return fd;
+}
+
+int facet_frameset_read_frame_f32(const struct facet_frameset *fs, size_t i, float *dst,
+				  struct facet_err *err)
+{
+	char path[FACET_PATH_MAX + 300];
+	int r, fd = facet_frameset_open_file(fs, fs->frames[i].file, path, sizeof(path), err);
+
+	if (fd < 0)
+		return fd;
+	r = facet_image_read_f32_fd(fd, path, fs->width, fs->height, dst, "manifest says", err);
+	close(fd);
+	return r;
+}
+
+int facet_frameset_read_frame(const struct facet_frameset *fs, size_t i, struct facet_image *img,
+			      struct facet_err *err)
+{
+	char path[FACET_PATH_MAX + 300];
+	int r, fd = facet_frameset_open_file(fs, fs->frames[i].file, path, sizeof(path), err);
+
+	memset(img, 0, sizeof(*img));
+	if (fd < 0)
+		return fd;
+	r = facet_image_read_fd(fd, path, fs->width, fs->height, "manifest says", img, err);
+	close(fd);
+	return r;
+}
+
+/* Every file the manifest names, not only those a merge reads (lit frames
+ * beyond frames_per_exposure too): there, a plain non-empty file. Checked
+ * by fstatat, no decoding; fails on the first bad one. */
+static int check_files(const struct mctx *m, const struct facet_frameset *fs)
+{
+	char path[FACET_PATH_MAX + 300];
+	struct stat st;
+
+	if (fs->dir_fd < 0)
+		return 0;   /* a writer's frame set: its files were just written */
+	for (size_t i = 0; i < fs->n_frames; i++) {
+		const char *name = fs->frames[i].file;
+		facet_frameset_path(fs->dir, name, path, sizeof(path));
+		if (fstatat(fs->dir_fd, name, &st, AT_SYMLINK_NOFOLLOW) < 0)
+			return facet_err_set(m->err, -errno, "%s: %s (frames[%zu])", path,
+					     strerror(errno), i);
+		if (S_ISLNK(st.st_mode))
+			return facet_err_set(m->err, -ELOOP, "%s: is a symbolic link; the files of a "
+					     "frame set must be plain files inside its directory "
+					     "(frames[%zu])", path, i);
+		if (!S_ISREG(st.st_mode))
+			return facet_err_set(m->err, S_ISDIR(st.st_mode) ? -EISDIR : -EINVAL,
+					     "%s: %s, not an image file (frames[%zu])", path,
+					     S_ISDIR(st.st_mode) ? "a directory" :
+					     S_ISFIFO(st.st_mode) ? "a FIFO" : "a special file", i);
+		if (st.st_size == 0)
+			return facet_err_set(m->err, -EINVAL, "%s: empty file (frames[%zu])", path, i);
+		if (st.st_size > FACET_IMAGE_FILE_MAX)
+			return facet_err_set(m->err, -EFBIG, "%s: %lld bytes, more than the limit for "
+					     "an image file (frames[%zu])", path,
+					     (long long)st.st_size, i);
+	}
+	return 0;
 }
 
 /* ---- check against a configuration ---------------------------------------- */
@@ -381,9 +558,10 @@ int facet_frameset_check_config(const struct facet_frameset *fs, const struct fa
 	if (cfg->camera.n_exposures <= 0)
 		return facet_err_set(err, -EINVAL, "%s: [camera] exposures_us is empty",
 				     cfg->path[0] ? cfg->path : "configuration");
-	if ((r = check_sizes(&m, fs, cfg)) < 0 || (r = check_frame_ids(&m, fs, cfg)) < 0)
+	if ((r = check_sizes(&m, fs, cfg)) < 0 || (r = check_frame_ids(&m, fs, cfg)) < 0 ||
+	    (r = check_coverage(&m, fs, cfg)) < 0)
 		return r;
-	return check_coverage(&m, fs, cfg);
+	return check_files(&m, fs);
 }
 
 /* ---- writing ------------------------------------------------------------- */
@@ -478,6 +656,7 @@ int facet_frameset_writer_new(const char *dir, int width, int height, int bit_de
 	w = calloc(1, sizeof(*w));
 	if (!w)
 		return facet_err_set(err, -ENOMEM, "out of memory");
+	w->fs.dir_fd = -1;
 	snprintf(w->fs.dir, sizeof(w->fs.dir), "%s", dir);
 	w->fs.width = width;
 	w->fs.height = height;

@@ -13,6 +13,9 @@
 #define FACET_FRAMESET_FORMAT "facet-frameset/1"
 #define FACET_FRAMESET_MANIFEST "frameset.json"
 #define FACET_FRAMESET_CONF "facet.conf"
+/* A manifest larger than this is refused before it is parsed (100 bytes a
+ * frame: 160,000 frames). */
+#define FACET_FRAMESET_MANIFEST_MAX (16 * 1024 * 1024)
 
 struct facet_frame_info {
 	char file[256];              /* relative to the frame-set dir, no '/' or ".." */
@@ -24,6 +27,7 @@ struct facet_frame_info {
 
 struct facet_frameset {
 	char dir[FACET_PATH_MAX];
+	int dir_fd;                  /* the directory, open (facet_frameset_read); -1 otherwise */
 	int width, height, bit_depth;
 	struct facet_frame_info *frames;
 	size_t n_frames;
@@ -37,7 +41,8 @@ int facet_frameset_read(const char *dir, struct facet_frameset **out, struct fac
 
 /* Checks the manifest against a configuration: every light id is known,
  * every configured light has frames at every exposure of the bracket,
- * width/height/bit_depth agree. */
+ * width/height/bit_depth agree, and every file it names (all of them) is a
+ * non-empty regular file in the directory, not a symbolic link. */
 int facet_frameset_check_config(const struct facet_frameset *fs, const struct facet_config *cfg,
 				struct facet_err *err);
 
@@ -45,6 +50,20 @@ int facet_frameset_check_config(const struct facet_frameset *fs, const struct fa
 int facet_frameset_write_manifest(const struct facet_frameset *fs, struct facet_err *err);
 
 void facet_frameset_free(struct facet_frameset *fs);
+
+/* Opens file name of the set for reading: openat on fs->dir_fd with
+ * O_NOFOLLOW | O_NONBLOCK, a regular file within the image size limit.
+ * path gets "DIR/NAME" for messages. Returns the fd or a negative errno. */
+int facet_frameset_open_file(const struct facet_frameset *fs, const char *name, char *path,
+			     size_t size, struct facet_err *err);
+/* Frame i decoded (through facet_frameset_open_file): into dst (width *
+ * height floats) or into img; the manifest's size is checked from the
+ * image header before decoding. */
+int facet_frameset_read_frame_f32(const struct facet_frameset *fs, size_t i, float *dst,
+				  struct facet_err *err);
+struct facet_image;
+int facet_frameset_read_frame(const struct facet_frameset *fs, size_t i, struct facet_image *img,
+			      struct facet_err *err);
 
 /* dir + "/" + file into out; -ENAMETOOLONG if it does not fit. */
 int facet_frameset_path(const char *dir, const char *file, char *out, size_t size);

@@ -16,6 +16,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <tiffio.h>
 #include <unistd.h>
 
@@ -30,7 +31,10 @@
 struct sink {
 	const char *path;
 	struct facet_err *err;
-	/* f32 mode: dst != NULL, the image must be exactly want_w x want_h. */
+	int fd;                       /* the open file (read_any) */
+	off_t file_size;
+	/* f32 mode: dst != NULL, the image must be exactly want_w x want_h;
+	 * image mode: the same when want_w > 0 (checked from the header). */
 	float *dst;
 	int want_w, want_h;
 	const char *size_source;      /* "expected" / "manifest says" */
@@ -69,12 +73,12 @@ static int sink_begin(struct sink *s, int w, int h, int channels, enum facet_sam
 	s->w = w;
 	s->h = h;
 	s->type = type;
-	if (s->dst) {
-		if (w != s->want_w || h != s->want_h)
-			return facet_err_set(s->err, -EINVAL, "%s: %dx%d, %s %dx%d", s->path, w, h,
-					     s->size_source, s->want_w, s->want_h);
+	/* From the header, before a byte of pixel data is decoded. */
+	if ((s->dst || s->want_w > 0) && (w != s->want_w || h != s->want_h))
+		return facet_err_set(s->err, -EINVAL, "%s: %dx%d, %s %dx%d", s->path, w, h,
+				     s->size_source, s->want_w, s->want_h);
+	if (s->dst)
 		return 0;
-	}
 	s->img->data = malloc((size_t)w * (size_t)h * sample_size(type));
 	if (!s->img->data)
 		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
@@ -198,6 +202,9 @@ static int png_decode(struct png_ctx *c, png_structp png, png_infop info, struct
 				    : facet_err_set(s->err, -EINVAL, "%s: bad PNG: %s", c->path, c->msg);
 	png_set_read_fn(png, c, png_read_data);
 	png_set_user_limits(png, MAX_SIDE, MAX_SIDE);
+	/* Strict: "extra compressed data" and the like fail the read instead
+	 * of being skipped. */
+	png_set_benign_errors(png, 0);
 	png_read_info(png, info);
 	r = png_header_check(c, png, info, s);
 	if (r < 0)
@@ -240,6 +247,7 @@ static int png_read_file(FILE *f, struct sink *s)
 
 struct tiff_ctx {
 	char msg[200];
+	char warning[200];            /* the first warning (reading only) */
 };
 
 static int tiff_on_error(TIFF *tif, void *user, const char *module, const char *fmt, va_list ap)
@@ -254,11 +262,11 @@ static int tiff_on_error(TIFF *tif, void *user, const char *module, const char *
 
 static int tiff_on_warning(TIFF *tif, void *user, const char *module, const char *fmt, va_list ap)
 {
+	struct tiff_ctx *c = user;
 	(void)tif;
-	(void)user;
 	(void)module;
-	(void)fmt;
-	(void)ap;
+	if (c && !c->warning[0])
+		vsnprintf(c->warning, sizeof(c->warning), fmt, ap);
 	return 1;
 }
 
@@ -280,15 +288,17 @@ static void tiff_silence_globals(void)
 	}
 }
 
-static TIFF *tiff_open(const char *path, const char *mode, struct tiff_ctx *c, struct facet_err *err)
+/* fd (ours from here on: TIFFClose closes it) or, when fd < 0, path. */
+static TIFF *tiff_open_fd(int fd, const char *path, const char *mode, struct tiff_ctx *c,
+			  struct facet_err *err)
 {
 	int flags = mode[0] == 'r' ? O_RDONLY : O_WRONLY | O_CREAT | O_TRUNC;
 	TIFFOpenOptions *opts;
 	TIFF *tif;
-	int fd;
 
 	tiff_silence_globals();
-	fd = open(path, flags | O_CLOEXEC, 0644);
+	if (fd < 0)
+		fd = open(path, flags | O_CLOEXEC, 0644);
 	if (fd < 0) {
 		int e = errno;
 		facet_err_set(err, -e, "%s: %s", path, strerror(e));
@@ -309,6 +319,11 @@ static TIFF *tiff_open(const char *path, const char *mode, struct tiff_ctx *c, s
 		facet_err_set(err, -EINVAL, "%s: bad TIFF: %s", path, c->msg[0] ? c->msg : "cannot open");
 	}
 	return tif;
+}
+
+static TIFF *tiff_open(const char *path, const char *mode, struct tiff_ctx *c, struct facet_err *err)
+{
+	return tiff_open_fd(-1, path, mode, c, err);
 }
 
 static int tiff_fail(const struct tiff_ctx *c, struct sink *s, const char *what)
@@ -397,19 +412,39 @@ static int tiff_read_tiles(TIFF *tif, struct tiff_ctx *c, struct sink *s)
 	return r;
 }
 
-static int tiff_read_file(struct sink *s)
+/* What libtiff would read leniently: a photometric it guessed (a palette
+ * image without its colormap read as grey), more than one page. */
+static int tiff_strict(TIFF *tif, const struct tiff_ctx *c, struct sink *s)
+{
+	tdir_t pages;
+
+	if (strstr(c->warning, "hotometric") || strstr(c->warning, "olormap"))
+		return facet_err_set(s->err, -EINVAL, "%s: bad TIFF: %s", s->path, c->warning);
+	if (!TIFFGetField(tif, TIFFTAG_IMAGEWIDTH, &(uint32_t){ 0 }) ||
+	    !TIFFGetField(tif, TIFFTAG_IMAGELENGTH, &(uint32_t){ 0 }))
+		return facet_err_set(s->err, -EINVAL, "%s: bad TIFF: no image width or length", s->path);
+	pages = TIFFNumberOfDirectories(tif);
+	if (pages != 1)
+		return facet_err_set(s->err, -EINVAL, "%s: TIFF with %u pages, expected one image",
+				     s->path, (unsigned)pages);
+	return TIFFSetDirectory(tif, 0) ? 0 : tiff_fail(c, s, "directory");
+}
+
+static int tiff_read_file(struct sink *s, int fd)
 {
 	struct tiff_ctx c = { .msg = "" };
 	enum facet_sample_type type = FACET_SAMPLE_U8;
 	uint32_t w = 0, h = 0;
 	int spp = 1, r;
-	TIFF *tif = tiff_open(s->path, "r", &c, s->err);
+	TIFF *tif = tiff_open_fd(fd, s->path, "r", &c, s->err);
 
 	if (!tif)
 		return -EINVAL;
+	r = tiff_strict(tif, &c, s);
 	TIFFGetField(tif, TIFFTAG_IMAGEWIDTH, &w);
 	TIFFGetField(tif, TIFFTAG_IMAGELENGTH, &h);
-	r = tiff_sample_type(tif, s, &type, &spp);
+	if (r == 0)
+		r = tiff_sample_type(tif, s, &type, &spp);
 	if (r == 0)
 		r = sink_begin(s, (int)(w > MAX_SIDE ? MAX_SIDE + 1 : w),
 			       (int)(h > MAX_SIDE ? MAX_SIDE + 1 : h), spp, type);
@@ -498,6 +533,15 @@ static int pgm_read_file(FILE *f, struct sink *s)
 	r = check_dims(s->path, w, h, s->err);
 	if (r < 0)
 		return r;
+	/* The header says how big the file is: a maxval <= 255 over 16-bit
+	 * data (twice the bytes) or a cut-off file is caught before decoding. */
+	off_t at = ftello(f), need = (off_t)w * h * (maxval > 255 ? 2 : 1);
+	if (at < 0 || s->file_size - at != need)
+		return facet_err_set(s->err, -EINVAL,
+				     "%s: %s PGM: %ldx%ld with maxval %ld needs %lld bytes of pixel "
+				     "data, the file has %lld", s->path,
+				     s->file_size - at < need ? "truncated" : "oversized", w, h, maxval,
+				     (long long)need, (long long)(s->file_size - at));
 	r = sink_begin(s, (int)w, (int)h, 1, maxval > 255 ? FACET_SAMPLE_U16 : FACET_SAMPLE_U8);
 	return r < 0 ? r : pgm_read_rows(f, s, maxval);
 }
@@ -520,34 +564,81 @@ static enum file_kind sniff(const uint8_t *m, size_t n)
 	return KIND_UNKNOWN;
 }
 
-static int read_any(struct sink *s)
+static const char *file_type_name(mode_t m)
+{
+	return S_ISDIR(m) ? "a directory" : S_ISFIFO(m) ? "a FIFO" : S_ISSOCK(m) ? "a socket" :
+	       S_ISCHR(m) ? "a character device" : S_ISBLK(m) ? "a block device" : "not a plain file";
+}
+
+int facet_image_check_fd(int fd, const char *path, off_t *size, struct facet_err *err)
+{
+	struct stat st;
+
+	if (fstat(fd, &st) < 0) {
+		int e = errno;
+		return facet_err_set(err, -e, "%s: %s", path, strerror(e));
+	}
+	if (!S_ISREG(st.st_mode))
+		return facet_err_set(err, S_ISDIR(st.st_mode) ? -EISDIR : -EINVAL,
+				     "%s: %s, not an image file", path, file_type_name(st.st_mode));
+	if (st.st_size > FACET_IMAGE_FILE_MAX)
+		return facet_err_set(err, -EFBIG, "%s: %lld bytes, more than the %lld-byte limit for an "
+				     "image file", path, (long long)st.st_size,
+				     (long long)FACET_IMAGE_FILE_MAX);
+	if (size)
+		*size = st.st_size;
+	return 0;
+}
+
+/* Decodes the open file s->fd (a regular file: checked first, so a FIFO or
+ * device can never block the read). The decoders get their own duplicate. */
+static int decode_fd(struct sink *s)
 {
 	uint8_t magic[8];
-	size_t n;
-	int r;
-	FILE *f = fopen(s->path, "rbe");
+	ssize_t n;
+	int r, fd;
+	FILE *f;
 
-	if (!f) {
+	if ((r = facet_image_check_fd(s->fd, s->path, &s->file_size, s->err)) < 0)
+		return r;
+	n = pread(s->fd, magic, sizeof(magic), 0);
+	if (n < 0 || lseek(s->fd, 0, SEEK_SET) < 0) {
 		int e = errno;
 		return facet_err_set(s->err, -e, "%s: %s", s->path, strerror(e));
 	}
-	n = fread(magic, 1, sizeof(magic), f);
-	rewind(f);
-	switch (sniff(magic, n)) {
-	case KIND_PNG:
-		r = png_read_file(f, s);
-		break;
-	case KIND_PGM:
-		r = pgm_read_file(f, s);
-		break;
-	case KIND_TIFF:
-		r = tiff_read_file(s); /* libtiff opens its own descriptor */
-		break;
-	default:
-		r = facet_err_set(s->err, -EINVAL, "%s: %s", s->path,
-				  n == 0 ? "empty file" : "not a PNG, TIFF or PGM (P5) image");
+	enum file_kind kind = sniff(magic, (size_t)n);
+	if (kind == KIND_UNKNOWN)
+		return facet_err_set(s->err, -EINVAL, "%s: %s", s->path,
+				     n == 0 ? "empty file" : "not a PNG, TIFF or PGM (P5) image");
+	fd = fcntl(s->fd, F_DUPFD_CLOEXEC, 0);
+	if (fd < 0) {
+		int e = errno;
+		return facet_err_set(s->err, -e, "%s: %s", s->path, strerror(e));
 	}
+	if (kind == KIND_TIFF)
+		return tiff_read_file(s, fd); /* TIFFClose closes fd */
+	f = fdopen(fd, "rb");
+	if (!f) {
+		close(fd);
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	}
+	r = kind == KIND_PNG ? png_read_file(f, s) : pgm_read_file(f, s);
 	fclose(f);
+	return r;
+}
+
+/* By path: O_NONBLOCK so that opening a FIFO cannot block either. */
+static int read_any(struct sink *s)
+{
+	int r;
+
+	s->fd = open(s->path, O_RDONLY | O_CLOEXEC | O_NONBLOCK);
+	if (s->fd < 0) {
+		int e = errno;
+		return facet_err_set(s->err, -e, "%s: %s", s->path, strerror(e));
+	}
+	r = decode_fd(s);
+	close(s->fd);
 	return r;
 }
 
@@ -574,6 +665,42 @@ int facet_image_read_f32_ex(const char *path, int w, int h, float *dst, const ch
 int facet_image_read_f32(const char *path, int w, int h, float *dst, struct facet_err *err)
 {
 	return facet_image_read_f32_ex(path, w, h, dst, "expected", err);
+}
+
+int facet_image_read_expect(const char *path, int w, int h, const char *size_source,
+			    struct facet_image *img, struct facet_err *err)
+{
+	struct sink s = { .path = path, .err = err, .img = img, .want_w = w, .want_h = h,
+			  .size_source = size_source ? size_source : "expected" };
+	int r;
+
+	memset(img, 0, sizeof(*img));
+	r = read_any(&s);
+	if (r < 0)
+		facet_image_free(img);
+	return r;
+}
+
+int facet_image_read_fd(int fd, const char *path, int w, int h, const char *size_source,
+			struct facet_image *img, struct facet_err *err)
+{
+	struct sink s = { .path = path, .err = err, .fd = fd, .img = img, .want_w = w,
+			  .want_h = h, .size_source = size_source ? size_source : "expected" };
+	int r;
+
+	memset(img, 0, sizeof(*img));
+	r = decode_fd(&s);
+	if (r < 0)
+		facet_image_free(img);
+	return r;
+}
+
+int facet_image_read_f32_fd(int fd, const char *path, int w, int h, float *dst,
+			    const char *size_source, struct facet_err *err)
+{
+	struct sink s = { .path = path, .err = err, .fd = fd, .dst = dst, .want_w = w, .want_h = h,
+			  .size_source = size_source ? size_source : "expected" };
+	return decode_fd(&s);
 }
 
 void facet_image_free(struct facet_image *img)
@@ -790,14 +917,23 @@ const char *facet_image_type_name(enum facet_sample_type t)
  * own reader instead of loosening the frame checks. */
 int facet_map_read(const char *path, struct facet_image *img, struct facet_err *err)
 {
-	struct tiff_ctx c = { "" };
+	struct tiff_ctx c = { .msg = "" };
 	uint32_t w = 0, h = 0;
 	uint16_t spp = 1, bps = 0, fmt = SAMPLEFORMAT_UINT, planar = PLANARCONFIG_CONTIG;
 	TIFF *tif;
-	int r = 0;
+	int r = 0, fd;
 
 	memset(img, 0, sizeof(*img));
-	tif = tiff_open(path, "r", &c, err);
+	fd = open(path, O_RDONLY | O_CLOEXEC | O_NONBLOCK);
+	if (fd < 0) {
+		int e = errno;
+		return facet_err_set(err, -e, "%s: %s", path, strerror(e));
+	}
+	if ((r = facet_image_check_fd(fd, path, NULL, err)) < 0) {
+		close(fd);
+		return r;
+	}
+	tif = tiff_open_fd(fd, path, "r", &c, err);
 	if (!tif)
 		return -EINVAL;
 	TIFFGetField(tif, TIFFTAG_IMAGEWIDTH, &w);

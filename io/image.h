@@ -7,6 +7,7 @@
 #include <stdbool.h>
 #include <stdint.h>
 #include <stddef.h>
+#include <sys/types.h>
 
 #include "common/err.h"
 
@@ -35,6 +36,26 @@ int facet_image_read_f32(const char *path, int w, int h, float *dst, struct face
  * (e.g. "manifest says"; NULL = "expected"). */
 int facet_image_read_f32_ex(const char *path, int w, int h, float *dst, const char *size_source,
 			    struct facet_err *err);
+
+/* Same as facet_image_read, but the image must be w x h, checked from the
+ * header before anything is decoded or allocated (a 16384² mask for a
+ * 640x480 camera is refused from its first bytes). */
+int facet_image_read_expect(const char *path, int w, int h, const char *size_source,
+			    struct facet_image *img, struct facet_err *err);
+
+/* Decoding an already open file (the caller's: it stays open); path is for
+ * messages only. w <= 0 in facet_image_read_fd: any size. Frame sets open
+ * their files with openat (io/frameset.h) and decode them through these. */
+int facet_image_read_fd(int fd, const char *path, int w, int h, const char *size_source,
+			struct facet_image *img, struct facet_err *err);
+int facet_image_read_f32_fd(int fd, const char *path, int w, int h, float *dst,
+			    const char *size_source, struct facet_err *err);
+
+/* Every reader refuses what is not a regular file (FIFO, device,
+ * directory: never blocks) and files above this size. */
+#define FACET_IMAGE_FILE_MAX (2LL << 30)
+/* That check on an open descriptor; *size (if given) gets the file size. */
+int facet_image_check_fd(int fd, const char *path, off_t *size, struct facet_err *err);
 
 /* Releases img->data (img itself is the caller's); NULL is fine. */
 void facet_image_free(struct facet_image *img);

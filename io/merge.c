@@ -44,8 +44,7 @@ static int load_frame(struct merge_run *m, size_t i)
 
 	if (r < 0)
 		return r;
-	r = facet_image_read_f32_ex(path, m->fs->width, m->fs->height, m->frame, "manifest says",
-				    m->err);
+	r = facet_frameset_read_frame_f32(m->fs, i, m->frame, m->err);   /* openat, no symlinks */
 	if (r < 0)
 		return r;
 	for (size_t p = 0; p < m->npix; p++) {
@@ -285,7 +284,7 @@ static int apply_mask_image(const struct facet_config *cfg, int w, int h, uint8_
 
 	if (!cfg->sample.mask[0])
 		return 0;
-	if ((r = facet_image_read(cfg->sample.mask, &img, err)) < 0) {
+	if ((r = facet_image_read_expect(cfg->sample.mask, w, h, "frames are", &img, err)) < 0) {
 		facet_err_prefix(err, "[sample] mask");
 		return r;
 	}
