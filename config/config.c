@@ -262,6 +262,25 @@ static bool read_file_line(struct parser *p)
 }
 
 /* Next line into p->raw without its line break; false at the end. */
+/* Text only: UTF-8 (every value may end up in report.json or a socket
+ * reply) and no control characters but tab (nothing for a terminal to act
+ * on when a line is quoted back). A bad line is reported and skipped. */
+static void check_text(struct parser *p, size_t n)
+{
+	size_t at = 0;
+	bool utf8 = facet_utf8_valid(p->raw, n, &at);
+
+	if (utf8)
+		for (at = 0; at < n; at++)
+			if (((unsigned char)p->raw[at] < 0x20 && p->raw[at] != '\t') || p->raw[at] == 0x7f)
+				break;
+	if (utf8 && at == n)
+		return;
+	add_error(p, p->line, "line", "%s (byte 0x%02x at column %zu)",
+		  utf8 ? "control character" : "not valid UTF-8", (unsigned char)p->raw[at], at + 1);
+	p->raw[0] = 0;
+}
+
 static bool next_line(struct parser *p)
 {
 	size_t n;
@@ -272,6 +291,7 @@ static bool next_line(struct parser *p)
 	n = strlen(p->raw);
 	while (n && (p->raw[n - 1] == '\n' || p->raw[n - 1] == '\r'))
 		p->raw[--n] = 0;
+	check_text(p, n);
 	return true;
 }
 

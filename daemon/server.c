@@ -49,6 +49,7 @@ struct facetd_server {
 	sd_event_source *listen_src;
 	sd_event_source *pause_timer;  /* out of fds: accept paused for a moment */
 	bool emfile_logged;
+	uint64_t evict_logged_usec;    /* last "evicting" warning */
 	struct client *clients;
 	unsigned n_clients;
 	uint64_t idle_usec;
@@ -408,6 +409,18 @@ static void pause_accept(struct facetd_server *s, int e)
 	sd_event_source_set_enabled(s->pause_timer, SD_EVENT_ONESHOT);
 }
 
+/* Once a minute at most: it repeats for every connection while it lasts. */
+static void log_evicting(struct facetd_server *s, int e)
+{
+	uint64_t now = now_usec();
+
+	if (s->evict_logged_usec && now - s->evict_logged_usec < 60000000ULL)
+		return;
+	s->evict_logged_usec = now;
+	log_warn("accept: %s: evicting the longest-idle client for each new one (%u clients)",
+		 strerror(e), s->n_clients);
+}
+
 static int on_listen(sd_event_source *src, int fd, uint32_t revents, void *user)
 {
 	struct facetd_server *s = user;
@@ -418,8 +431,12 @@ static int on_listen(sd_event_source *src, int fd, uint32_t revents, void *user)
 		int cfd = accept4(fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
 		if (cfd < 0) {
 			/* Out of descriptors counts as a full table. */
-			if ((errno == EMFILE || errno == ENFILE) && evict_stalest(s))
+			int e = errno;
+			if ((e == EMFILE || e == ENFILE) && evict_stalest(s)) {
+				log_evicting(s, e);
 				continue;
+			}
+			errno = e;
 			if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM)
 				pause_accept(s, errno);
 			else if (errno != EAGAIN && errno != EINTR && errno != ECONNABORTED)

@@ -169,7 +169,7 @@ sleep 1.2
 cpu1=$(awk '{print $14 + $15}' /proc/$epid/stat)
 wait $hpid
 check "out of fds (ulimit -n 40, 60 clients): no busy loop ($((cpu1 - cpu0)) ticks in 1.2 s)" [ $((cpu1 - cpu0)) -lt 30 ]
-n=$(grep -c "pausing new connections" "$T/small/facetd.log")
+n=$(grep -c "evicting the longest-idle client" "$T/small/facetd.log")
 check "  logged once ($n)" [ "$n" -eq 1 ]
 ok_after=0
 for _ in $(seq 40); do "$FACET" status --socket "$S" >/dev/null 2>&1 && { ok_after=1; break; }; sleep 0.1; done
