@@ -28,5 +28,8 @@ json_t *facetd_result_json(const struct facetd_result *r);
 /* {"ok", "id", "result"[, "error"]}: the late reply of measure wait=true. */
 json_t *facetd_result_reply(const struct facetd_result *r);
 json_t *facetd_error_reply(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+/* {"ok":false,"error":"internal error: cannot build the reply"}; NULL only
+ * when out of memory. */
+json_t *facetd_internal_error_reply(void);
 
 #endif
