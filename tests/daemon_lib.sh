@@ -73,3 +73,10 @@ finish() {
 	echo "$pass passed, $fail failed"
 	[ $fail -eq 0 ]
 }
+
+# A free TCP port on 127.0.0.1 (the kernel's choice; released at once).
+free_port() { $PY -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+# http_conf NAME FILE PORT [extra [http] lines]: conf with an [http] group serving the page.
+http_conf() {
+	conf "$1" "$2" "$(printf '\n[http]\nlisten = 127.0.0.1:%s\nweb_dir = %s/web\n%b' "$3" "$top" "${4:-}")\n"
+}
