@@ -126,7 +126,7 @@ struct facet_http_cfg {
 	char token_file[FACET_PATH_MAX];  /* bearer token; required off loopback */
 	char tls_cert[FACET_PATH_MAX], tls_key[FACET_PATH_MAX];  /* both or neither: HTTPS */
 	char web_dir[FACET_PATH_MAX]; /* the page's files; "" = installed ones (extension) */
-	double live_fps;              /* live view frames per second, default 10 (extension) */
+	double live_fps;              /* live view frames per second, default 15 (extension) */
 	int max_connections;          /* default 256 (extension) */
 };
 

@@ -171,7 +171,7 @@ const struct cfg_key facet_cfg_keys[] = {
 	{ G_HTTP, "web_dir", T_STRING, KF_PATH, 0, 0, C(http.web_dir), CSZ(http.web_dir), 0, 0,
 	  NULL, "", "directory of the web page's files (empty: the installed ones)" },
 	{ G_HTTP, "live_fps", T_DOUBLE, KF_MIN_EXCL, 0, 60, C(http.live_fps), 0, 0, 0,
-	  NULL, "10", "frames per second of the live view" },
+	  NULL, "15", "frames per second of the live view" },
 	{ G_HTTP, "max_connections", T_INT, 0, 1, 4096, C(http.max_connections), 0, 0, 0,
 	  NULL, "256", "HTTP connections served at once (more are refused)" },
 };

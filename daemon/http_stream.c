@@ -245,6 +245,8 @@ void http_on_changed(void *user, const struct facetd_snapshot *s)
 
 	if ((int)s->state != h->last_state || !s->current_id) {
 		json_t *st = facetd_status_json(h->ctl);
+		if ((int)s->state != h->last_state && h->live_timer)   /* pause or resume at once */
+			sd_event_source_set_time_relative(h->live_timer, 0);
 		h->last_state = (int)s->state;
 		broadcast(h, "state", st);
 	}

@@ -131,7 +131,8 @@ def main_page(d, url, shots, sample):
           first is not None and rows_after == rows_before + 1)
     pts = d.find_element(By.ID, "trend").get_attribute("data-points")
     check("trend plot drawn for the sample (%s points)" % pts, pts is not None and int(pts) >= 1)
-    wait_for(lambda: d.find_element(By.ID, "live-paused").get_attribute("hidden"), timeout=10)
+    live = wait_for(lambda: d.find_element(By.ID, "live").get_attribute("data-state") == "live", timeout=10)
+    check("live view back after the measurement", bool(live))
     d.save_screenshot(os.path.join(shots, "4-result-history.png"))
 
 
