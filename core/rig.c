@@ -155,7 +155,7 @@ fail:
 /* ---- recording ---- */
 
 /* Errors of a write that say the filesystem failed, not the data. */
-static bool storage_errno(int r)
+bool facet_storage_errno(int r)
 {
 	return r == -ENOSPC || r == -EIO || r == -EROFS || r == -EDQUOT || r == -EFBIG;
 }
@@ -221,16 +221,16 @@ static int record_into(struct facet_rig *rig, const char *tmp, const struct face
 	int r = facet_frameset_writer_new(tmp, cc->width, cc->height, cc->bit_depth, &w, err);
 
 	if (r < 0) {
-		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 		return r;
 	}
 	sink.user = w;
 	r = facet_sequence_run(rig->cam, rig->lights, rig->cfg, &rig->seq, &sink, hooks, c, &rig->fault, err);
 	if (r == 0 && (r = facet_frameset_writer_finish(w, err)) < 0)
-		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 	facet_frameset_writer_free(w);
 	if (r == 0 && (r = write_config(rig->cfg, tmp, err)) < 0)
-		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 	return r;
 }
 
@@ -248,11 +248,11 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 	/* Refuses an existing dir; a missing parent is named. */
 	r = facet_tmpdir_create(dir, tmp, sizeof(tmp), err);
 	if (r < 0) {
-		rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 	} else {
 		r = record_into(rig, tmp, hooks, counters, err);
 		if (r == 0 && (r = facet_tmpdir_commit(tmp, dir, err)) < 0)
-			rig->fault = storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+			rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 		if (r < 0)
 			facet_rmtree(tmp);
 	}

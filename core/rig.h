@@ -42,6 +42,10 @@ int facet_rig_light_state(const struct facet_rig *rig);
  * the free space), FACET_ACQ_OTHER, or FACET_ACQ_OK. */
 enum facet_acq_fault facet_rig_fault(const struct facet_rig *rig);
 
+/* ENOSPC, EIO, EROFS, EDQUOT, EFBIG: what a write to a failing or full
+ * filesystem returns. */
+bool facet_storage_errno(int r);
+
 /* Appends the free space of the filesystem holding path (or its nearest
  * existing parent) to err's message: " (results filesystem /srv/results:
  * 0.0 MiB free of 64.0 MiB)". For write errors outside the rig (fit

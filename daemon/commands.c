@@ -11,6 +11,7 @@
 
 #include "daemon/facetd.h"
 #include "daemon/log.h"
+#include "drivers/light.h"   /* FACET_LIGHT_UNKNOWN */
 
 json_t *facetd_error_reply(const char *fmt, ...)
 {
@@ -72,6 +73,9 @@ json_t *facetd_result_json(const struct facetd_result *r)
 
 static json_t *light_name(const struct facetd *d, bool known, int index)
 {
+	/* A line that cannot be read, or a failed switch: say so, never "off". */
+	if (known && index == FACET_LIGHT_UNKNOWN)
+		return json_string("unknown");
 	if (!known || index < 0 || index >= d->cfg->n_lights)
 		return json_null();
 	return json_string(d->cfg->lights[index].id);

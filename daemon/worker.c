@@ -108,11 +108,31 @@ static int fit_progress(const char *stage, size_t done, size_t total, void *user
 	return 0;
 }
 
-static bool is_device_loss(int r)
+/* Which failures mean the rig must go (core/rig.h says which part
+ * failed, so a full results disk is not taken for a lost camera): the
+ * camera (reopen it), or the LEDs in an unknown state (a fault until a
+ * reopen switches them all off). Storage and other errors keep the rig. */
+static bool rig_must_go(const struct facet_rig *rig)
 {
-	/* A camera that stops delivering (unplugged GigE, hung USB) times out:
-	 * reopening is the only cure, as for a device that is gone. */
-	return r == -ENODEV || r == -ENXIO || r == -EIO || r == -ESHUTDOWN || r == -ETIMEDOUT;
+	enum facet_acq_fault f = facet_rig_fault(rig);
+	return f == FACET_ACQ_CAMERA || f == FACET_ACQ_LIGHTS ||
+	       facet_rig_light_state(rig) == FACET_LIGHT_UNKNOWN;
+}
+
+/* Drops the rig after a fault (w->mtx held, no job using it): closing
+ * switches every LED off once more; the loop reopens with back-off. */
+static void drop_rig(struct facetd_worker *w, const char *reason)
+{
+	bool lights = facet_rig_fault(w->rig) == FACET_ACQ_LIGHTS ||
+		      facet_rig_light_state(w->rig) == FACET_LIGHT_UNKNOWN;
+
+	facet_rig_close(w->rig);
+	w->rig = NULL;
+	w->snap.state = FACETD_FAULT;
+	snprintf(w->snap.fault, sizeof(w->snap.fault), "%s%.480s", lights ? "lights: " : "", reason);
+	w->snap.describe[0] = '\0';
+	w->snap.open_seq++;
+	wake(w);
 }
 
 static void run_open(struct facetd_worker *w)
@@ -156,7 +176,8 @@ static void run_open(struct facetd_worker *w)
 
 /* Record into TMP/frames, fit into TMP, commit TMP as FINAL. */
 static int measure_into(struct facetd_worker *w, const char *sample, const char *tmp,
-			const char *final, struct facetd_result *res, struct facet_err *err)
+			const char *final, struct facetd_result *res, bool *in_record,
+			struct facet_err *err)
 {
 	const struct facet_config *cfg = w->cfg;
 	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag };
@@ -170,8 +191,10 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	memset(&counters, 0, sizeof(counters));
 	snprintf(frames, sizeof(frames), "%s/frames", tmp);
 	r = facet_rig_record(w->rig, frames, &hooks, &counters, err);
-	if (r < 0)
+	if (r < 0) {
+		*in_record = true;     /* facet_rig_fault() says which part */
 		return r;
+	}
 	if (facet_acq_counters_json(&counters, acq_json, sizeof(acq_json)) == 0)
 		opts.acquisition_json = acq_json;
 	r = facet_pipeline_fit_into(frames, cfg, tmp, &opts, &res->summary, err);
@@ -205,7 +228,7 @@ static void run_measure(struct facetd_worker *w)
 	struct facet_err err = { "" };
 	char tmp[FACET_PATH_MAX + 64] = "", final[FACET_PATH_MAX];
 	int64_t t0 = mono_ns();
-	bool lost = false;
+	bool lost = false, in_record = false;
 	int r;
 
 	memset(&res, 0, sizeof(res));
@@ -225,7 +248,7 @@ static void run_measure(struct facetd_worker *w)
 	if (r == 0)
 		r = facet_tmpdir_create(final, tmp, sizeof(tmp), &err);
 	if (r == 0) {
-		r = measure_into(w, res.sample, tmp, final, &res, &err);
+		r = measure_into(w, res.sample, tmp, final, &res, &in_record, &err);
 		if (r < 0)
 			facet_rmtree(tmp);
 	}
@@ -243,9 +266,13 @@ static void run_measure(struct facetd_worker *w)
 		log_notice("measurement %llu aborted after %.2f s; no result kept",
 			   (unsigned long long)res.id, res.seconds);
 	} else {
+		/* A write error outside the recording (fit outputs, commit) on
+		 * the results filesystem: say how much room is left there. */
+		if (!in_record && facet_storage_errno(r))
+			facet_storage_note(&err, cfg->output.directory);
 		snprintf(res.error, sizeof(res.error), "%s", err.msg[0] ? err.msg : strerror(-r));
 		log_err("measurement %llu failed: %s", (unsigned long long)res.id, res.error);
-		lost = is_device_loss(r);
+		lost = in_record && rig_must_go(w->rig);
 	}
 
 	pthread_mutex_lock(&w->mtx);
@@ -262,15 +289,8 @@ static void run_measure(struct facetd_worker *w)
 		w->snap.n_aborted++;
 	else
 		w->snap.n_failed++;
-	if (lost) {
-		/* The device went away: drop the rig; the loop reopens it. */
-		facet_rig_close(w->rig);
-		w->rig = NULL;
-		w->snap.state = FACETD_FAULT;
-		snprintf(w->snap.fault, sizeof(w->snap.fault), "%s", res.error);
-		w->snap.describe[0] = '\0';
-		w->snap.open_seq++;
-	}
+	if (lost)
+		drop_rig(w, res.error);   /* the loop reopens it */
 	pthread_mutex_unlock(&w->mtx);
 }
 
@@ -460,8 +480,8 @@ int facetd_worker_light(struct facetd_worker *w, int index, struct facet_err *er
 				  w->job == JOB_MEASURE ? "measurement" : "camera open");
 	else if (!w->rig)
 		r = facet_err_set(err, -ENODEV, "no rig: %s", w->snap.fault);
-	else
-		r = facet_rig_light(w->rig, index, err);
+	else if ((r = facet_rig_light(w->rig, index, err)) < 0 && rig_must_go(w->rig))
+		drop_rig(w, err ? err->msg : "switching failed");    /* LED state unknown: a fault, retried by reopening */
 	pthread_mutex_unlock(&w->mtx);
 	return r;
 }
@@ -483,7 +503,7 @@ void facetd_worker_snapshot(struct facetd_worker *w, struct facetd_snapshot *s)
 	if (!w->running) {
 		/* No rig: its lines were released with every LED off. */
 		s->lights_known = true;
-		s->light = w->rig ? facet_rig_light_state(w->rig) : -1;
+		s->light = w->rig ? facet_rig_light_state(w->rig) : -1;   /* may be FACET_LIGHT_UNKNOWN */
 	} else if (w->sim_lights) {
 		s->lights_known = true;
 		s->light = facet_sim_lights_current();
