@@ -14,15 +14,19 @@
  * where broadcasts are unwelcome. This driver never lists devices itself.
  *
  * Freshness: with a software trigger the exposure cannot begin before the
- * trigger, so the trigger time is the frame's exposure-start bound and
- * timestamps are trustworthy. Free-running, host timestamps only say when
+ * trigger. Each frame is matched to the trigger it answered by the
+ * camera's own frame id, not by arrival order: the first frame of a
+ * stream answers the first trigger, and frame id base + k the k-th; its
+ * ts_start_ns is that trigger's time (FACET_TS_TRIGGER). A frame that
+ * arrives late (after its wait timed out, or in the next step) thus
+ * carries its own, earlier trigger time and the sequencer rejects it. A
+ * trigger the camera missed makes later frames map to earlier triggers,
+ * which only discards more. Free-running, host timestamps only say when
  * the first packet arrived, which bounds the exposure start from above,
- * not below: caps say untrustworthy and the sequencer counts
- * pipeline_depth = buffers + 2 frames (queued, in transfer, exposing).
- * Triggered, buffers that arrived since the last frame are flushed before
- * each trigger, and after a timeout the driver waits 50 ms and flushes
- * again, so a late frame is not taken for the next trigger's; one later
- * than that would still be (frame ids are not matched to triggers). */
+ * not below: caps say FACET_TS_ARRIVAL and the sequencer counts
+ * pipeline_depth = buffers + camera_frames + 2 frames (queued, held in the
+ * camera, in transfer, exposing). A failed buffer (status not SUCCESS) is
+ * an incomplete frame: its frame id (often 0) is not taken as a wrap. */
 #include <arv.h>
 #include <errno.h>
 #include <stdatomic.h>
@@ -39,6 +43,8 @@
 #define PFNC_MONO12P 0x010c0047u
 
 enum trig_mode { TRIG_AUTO, TRIG_ON, TRIG_OFF };
+
+#define ARV_TRIG_RING 256            /* trigger times kept for matching */
 
 struct arv_opts {
 	char id[256];
@@ -70,7 +76,11 @@ struct arv_cam {
 	uint16_t *out;
 	uint64_t seq_base, last_raw_id;  /* 16-bit GV frame ids unwrapped */
 	bool have_id;
-	int64_t trigger_ns;          /* last trigger, CLOCK_MONOTONIC */
+	/* Triggers of this stream, CLOCK_MONOTONIC, and the frame id of the
+	 * frame that answered trigger 0. */
+	int64_t trig_ns[ARV_TRIG_RING];
+	uint64_t n_triggers, base_id;
+	bool have_base;
 	uint64_t st_completed, st_failures, st_underruns, st_missing;  /* of closed streams */
 	char text[512];
 };
@@ -407,6 +417,8 @@ static int arv_start(void *priv, struct facet_err *err)
 	for (long i = 0; i < a->opt.buffers; i++)
 		arv_stream_push_buffer(a->stream, arv_buffer_new_allocate(payload));
 	a->have_id = false;
+	a->have_base = false;
+	a->n_triggers = 0;
 	arv_camera_start_acquisition(a->camera, &ge);
 	if (gerr(a, &ge, err, "AcquisitionStart", &rc)) {
 		g_clear_object(&a->stream);
@@ -433,15 +445,6 @@ static int arv_stop(void *priv)
 	return 0;
 }
 
-/* Stale buffers from earlier triggers (delivered after their timeout)
- * are returned to the stream before the next trigger. */
-static void flush_output(struct arv_cam *a)
-{
-	ArvBuffer *b;
-	while ((b = arv_stream_try_pop_buffer(a->stream)))
-		arv_stream_push_buffer(a->stream, b);
-}
-
 static int arv_trigger(void *priv, struct facet_err *err)
 {
 	struct arv_cam *a = priv;
@@ -450,16 +453,10 @@ static int arv_trigger(void *priv, struct facet_err *err)
 
 	if (!a->triggered)
 		return 0;            /* free-running: nothing to do per frame */
-	flush_output(a);
-	if (a->last_timed_out) {
-		/* The frame of the last trigger may still be on its way; were it
-		 * to arrive during the next wait it would pass for the next
-		 * trigger's frame. Give it time to land, then drop it. */
-		struct timespec ts = { .tv_sec = 0, .tv_nsec = 50 * 1000000L };
-		nanosleep(&ts, NULL);
-		flush_output(a);
-	}
-	a->trigger_ns = mono_ns();
+	/* Frames of earlier triggers still queued are not flushed: each
+	 * carries its own trigger's time and the sequencer judges it. */
+	a->trig_ns[a->n_triggers % ARV_TRIG_RING] = mono_ns();
+	a->n_triggers++;
 	arv_camera_software_trigger(a->camera, &ge);
 	gerr(a, &ge, err, "TriggerSoftware", &rc);
 	return rc;
@@ -519,23 +516,43 @@ static bool convert(struct arv_cam *a, const uint8_t *data, size_t size)
 	return true;
 }
 
+/* Time of the trigger that frame id u answered, -1 when unknown. */
+static int64_t trigger_of(struct arv_cam *a, uint64_t u)
+{
+	uint64_t k;
+
+	if (!a->have_base) {
+		a->have_base = true;
+		a->base_id = u;
+	}
+	if (u < a->base_id)
+		return -1;
+	k = u - a->base_id;
+	if (k >= a->n_triggers || a->n_triggers - k > ARV_TRIG_RING)
+		return -1;
+	return a->trig_ns[k % ARV_TRIG_RING];
+}
+
 static void fill_frame(struct arv_cam *a, ArvBuffer *b, struct facet_frame *f)
 {
 	size_t size = 0;
 	const uint8_t *data = arv_buffer_get_image_data(b, &size);
 	int64_t sys = (int64_t)arv_buffer_get_system_timestamp(b);
 
-	f->sequence = unwrap_id(a, arv_buffer_get_frame_id(b));
+	bool ok = arv_buffer_get_status(b) == ARV_BUFFER_STATUS_SUCCESS;
+
+	/* A failed buffer's id says nothing (often 0): no wrap, no gap. */
+	f->sequence = ok ? unwrap_id(a, arv_buffer_get_frame_id(b)) : a->seq_base + a->last_raw_id;
 	/* Host time of arrival, moved from CLOCK_REALTIME to CLOCK_MONOTONIC. */
 	f->ts_end_ns = sys > 0 ? sys - (real_ns() - mono_ns()) : -1;
-	f->ts_start_ns = a->triggered ? a->trigger_ns : -1;
+	f->ts_start_ns = ok && a->triggered ? trigger_of(a, f->sequence) : -1;
 	f->exposure_us = 0;          /* per-frame value unknown (no chunk data) */
 	f->gain_db = a->gain_db;
 	f->light = -2;
 	f->width = a->width;
 	f->height = a->height;
 	f->pixels = a->out;
-	if (arv_buffer_get_status(b) != ARV_BUFFER_STATUS_SUCCESS || !data ||
+	if (!ok || !data ||
 	    arv_buffer_get_image_width(b) != a->width || arv_buffer_get_image_height(b) != a->height ||
 	    !convert(a, data, size))
 		f->status = FACET_FRAME_INCOMPLETE;

@@ -42,6 +42,7 @@ struct env {
 	ArvGvFakeCamera *gv;
 	ArvFakeCamera *fake;
 	int kill_after;              /* progress count at which to stop the camera */
+	int late_every, late_ms;     /* every late_every-th frame leaves late_ms late */
 	/* What the fake produced: frames and the times of the first and last. */
 	volatile int fills;
 	volatile double first_fill, last_fill;
@@ -89,6 +90,12 @@ static void fill(ArvBuffer *buffer, void *user, guint32 exposure_us, guint32 gai
 	if (e->fills++ == 0)
 		e->first_fill = t;
 	e->last_fill = t;
+	/* Exposed now, under this LED; delivered late_ms later (the fake
+	 * camera's thread, and so every later trigger, waits too). */
+	if (e->late_every && e->fills % e->late_every == 0) {
+		struct timespec ts = { 0, (long)e->late_ms * 1000000L };
+		nanosleep(&ts, NULL);
+	}
 }
 
 static int setup(void **state)
@@ -300,8 +307,45 @@ static void test_16_led_measurement_free_running(void **state)
 	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
 		fail_msg("recorded set differs: %s", why);
 	assert_int_equal(c.kept, 17);
-	/* buffers (4) + 2 discarded after each of the 17 changes. */
-	assert_int_equal(c.stale_rejected, 17 * 6);
+	/* buffers (4) + camera_frames (2) + 2 discarded after each of the 17
+	 * changes. */
+	assert_int_equal(c.stale_rejected, 17 * 8);
+}
+
+/* Triggered frames that arrive after their wait timed out (every 4th is
+ * 150 ms late against a 60 ms timeout): each is matched to its own
+ * trigger by frame id, so one that lands after the next LED switch is
+ * rejected by its trigger time instead of passing for the new LED's. The
+ * recording must still equal the source bit for bit. */
+static void test_late_triggered_frames(void **state)
+{
+	struct env *e = need_camera(state);
+	struct facet_config *cfg = load(e, "127.0.0.1", 60);
+	struct facet_rig *rig = NULL;
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+	char why[512] = "";
+
+	cfg->acquisition.max_retries = 20;
+	e->late_every = 4;
+	e->late_ms = 150;
+	if (acq_fixture_write_set(e->src, &e->fx, &err) < 0)
+		fail_msg("fixture: %s", err.msg);
+	if (facet_rig_open(cfg, &rig, &err) < 0)
+		fail_msg("open: %s", err.msg);
+	if (facet_rig_record(rig, e->out, NULL, &c, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	e->late_every = 0;
+	print_message("late triggered frames, 17 states x 2 exposures: kept %llu captured %llu stale %llu "
+		      "timeouts %llu\n", (unsigned long long)c.kept, (unsigned long long)c.captured,
+		      (unsigned long long)c.stale_rejected, (unsigned long long)c.timeouts);
+	facet_rig_close(rig);
+	facet_config_free(cfg);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("recorded set differs: %s", why);
+	assert_int_equal(c.kept, 17 * 2);
+	assert_true(c.timeouts > 0);          /* frames were late indeed */
+	assert_true(c.stale_rejected > 0);    /* and some of them came after a switch */
 }
 
 /* The rig checks [camera] against the camera's capabilities at open. */
@@ -424,6 +468,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_free_running_rate, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_16_led_measurement_free_running, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_caps_checked_at_open, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_late_triggered_frames, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_camera_killed_triggered, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_camera_killed_free_running, setup, teardown),
 	};
