@@ -1080,6 +1080,32 @@ static void test_bayer_to_luminance(void **state)
 	close_checked(priv);
 }
 
+/* The conversion is centred on each pixel: an impulse spreads
+ * symmetrically around its own position (the 3x3 binomial kernel), not
+ * into the 2x2 block to its lower right; a uniform mosaic gives
+ * (R + 2G + B) / 4 everywhere, borders included. */
+static void test_bayer_centred(void **state)
+{
+	(void)state;
+	enum { N = 6 };
+	uint16_t raw[N * N] = { 0 }, out[N * N];
+	raw[2 * N + 2] = 1600;
+	facet_bayer_to_luminance(raw, N, N, out);
+	for (int y = 0; y < N; y++)
+		for (int x = 0; x < N; x++) {
+			int dx = abs(x - 2), dy = abs(y - 2);
+			int want = dx > 1 || dy > 1 ? 0 : 1600 * (dx ? 1 : 2) * (dy ? 1 : 2) / 16;
+			if (out[y * N + x] != want)
+				fail_msg("impulse at (2,2): out(%d,%d) = %u, expected %d", x, y, out[y * N + x], want);
+		}
+	for (int y = 0; y < N; y++)
+		for (int x = 0; x < N; x++)
+			raw[y * N + x] = (uint16_t)(!(y & 1) && !(x & 1) ? 1000 : (y & 1) && (x & 1) ? 3000 : 2000);
+	facet_bayer_to_luminance(raw, N, N, out);
+	for (int i = 0; i < N * N; i++)
+		assert_int_equal(out[i], (1000 + 2 * 2000 + 3000) / 4);
+}
+
 static void test_untrustworthy_timestamps(void **state)
 {
 	(void)state;
@@ -1300,6 +1326,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_exposure_and_gain_controls, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_not_capture_device, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_bayer_to_luminance, setup, teardown),
+		cmocka_unit_test(test_bayer_centred),
 		cmocka_unit_test_setup_teardown(test_untrustworthy_timestamps, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_throughput, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_loop_rolling_readout, setup, teardown),
