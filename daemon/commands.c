@@ -13,6 +13,7 @@
 #include "common/parse.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
+#include "drivers/light.h"   /* FACET_LIGHT_UNKNOWN */
 
 json_t *facetd_internal_error_reply(void)
 {
@@ -98,6 +99,9 @@ json_t *facetd_result_reply(const struct facetd_result *r)
 
 static json_t *light_name(const struct facet_config *cfg, bool known, int index)
 {
+	/* A line that cannot be read, or a failed switch: say so, never "off". */
+	if (known && index == FACET_LIGHT_UNKNOWN)
+		return json_string("unknown");
 	if (!known || index < 0 || index >= cfg->n_lights)
 		return json_null();
 	return json_string(cfg->lights[index].id);
