@@ -51,6 +51,7 @@ struct light_soa {
 /* Per-thread scratch, allocated once (no per-pixel allocation). */
 struct scratch {
 	double *A, *B, *a, *w, *S, *e, *ek, *lx, *ly, *lz, *E, *F;
+	double *wn;               /* weights from the noise alone (no model-error floor) */
 	double *gridE;            /* [MAX_GRID][stride]: e at each grid point */
 	size_t stride;
 	void *block;
@@ -131,16 +132,16 @@ static int scratch_init(struct scratch *s, int n)
 {
 	/* Rounded up so each array starts 64-byte aligned. */
 	size_t stride = ((size_t)n + 7) & ~(size_t)7;
-	size_t total = stride * (12 + MAX_GRID);
+	size_t total = stride * (13 + MAX_GRID);
 	double *block = aligned_alloc(64, total * sizeof(double));
 	double **arrays[] = { &s->A, &s->B, &s->a, &s->w, &s->S, &s->e,
-			      &s->ek, &s->lx, &s->ly, &s->lz, &s->E, &s->F };
+			      &s->ek, &s->lx, &s->ly, &s->lz, &s->E, &s->F, &s->wn };
 	if (!block)
 		return -ENOMEM;
 	memset(block, 0, total * sizeof(double));
 	for (size_t i = 0; i < sizeof(arrays) / sizeof(arrays[0]); i++)
 		*arrays[i] = block + i * stride;
-	s->gridE = block + 12 * stride;
+	s->gridE = block + 13 * stride;
 	s->stride = stride;
 	s->block = block;
 	return 0;
@@ -277,6 +278,11 @@ FK_INLINE int gather_signal(const struct fit_job *job, size_t pix, struct scratc
 		fk_v4d wj = num / safe;
 		*(fk_v4d *)__builtin_assume_aligned(w + j, 32) =
 			(fk_v4d)((__typeof__(zero < S4))valid & (__typeof__(zero < S4))wj);
+		fk_v4d safe_n = (fk_v4d)(((__typeof__(zero < S4))valid & (__typeof__(zero < S4))noise_T2) |
+					 (~(__typeof__(zero < S4))valid & (__typeof__(zero < S4))(zero + 1.0)));
+		fk_v4d wnj = num / safe_n;
+		*(fk_v4d *)__builtin_assume_aligned(s->wn + j, 32) =
+			(fk_v4d)((__typeof__(zero < S4))valid & (__typeof__(zero < S4))wnj);
 		snr_hit += (fk_v4d)((__typeof__(zero < S4))((ST * ST > 25.0 * noise_T2) & (Tj > zero)) &
 				    (__typeof__(zero < S4))(zero + 1.0));
 	}
@@ -625,6 +631,7 @@ struct pixel_verdict {
 	double q, t, sigma_err;     /* q = k_s c(sigma), t = 1/sigma^2 */
 	int bound;                  /* -1 at sigma_max, +1 at sigma_min, 0 inside */
 	int n_peak;                 /* samples near the peak */
+	int structured;             /* structured_residual() */
 	double smax, bmax;          /* peak_scales() */
 };
 
@@ -639,7 +646,7 @@ FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel
 			    double sigma)
 {
 	double chi2_red = v->dof > 0 ? v->chi2 / v->dof : 1.0;
-	if (v->dof > 0 && chi2_red > st->max_chi2_red)
+	if ((v->dof > 0 && chi2_red > st->max_chi2_red) || v->structured)
 		return FACET_PX_MISMATCH;
 	if (!(v->q > 0) || v->chi2_diffuse - v->chi2 < 9.0 * fmax(1.0, chi2_red))
 		return FACET_PX_NO_LOBE;
@@ -650,6 +657,46 @@ FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel
 	if (!(v->sigma_err <= st->max_sigma_rel_err * sigma))
 		return FACET_PX_NOT_SAMPLED;
 	return FACET_PX_SIGMA_DEFINED;
+}
+
+/* Model mismatch the chi^2 cannot see when the model-error floor
+ * dominates the weights: residuals larger than the noise (reduced chi^2
+ * under the noise-only weights above 2) that are ordered along alpha (a
+ * Wald–Wolfowitz runs test of their signs, samples sorted by alpha, finds
+ * fewer runs than chance at z < -3). A second, broader lobe, or a lobe
+ * shape the model does not have, leaves exactly that: a band of alpha
+ * where the data lie above the fit. Random errors (per-light calibration,
+ * noise) do not. */
+FK_INLINE int structured_residual(int n, const struct scratch *s, const double *w, double kd,
+				  double q, int dof)
+{
+	int idx[FACET_FIT_MAX_LIGHTS], m = 0, npos = 0, runs = 1;
+	double r[FACET_FIT_MAX_LIGHTS], chi2n = 0;
+	for (int j = 0; j < n; j++) {
+		if (!(w[j] > 0))
+			continue;
+		r[j] = s->S[j] - kd * s->A[j] - q * s->B[j] * s->ek[j];
+		chi2n += s->wn[j] * r[j] * r[j];
+		npos += r[j] > 0;
+		idx[m++] = j;
+	}
+	if (m < 10 || dof <= 0 || !(chi2n > 2.0 * dof))
+		return 0;
+	for (int i = 1; i < m; i++) {
+		int v = idx[i], k = i - 1;
+		while (k >= 0 && s->a[idx[k]] > s->a[v]) {
+			idx[k + 1] = idx[k];
+			k--;
+		}
+		idx[k + 1] = v;
+	}
+	for (int i = 1; i < m; i++)
+		runs += (r[idx[i]] > 0) != (r[idx[i - 1]] > 0);
+	int nneg = m - npos;
+	if (npos == 0 || nneg == 0)
+		return 1;
+	double mu = 2.0 * npos * nneg / m + 1.0, var = (mu - 1) * (mu - 2) / (m - 1);
+	return var > 0 && (runs - mu) / sqrt(var) < -3.0;
 }
 
 /* A double that is a finite float32, or NaN. */
@@ -723,6 +770,7 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 	v.t = pr.t;
 	v.bound = pr.at_bound;
 	v.n_peak = peak_samples(n, s, s->w, pr.t);
+	v.structured = structured_residual(n, s, s->w, pr.kd, pr.q, v.dof);
 	peak_scales(n, s, s->w, &v.smax, &v.bmax);
 	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, pr.chi2, n_usable) : NAN;
 	o->bound = pr.at_bound;
