@@ -6,6 +6,13 @@
 
 #include "config/config.h"
 #include "model/fit.h"
+#include "model/geometry.h"
+
+/* The camera from the [camera] config (either pose form). Returns 0 or
+ * -EINVAL (degenerate pose: look_at == position, up parallel to view). */
+int facet_camera_from_config(const struct facet_camera_cfg *cc, struct facet_camera_model *cam);
+
+void facet_light_from_config(const struct facet_light_cfg *lc, struct facet_light_model *lm);
 
 /* Builds the setup's camera and light models from a configuration (sigma
  * bounds, material, min_samples, fit_normals, weights, identifiability

@@ -20,6 +20,7 @@
 
 #include "io/frameset.h"
 #include "io/image.h"
+#include "core/fit_setup.h"
 #include "model/geometry.h"
 #include "model/reflectance.h"
 

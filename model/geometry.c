@@ -116,19 +116,20 @@ void facet_matrix_to_rodrigues(const double R[9], double rvec[3])
 }
 
 /* Rows of R are the camera axes in world: x right, y down, z forward. */
-static int pose_from_lookat(const struct facet_camera_cfg *cc, struct facet_camera_model *cam)
+int facet_camera_set_lookat(struct facet_camera_model *cam, const double position[3],
+			    const double look_at[3], const double up[3])
 {
 	double z[3], y[3], x[3], upp[3];
 
 	for (int i = 0; i < 3; i++)
-		z[i] = cc->look_at[i] - cc->position[i];
+		z[i] = look_at[i] - position[i];
 	if (!(normalize3(z) > 0.0))
 		return -EINVAL;
 	/* -y along the projection of up onto the image plane */
-	double uz = dot3(cc->up, z);
+	double uz = dot3(up, z);
 	for (int i = 0; i < 3; i++)
-		upp[i] = cc->up[i] - uz * z[i];
-	double ulen = sqrt(dot3(cc->up, cc->up)), plen = normalize3(upp);
+		upp[i] = up[i] - uz * z[i];
+	double ulen = sqrt(dot3(up, up)), plen = normalize3(upp);
 	if (!(plen > 1e-9 * ulen) || !(ulen > 0.0))
 		return -EINVAL;
 	for (int i = 0; i < 3; i++)
@@ -138,7 +139,7 @@ static int pose_from_lookat(const struct facet_camera_cfg *cc, struct facet_came
 		cam->R[i] = x[i];
 		cam->R[3 + i] = y[i];
 		cam->R[6 + i] = z[i];
-		cam->centre[i] = cc->position[i];
+		cam->centre[i] = position[i];
 	}
 	mat_vec(cam->R, cam->centre, cam->t);
 	for (int i = 0; i < 3; i++)
@@ -146,51 +147,40 @@ static int pose_from_lookat(const struct facet_camera_cfg *cc, struct facet_came
 	return 0;
 }
 
-int facet_camera_from_config(const struct facet_camera_cfg *cc,
-			     struct facet_camera_model *cam)
+void facet_camera_set_rvec(struct facet_camera_model *cam, const double rvec[3], const double tvec[3])
 {
-	memset(cam, 0, sizeof(*cam));
-	cam->width = cc->width;
-	cam->height = cc->height;
-	cam->orthographic = cc->projection == FACET_PROJ_ORTHOGRAPHIC;
-	cam->fx = cc->fx;
-	cam->fy = cc->fy;
-	cam->cx = cc->cx;
-	cam->cy = cc->cy;
-	cam->pixel_mm = cc->pixel_mm;
-	cam->f_number = cc->f_number;
-	for (int i = 0; i < 5; i++) {
-		cam->dist[i] = cc->distortion[i];
-		if (cc->distortion[i] != 0.0)
+	facet_rodrigues_to_matrix(rvec, cam->R);
+	memcpy(cam->t, tvec, sizeof(cam->t));
+	mat_t_vec(cam->R, cam->t, cam->centre);
+	for (int i = 0; i < 3; i++)
+		cam->centre[i] = -cam->centre[i];
+}
+
+int facet_camera_check(struct facet_camera_model *cam)
+{
+	cam->has_dist = false;
+	for (int i = 0; i < 5; i++)
+		if (cam->dist[i] != 0.0)
 			cam->has_dist = true;
-	}
 	if (!(cam->f_number > 0.0))
 		return -EINVAL;
 	if (cam->orthographic ? !(cam->pixel_mm > 0.0) : !(cam->fx > 0.0 && cam->fy > 0.0))
 		return -EINVAL;
-	if (cc->pose == FACET_POSE_RVEC) {
-		facet_rodrigues_to_matrix(cc->rvec, cam->R);
-		memcpy(cam->t, cc->tvec, sizeof(cam->t));
-		mat_t_vec(cam->R, cam->t, cam->centre);
-		for (int i = 0; i < 3; i++)
-			cam->centre[i] = -cam->centre[i];
-		return 0;
-	}
-	return pose_from_lookat(cc, cam);
+	return 0;
 }
 
-void facet_light_from_config(const struct facet_light_cfg *lc,
-			     struct facet_light_model *lm)
+void facet_light_model_init(struct facet_light_model *lm, bool distant, double J, double m,
+			    const double pos[3], const double dir[3], const double *aim)
 {
 	memset(lm, 0, sizeof(*lm));
-	lm->distant = lc->distant;
-	lm->J = lc->intensity;
-	lm->m = lc->emission_exponent;
-	memcpy(lm->pos, lc->position, sizeof(lm->pos));
-	memcpy(lm->dir, lc->direction, sizeof(lm->dir));
+	lm->distant = distant;
+	lm->J = J;
+	lm->m = m;
+	memcpy(lm->pos, pos, sizeof(lm->pos));
+	memcpy(lm->dir, dir, sizeof(lm->dir));
 	normalize3(lm->dir);
 	for (int i = 0; i < 3; i++)
-		lm->axis[i] = (lc->has_aim ? lc->aim[i] : 0.0) - lc->position[i];
+		lm->axis[i] = (aim ? aim[i] : 0.0) - pos[i];
 	/* An LED sitting on its own aim point has no axis; point it down. */
 	if (!(normalize3(lm->axis) > 0.0)) {
 		lm->axis[0] = lm->axis[1] = 0.0;

@@ -1,12 +1,11 @@
 /* Bench geometry (SPEC §3): camera rays, surface points, light vectors.
- * Pure functions on plain structs built from the configuration. World frame
- * = sample frame, mm; sample plane z = 0, normal +z. */
+ * Pure functions on plain structs (core/fit_setup.c fills them from the
+ * configuration). World frame = sample frame, mm; sample plane z = 0,
+ * normal +z. */
 #ifndef FACET_MODEL_GEOMETRY_H
 #define FACET_MODEL_GEOMETRY_H
 
 #include <stdbool.h>
-
-#include "config/config.h"
 
 struct facet_camera_model {
 	int width, height;
@@ -38,13 +37,20 @@ struct facet_pixel_geom {
 	double cam;               /* (pi/4) (1/f_number)^2 cos^4(gamma) */
 };
 
-/* Builds the camera from the [camera] config (either pose form). Returns 0
- * or -EINVAL (degenerate pose: look_at == position, up parallel to view). */
-int facet_camera_from_config(const struct facet_camera_cfg *cc,
-			     struct facet_camera_model *cam);
+/* Pose of the camera: the look-at form (-EINVAL when look_at == position
+ * or up is parallel to the view) or Rodrigues rvec and tvec. */
+int facet_camera_set_lookat(struct facet_camera_model *cam, const double position[3],
+			    const double look_at[3], const double up[3]);
+void facet_camera_set_rvec(struct facet_camera_model *cam, const double rvec[3], const double tvec[3]);
 
-void facet_light_from_config(const struct facet_light_cfg *lc,
-			     struct facet_light_model *lm);
+/* Sets has_dist from dist[]; -EINVAL for f_number <= 0, fx or fy <= 0
+ * (perspective) or pixel_mm <= 0 (orthographic). */
+int facet_camera_check(struct facet_camera_model *cam);
+
+/* A light: distant (dir, unit after this) or a point source at pos with
+ * emission exponent m about the axis towards aim (NULL: the origin). */
+void facet_light_model_init(struct facet_light_model *lm, bool distant, double J, double m,
+			    const double pos[3], const double dir[3], const double *aim);
 
 /* Rotation matrix <-> Rodrigues vector (OpenCV convention). */
 void facet_rodrigues_to_matrix(const double rvec[3], double R[9]);

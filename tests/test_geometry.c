@@ -9,6 +9,7 @@
 #include <string.h>
 #include <cmocka.h>
 
+#include "core/fit_setup.h"
 #include "model/geometry.h"
 #include "model/reflectance.h"
 
