@@ -112,10 +112,12 @@ $(BUILD)/%.o: %.cpp
 # The fit's hot loop: -O3 for vectorisation (model/fit.c picks AVX2/FMA
 # clones at run time where the CPU has them).
 # -fno-math-errno/-fno-trapping-math let sqrt and selects vectorise, and
-# -ffp-contract=fast lets the AVX2 clone use FMA (ISO C mode turns it off); the
-# fit reads neither errno nor FP exception flags. No -ffast-math: results
-# must not depend on reassociation, and NaN marks unusable samples.
-$(BUILD)/model/fit.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=fast --param vect-max-version-for-alias-checks=40
+# -ffp-contract=off: no FMA contraction, so the AVX2 clone, the baseline one
+# and other architectures (NEON) compute the same IEEE double operations and
+# the fit's results do not depend on the CPU; the fit reads neither errno nor
+# FP exception flags. No -ffast-math: results must not depend on
+# reassociation, and NaN marks unusable samples.
+$(BUILD)/model/fit.o $(BUILD)/model/fit_normals.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off --param vect-max-version-for-alias-checks=40
 
 $(BUILD)/libfacet.a: $(LIB_OBJS)
 	@mkdir -p $(dir $@)

@@ -1,5 +1,5 @@
-/* Per-pixel normal estimation, included by model/fit.c (it shares that
- * file's inline kernels and scratch buffers).
+/* Per-pixel normal estimation (fit_normals = true), on the scratch buffers
+ * and inline kernels of model/fit_internal.h.
  *
  * 1. Photometric stereo: S_j / (cam E_j) = k_d (n . l_j) on the samples
  *    that are diffuse-dominated. Specular samples are the ones far above
@@ -10,6 +10,8 @@
  * 3. Levenberg–Marquardt on (k_d, k_s, sigma, two tilts of the normal).
  *    Samples with n.l <= 0 stay in the fit with I = 0: a dark sample is
  *    evidence about the normal too. */
+
+#include "model/fit_internal.h"
 
 #define LM_MAX_ITER 25
 
@@ -285,8 +287,11 @@ FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], doubl
  * facet); k_s is held below ks_cap(). */
 #define NV_MIN 0.02
 
-FK_INLINE void fit_one_normal(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
-			      int n_usable, struct pixel_out *o)
+#if defined(__x86_64__)
+__attribute__((target_clones("arch=x86-64-v3", "default")))
+#endif
+void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
+			    int n_usable, struct pixel_out *o)
 {
 	const int n = job->L.n;
 	const struct facet_fit_setup *st = job->setup;

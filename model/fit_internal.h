@@ -1,0 +1,528 @@
+/* Internal interface of the per-pixel fit, shared by model/fit.c (the
+ * planar fit and the pixel loop) and model/fit_normals.c (the joint fit of
+ * the normal): scratch buffers, the variable-projection search in sigma,
+ * the residual and the identifiability rule of docs/fit.md. Everything is
+ * inline so that each translation unit compiles it into its own per-CPU
+ * clones. Not installed, not used outside model/. */
+#ifndef FACET_MODEL_FIT_INTERNAL_H
+#define FACET_MODEL_FIT_INTERNAL_H
+
+#include <math.h>
+#include <stdatomic.h>
+#include <pthread.h>
+#include <stddef.h>
+#include <string.h>
+
+#include "model/fit.h"
+#include "model/fit_kernel.h"
+#include "model/reflectance.h"
+#include "model/spd.h"
+
+#define MAX_GRID 64
+#define CHUNK_PIXELS 1024
+
+/* Light positions as structure of arrays for the geometry loop. */
+struct light_soa {
+	int n;
+	double *px, *py, *pz;     /* point: position; distant: direction */
+	double *J, *m;
+	double *ax, *ay, *az;     /* LED axis (unit) */
+	double *distant;          /* 1.0 distant, 0.0 point (arithmetic select) */
+	int any_exponent;
+};
+
+/* Per-thread scratch, allocated once (no per-pixel allocation). */
+struct scratch {
+	double *A, *B, *a, *w, *S, *e, *ek, *lx, *ly, *lz, *E, *F;
+	double *wn;               /* weights from the noise alone (no model-error floor) */
+	double *gridE;            /* [MAX_GRID][stride]: e at each grid point */
+	size_t stride;
+	void *block;
+};
+
+struct fit_job {
+	const struct facet_fit_setup *setup;
+	const struct facet_signals *sig;
+	struct facet_fit_maps *maps;
+	struct light_soa L;
+	double grid_t[MAX_GRID];
+	int n_grid;
+	/* Total exposure time (s) and frame count of each exposure mask of
+	 * io/merge.h's used[] byte. */
+	double mask_T[256];
+	int mask_N[256];
+	double t_min, t_max;
+	atomic_size_t next_row;
+	atomic_size_t done;
+	atomic_int cancelled;
+	atomic_int failed;
+	size_t total;
+	pthread_mutex_t count_lock;
+	/* Pixels per enum facet_pixel_status; the last slot counts those on
+	 * the sigma_min bound. */
+	size_t counts[FACET_PX_STATUS_COUNT + 1];
+	int *usable;               /* [n_lights], merged under count_lock */
+};
+
+
+struct pixel_in {
+	double P[3], v[3], cam;
+	double n[3];               /* surface normal used */
+};
+
+
+/* Fills A, B, a for normal n; samples with n.l <= 0 get A = B = 0 (and the
+ * caller zeroes their weight: an unlit sample carries no information). */
+FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n, double eta_k,
+			   struct scratch *s)
+{
+	const double nx = px->n[0], ny = px->n[1], nz = px->n[2];
+	const double vx = px->v[0], vy = px->v[1], vz = px->v[2];
+	const double nv = nx * vx + ny * vy + nz * vz;
+	const double cam = px->cam;
+	const double cam_4nv = cam / (4.0 * nv);
+	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
+	const double *restrict Ej = s->E;
+	double *restrict A = s->A, *restrict B = s->B, *restrict a = s->a;
+	/* The scratch arrays never overlap (scratch_init): no alias checks. */
+#pragma GCC ivdep
+	for (int j = 0; j < nl_count; j++) {
+		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
+		double hx = lx + vx, hy = ly + vy, hz = lz + vz;
+		double hinv = 1.0 / sqrt(hx * hx + hy * hy + hz * hz);
+		double nl = nx * lx + ny * ly + nz * lz;
+		double nh, vh, lh, g, F, alpha, lit, mn;
+		hx *= hinv;
+		hy *= hinv;
+		hz *= hinv;
+		nh = nx * hx + ny * hy + nz * hz;
+		vh = vx * hx + vy * hy + vz * hz;
+		lh = lx * hx + ly * hy + lz * hz;
+		mn = nv < nl ? nv : nl;
+		g = 2.0 * nh * mn / vh;
+		g = g < 1.0 ? g : 1.0;
+		g = g > 0.0 ? g : 0.0;
+		lh = lh > 0.0 ? (lh < 1.0 ? lh : 1.0) : 0.0;
+		F = fk_fresnel(lh, eta_n, eta_k);
+		alpha = fk_acos(nh);
+		a[j] = 0.5 * alpha * alpha;
+		lit = nl > 0 ? 1.0 : 0.0;
+		A[j] = lit * cam * Ej[j] * nl;
+		B[j] = lit * cam_4nv * Ej[j] * F * g;
+	}
+}
+
+/* ------------------------------------------------------------------ */
+/* The 1-D search in t                                                  */
+
+struct planar_result {
+	double kd, q, t, chi2;
+	double chi2_diffuse;       /* best chi2 with k_s = 0 */
+	int ek_valid;              /* scratch ek holds exp(-a t) at the solution */
+	int at_bound;              /* -1 at sigma_max, +1 at sigma_min */
+};
+
+FK_INLINE void eval_t(int n, const struct scratch *s, double t, double SS, double SA, double AA,
+		      double *restrict e, struct fk_solution *sol)
+{
+	struct fk_sums sums;
+	fk_exp_all(n, s->a, t, e);
+	fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, e, &sums);
+	fk_nnls2(SS, SA, AA, &sums, sol);
+}
+
+/* Brent's method (zeroin) on g(u) = d chi2 / du with u = ln t, bracketed by
+ * g(lo) < 0 < g(hi). In ln t the derivative is close to linear over a grid
+ * cell, so interpolation steps are accepted from the start. */
+FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, double AA,
+			    double lo, double glo, double hi, double ghi, struct fk_solution *best)
+{
+	double a = log(lo), b = log(hi), fa = glo * lo, fb = ghi * hi;
+	double c = a, fc = fa, d = b - a, e = d;
+	struct fk_solution sol = *best;
+	int have = 0;
+
+	for (int iter = 0; iter < 60; iter++) {
+		double tol, m, p, q, r, s2;
+		if ((fb > 0) == (fc > 0)) {
+			c = a;
+			fc = fa;
+			d = e = b - a;
+		}
+		if (fabs(fc) < fabs(fb)) {
+			a = b;
+			b = c;
+			c = a;
+			fa = fb;
+			fb = fc;
+			fc = fa;
+			have = 0;
+		}
+		tol = 1e-6;            /* in ln t: sigma to 5e-7 relative, 1000x below the best noise floor */
+		m = 0.5 * (c - b);
+		if (fabs(m) <= tol || fb == 0)
+			break;
+		if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
+			s2 = fb / fa;
+			if (a == c) {
+				p = 2 * m * s2;
+				q = 1 - s2;
+			} else {
+				q = fa / fc;
+				r = fb / fc;
+				p = s2 * (2 * m * q * (q - r) - (b - a) * (r - 1));
+				q = (q - 1) * (r - 1) * (s2 - 1);
+			}
+			if (p > 0)
+				q = -q;
+			else
+				p = -p;
+			if (2 * p < fmin(3 * m * q - fabs(tol * q), fabs(e * q))) {
+				e = d;
+				d = p / q;
+			} else {
+				d = m;
+				e = d;
+			}
+		} else {
+			d = m;
+			e = d;
+		}
+		a = b;
+		fa = fb;
+		b += fabs(d) > tol ? d : (m > 0 ? tol : -tol);
+		double t = exp(b);
+		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
+		fb = sol.dchi2_dt * t;
+		have = 1;
+		/* An interpolation step this small means superlinear convergence
+		 * has located the root to about the step: stop rather than spend
+		 * Brent's extra evaluations collapsing the bracket. */
+		if (fabs(d) < 10 * tol)
+			break;
+	}
+	if (!have)
+		eval_t(n, s, exp(b), SS, SA, AA, s->ek, &sol);
+	*best = sol;
+	return exp(b);
+}
+
+/* Golden-section minimisation of chi2 in [lo, hi] (log t), used only when
+ * the derivative does not bracket a root (non-convex bracket). */
+FK_INLINE double golden_min(int n, struct scratch *s, double SS, double SA, double AA,
+			    double lo, double hi, struct fk_solution *best)
+{
+	const double gr = 0.6180339887498949;
+	double ulo = log(lo), uhi = log(hi);
+	double u1 = uhi - gr * (uhi - ulo), u2 = ulo + gr * (uhi - ulo);
+	struct fk_solution s1, s2;
+	eval_t(n, s, exp(u1), SS, SA, AA, s->ek, &s1);
+	eval_t(n, s, exp(u2), SS, SA, AA, s->ek, &s2);
+	for (int i = 0; i < 60 && uhi - ulo > 1e-12; i++) {
+		if (s1.chi2 <= s2.chi2) {
+			uhi = u2;
+			u2 = u1;
+			s2 = s1;
+			u1 = uhi - gr * (uhi - ulo);
+			eval_t(n, s, exp(u1), SS, SA, AA, s->ek, &s1);
+		} else {
+			ulo = u1;
+			u1 = u2;
+			s1 = s2;
+			u2 = ulo + gr * (uhi - ulo);
+			eval_t(n, s, exp(u2), SS, SA, AA, s->ek, &s2);
+		}
+	}
+	if (s1.chi2 <= s2.chi2) {
+		*best = s1;
+		return exp(u1);
+	}
+	*best = s2;
+	return exp(u2);
+}
+
+FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct planar_result *out)
+{
+	const int n = job->L.n;
+	double SS = 0, SA = 0, AA = 0;
+	struct fk_solution sol[MAX_GRID];
+	const double *restrict w = s->w, *restrict S = s->S, *restrict A = s->A;
+	int kbest = 0;
+
+	sol[0] = (struct fk_solution){ 0 }; /* n_grid >= 2 always; for the compiler */
+
+	{
+		fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
+		for (int j = 0; j < n; j += 4) {
+			fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
+			vSS += wS * fk_load(S + j);
+			vSA += wS * Aj;
+			vAA += fk_load(w + j) * Aj * Aj;
+		}
+		SS = fk_hsum(vSS);
+		SA = fk_hsum(vSA);
+		AA = fk_hsum(vAA);
+	}
+	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
+	/* Grid: one exp per sample at t_min, then squaring. Only chi2 is
+	 * needed to rank the grid points; the derivative sums are computed
+	 * afterwards at the best point and its neighbours, from the stored e. */
+	const double *restrict a = s->a;
+	const size_t stride = s->stride;
+	fk_exp_all(n, a, job->grid_t[0], s->gridE);
+	for (int k = 0; k < job->n_grid; k++) {
+		double *restrict e = s->gridE + (size_t)k * stride;
+		struct fk_sums sums;
+		if (k == job->n_grid - 1 && job->grid_t[k] != job->grid_t[k - 1] * 2.0) {
+			fk_exp_all(n, a, job->grid_t[k], e);
+		} else if (k > 0) {
+			/* Squaring halves sigma^2; tiny values go to 0 before they
+			 * can become denormal. */
+			const double *restrict ep = e - stride;
+			const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
+			for (int j = 0; j < n; j += 4) {
+				fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
+				e2 = (fk_v4d)((__typeof__(tiny < e2))(e2 >= tiny) & (__typeof__(tiny < e2))e2);
+				*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
+			}
+		}
+		fk_accumulate_chi(n, s->A, s->B, s->w, s->S, e, &sums);
+		fk_nnls2(SS, SA, AA, &sums, &sol[k]);
+		if (sol[k].chi2 < sol[kbest].chi2)
+			kbest = k;
+	}
+	for (int k = kbest > 0 ? kbest - 1 : 0; k <= kbest + 1 && k < job->n_grid; k++) {
+		struct fk_sums sums;
+		fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, s->gridE + (size_t)k * stride, &sums);
+		fk_nnls2(SS, SA, AA, &sums, &sol[k]);
+	}
+
+	int k = kbest, last = job->n_grid - 1;
+	out->at_bound = 0;
+	out->ek_valid = 0;
+	if (k == 0 && sol[0].dchi2_dt >= 0) {
+		out->at_bound = -1;
+		out->t = job->grid_t[0];
+		out->kd = sol[0].kd;
+		out->q = sol[0].q;
+		out->chi2 = sol[0].chi2;
+		return;
+	}
+	if (k == last && sol[last].dchi2_dt <= 0) {
+		out->at_bound = 1;
+		out->t = job->grid_t[last];
+		out->kd = sol[last].kd;
+		out->q = sol[last].q;
+		out->chi2 = sol[last].chi2;
+		return;
+	}
+	/* Bracket the root of d chi2/dt around the grid minimum. */
+	int lo = k, hi = k;
+	if (sol[k].dchi2_dt < 0)
+		hi = k + 1;
+	else
+		lo = k - 1;
+	struct fk_solution best = sol[k];
+	double t;
+	int ends_on_t = 0;
+	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0) {
+		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], sol[lo].dchi2_dt,
+			       job->grid_t[hi], sol[hi].dchi2_dt, &best);
+		ends_on_t = 1;     /* its last evaluation is at t */
+	} else {
+		t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
+			       job->grid_t[k < last ? k + 1 : last], &best);
+	}
+	out->ek_valid = ends_on_t;
+	if (best.chi2 > sol[k].chi2) {
+		/* Never worse than the grid point. */
+		best = sol[k];
+		t = job->grid_t[k];
+		out->ek_valid = 0;
+	}
+	out->t = t;
+	out->kd = best.kd;
+	out->q = best.q;
+	out->chi2 = best.chi2;
+}
+
+FK_INLINE double residual_rel(int n, const struct scratch *s, double kd, double q)
+{
+	fk_v4d ss = { 0 }, sum = { 0 }, cnt = { 0 };
+	const fk_v4d zero = { 0 }, one = { 1, 1, 1, 1 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d used = (fk_v4d)((__typeof__(zero < one))(fk_load(s->w + j) > zero) &
+				       (__typeof__(zero < one))one);
+		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
+			   q * fk_load(s->B + j) * fk_load(s->ek + j);
+		ss += used * r * r;
+		sum += used * fk_load(s->S + j);
+		cnt += used;
+	}
+	double m = fk_hsum(cnt), tot = fk_hsum(sum);
+	if (m == 0 || tot <= 0)
+		return NAN;
+	return sqrt(fk_hsum(ss) / m) / (tot / m);
+}
+
+/* ------------------------------------------------------------------ */
+/* Which numbers a pixel gets (docs/fit.md, "Identifiability")          */
+
+/* The peak specular prediction may exceed the brightest usable sample by
+ * at most this factor: a brighter lobe is one no sample has seen. */
+#define KS_PEAK_RATIO 16.0
+/* A sample "near the peak" has alpha <= PEAK_ALPHA sigma (the lobe is at
+ * least exp(-2) of its peak there); at least PEAK_SAMPLES are needed. */
+#define PEAK_ALPHA 2.0
+#define PEAK_SAMPLES 2
+
+struct pixel_out {
+	float sigma, sigma_err, kd, ks, residual, chi2_red;
+	float normal[3];
+	int status;                /* enum facet_pixel_status */
+	int bound;                 /* -1 at sigma_max, +1 at sigma_min */
+};
+
+/* Brightest usable sample and largest lit specular basis of a pixel
+ * (weights w, bases B of the current normal). */
+FK_INLINE void peak_scales(int n, const struct scratch *s, const double *w, double *smax,
+			   double *bmax)
+{
+	double a = 0, b = 0;
+	for (int j = 0; j < n; j++) {
+		if (!(w[j] > 0))
+			continue;
+		a = s->S[j] > a ? s->S[j] : a;
+		b = s->B[j] > b ? s->B[j] : b;
+	}
+	*smax = a;
+	*bmax = b;
+}
+
+/* Usable, lit samples within PEAK_ALPHA sigma of the lobe's peak. */
+FK_INLINE int peak_samples(int n, const struct scratch *s, const double *w, double t)
+{
+	const double amax = 0.5 * PEAK_ALPHA * PEAK_ALPHA / t;   /* a = alpha^2 / 2 */
+	int k = 0;
+	for (int j = 0; j < n; j++)
+		k += w[j] > 0 && s->B[j] > 0 && s->a[j] <= amax;
+	return k;
+}
+
+/* What the fit of one pixel determined. */
+struct pixel_verdict {
+	double chi2, chi2_diffuse;  /* full model; best with k_s = 0 */
+	int dof;                    /* usable samples - free parameters */
+	double q, t, sigma_err;     /* q = k_s c(sigma), t = 1/sigma^2 */
+	int bound;                  /* -1 at sigma_max, +1 at sigma_min, 0 inside */
+	int n_peak;                 /* samples near the peak */
+	int structured;             /* structured_residual() */
+	double smax, bmax;          /* peak_scales() */
+};
+
+/* The rule of docs/fit.md, in this order: model mismatch (reduced chi^2
+ * above the limit), no significant lobe (3 standard deviations: chi^2
+ * must improve by 9, scaled by the reduced chi^2 when the data are
+ * noisier than the weights say), sigma on a bound, lobe not sampled
+ * (fewer than PEAK_SAMPLES near the peak, a peak brighter than
+ * KS_PEAK_RATIO times the brightest sample, or a relative standard error
+ * above the limit). */
+FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel_verdict *v,
+			    double sigma)
+{
+	double chi2_red = v->dof > 0 ? v->chi2 / v->dof : 1.0;
+	if ((v->dof > 0 && chi2_red > st->max_chi2_red) || v->structured)
+		return FACET_PX_MISMATCH;
+	if (!(v->q > 0) || v->chi2_diffuse - v->chi2 < 9.0 * fmax(1.0, chi2_red))
+		return FACET_PX_NO_LOBE;
+	if (v->bound)
+		return FACET_PX_AT_BOUND;
+	if (v->n_peak < PEAK_SAMPLES || !(v->q * v->bmax <= KS_PEAK_RATIO * v->smax))
+		return FACET_PX_NOT_SAMPLED;
+	if (!(v->sigma_err <= st->max_sigma_rel_err * sigma))
+		return FACET_PX_NOT_SAMPLED;
+	return FACET_PX_SIGMA_DEFINED;
+}
+
+/* Model mismatch the chi^2 cannot see when the model-error floor
+ * dominates the weights: residuals larger than the noise (reduced chi^2
+ * under the noise-only weights above 2) that are ordered along alpha (a
+ * Wald–Wolfowitz runs test of their signs, samples sorted by alpha, finds
+ * fewer runs than chance at z < -3). A second, broader lobe, or a lobe
+ * shape the model does not have, leaves exactly that: a band of alpha
+ * where the data lie above the fit. Random errors (per-light calibration,
+ * noise) do not. */
+FK_INLINE int structured_residual(int n, const struct scratch *s, const double *w, double kd,
+				  double q, int dof)
+{
+	int idx[FACET_FIT_MAX_LIGHTS], m = 0, npos = 0, runs = 1;
+	double r[FACET_FIT_MAX_LIGHTS], chi2n = 0;
+	for (int j = 0; j < n; j++) {
+		if (!(w[j] > 0))
+			continue;
+		r[j] = s->S[j] - kd * s->A[j] - q * s->B[j] * s->ek[j];
+		chi2n += s->wn[j] * r[j] * r[j];
+		npos += r[j] > 0;
+		idx[m++] = j;
+	}
+	if (m < 10 || dof <= 0 || !(chi2n > 2.0 * dof))
+		return 0;
+	for (int i = 1; i < m; i++) {
+		int v = idx[i], k = i - 1;
+		while (k >= 0 && s->a[idx[k]] > s->a[v]) {
+			idx[k + 1] = idx[k];
+			k--;
+		}
+		idx[k + 1] = v;
+	}
+	for (int i = 1; i < m; i++)
+		runs += (r[idx[i]] > 0) != (r[idx[i - 1]] > 0);
+	int nneg = m - npos;
+	if (npos == 0 || nneg == 0)
+		return 1;
+	double mu = 2.0 * npos * nneg / m + 1.0, var = (mu - 1) * (mu - 2) / (m - 1);
+	return var > 0 && (runs - mu) / sqrt(var) < -3.0;
+}
+
+/* A double that is a finite float32, or NaN. */
+FK_INLINE float finite_f32(double v)
+{
+	return fabs(v) <= 3.4028234663852886e38 ? (float)v : NAN;
+}
+
+/* Stores kd, residual, chi2 (fitted) and sigma, its error and ks (only
+ * when sigma-defined); the status says which. A fitted value that does
+ * not fit float32 makes the pixel unfitted: no map ever holds inf. */
+FK_INLINE void pixel_finish(struct pixel_out *o, int status, double kd, double ks, double sigma,
+			    double sigma_err, double residual, double chi2_red)
+{
+	o->kd = finite_f32(kd);
+	o->residual = finite_f32(residual);
+	o->chi2_red = finite_f32(chi2_red);
+	if (isnan(o->kd) || isnan(o->residual) || isnan(o->chi2_red)) {
+		/* No degree of freedom left (chi2 undefined), or a value beyond float32. */
+		o->status = isnan(o->chi2_red) && !isnan(o->kd) ? FACET_PX_TOO_FEW : FACET_PX_BAD_NORMAL;
+		o->kd = o->residual = o->chi2_red = NAN;
+		o->normal[0] = o->normal[1] = o->normal[2] = NAN;
+		return;
+	}
+	o->status = status;
+	if (status != FACET_PX_SIGMA_DEFINED)
+		return;
+	o->sigma = finite_f32(sigma);
+	o->sigma_err = finite_f32(sigma_err);
+	o->ks = finite_f32(ks);
+	if (isnan(o->sigma) || isnan(o->sigma_err) || isnan(o->ks)) {
+		o->sigma = o->sigma_err = o->ks = NAN;
+		o->status = FACET_PX_NOT_SAMPLED;
+	}
+}
+
+
+/* The joint fit of normal, k_d, k_s and sigma of one pixel
+ * (model/fit_normals.c); the scratch holds the gathered samples and the
+ * bases of the nominal normal. */
+void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
+			    int n_usable, struct pixel_out *o);
+
+#endif
