@@ -59,6 +59,7 @@ json_t *facetd_result_json(const struct facetd_result *r)
 	json_object_set_new(o, "path", json_string(r->path));
 	json_object_set_new(o, "pixels", json_integer((json_int_t)s->pixels));
 	json_object_set_new(o, "fitted", json_integer((json_int_t)s->fitted));
+	json_object_set_new(o, "sigma_defined", json_integer((json_int_t)s->sigma_defined));
 	json_object_set_new(o, "sigma_deg_median", num(s->sigma_deg.median));
 	json_object_set_new(o, "sigma_deg_mean", num(s->sigma_deg.mean));
 	json_object_set_new(o, "sigma_deg_p05", num(s->sigma_deg.p05));
