@@ -26,7 +26,7 @@
 #define DEFAULT_SOCKET "/run/facet/facetd.sock"
 #define REPLY_MAX (4 * 1024 * 1024)
 #define REPLY_TIMEOUT_MS 10000
-#define POLL_STATUS_MS 250
+#define POLL_STATUS_MS 150
 
 enum { OPT_SOCKET = 256, OPT_SAMPLE, OPT_NO_WAIT };
 
