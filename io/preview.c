@@ -3,6 +3,8 @@
 #include "io/preview.h"
 
 #include <cairo.h>
+#include <fontconfig/fontconfig.h>
+#include <pthread.h>
 #include <errno.h>
 #include <math.h>
 #include <stdio.h>
@@ -443,15 +445,31 @@ out:
 	return r;
 }
 
+/* cairo's toy text keeps fontconfig's configuration and caches for the
+ * process's lifetime; they are released at exit (no cairo object exists
+ * then), so leak checkers see only facet's own memory. */
+static void release_fonts(void)
+{
+	cairo_debug_reset_static_data();
+	FcFini();
+}
+
+static void register_release(void)
+{
+	atexit(release_fonts);
+}
+
 int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 			 const struct facet_preview_info *info, struct facet_err *err)
 {
+	static pthread_once_t once = PTHREAD_ONCE_INIT;
 	static const struct facet_preview_info none = { .pixel_mm = NAN, .lo_deg = NAN, .hi_deg = NAN };
 	const struct facet_preview_info *in = info ? info : &none;
 	double lo = in->lo_deg, hi = in->hi_deg;
 
 	if (w <= 0 || h <= 0 || w > 65536 || h > 65536)
 		return facet_err_set(err, -EINVAL, "%s: bad preview size %dx%d", path, w, h);
+	pthread_once(&once, register_release);
 	if (!isfinite(lo) || !isfinite(hi) || !(hi > lo))
 		auto_range(sigma_rad, (size_t)w * (size_t)h, &lo, &hi);
 	return draw_all(path, sigma_rad, w, h, in, lo, hi, err);
