@@ -142,6 +142,13 @@ struct png_ctx {
 	bool truncated;
 	char msg[200];
 	png_bytep row;
+	/* The chunk structure of what libpng reads, followed byte by byte:
+	 * once the last row is decoded (libpng has then finished the zlib
+	 * stream and its IDAT), another IDAT is data libpng would skip. */
+	uint64_t skip;                /* bytes left in the signature, data or CRC */
+	uint8_t hdr[8];
+	unsigned hdr_n;
+	bool rows_done, extra_idat;
 };
 
 static void png_on_error(png_structp png, png_const_charp msg)
@@ -157,6 +164,29 @@ static void png_on_warning(png_structp png, png_const_charp msg)
 	(void)msg; /* benign (e.g. unknown chunks); never printed by library code */
 }
 
+static void png_track_chunks(struct png_ctx *c, const uint8_t *p, size_t len)
+{
+	while (len > 0) {
+		if (c->skip > 0) {
+			size_t k = c->skip < len ? (size_t)c->skip : len;
+			c->skip -= k;
+			p += k;
+			len -= k;
+			continue;
+		}
+		c->hdr[c->hdr_n++] = *p++;
+		len--;
+		if (c->hdr_n < 8)
+			continue;
+		c->hdr_n = 0;
+		/* data, then a 4-byte CRC */
+		c->skip = ((uint64_t)c->hdr[0] << 24 | (uint64_t)c->hdr[1] << 16 |
+			   (uint64_t)c->hdr[2] << 8 | c->hdr[3]) + 4;
+		if (c->rows_done && memcmp(c->hdr + 4, "IDAT", 4) == 0)
+			c->extra_idat = true;
+	}
+}
+
 static void png_read_data(png_structp png, png_bytep data, size_t len)
 {
 	struct png_ctx *c = png_get_io_ptr(png);
@@ -164,6 +194,9 @@ static void png_read_data(png_structp png, png_bytep data, size_t len)
 		c->truncated = true;
 		png_error(png, "truncated");
 	}
+	png_track_chunks(c, data, len);
+	if (c->extra_idat)
+		png_error(png, "IDAT data after the end of the image");
 }
 
 static int png_header_check(struct png_ctx *c, png_structp png, png_infop info, struct sink *s)
@@ -218,13 +251,14 @@ static int png_decode(struct png_ctx *c, png_structp png, png_infop info, struct
 		if (r < 0)
 			return r;
 	}
+	c->rows_done = true;
 	png_read_end(png, NULL); /* catches a file cut off after the pixel data */
 	return 0;
 }
 
 static int png_read_file(FILE *f, struct sink *s)
 {
-	struct png_ctx c = { .f = f, .path = s->path };
+	struct png_ctx c = { .f = f, .path = s->path, .skip = 8 /* signature */ };
 	png_structp png;
 	png_infop info;
 	int r;
@@ -412,11 +446,46 @@ static int tiff_read_tiles(TIFF *tif, struct tiff_ctx *c, struct sink *s)
 	return r;
 }
 
-/* What libtiff would read leniently: a photometric it guessed (a palette
+/* The Photometric tag as written in the first directory (classic TIFF),
+ * not as libtiff reports it: libtiff turns a palette image without its
+ * colormap into min-is-black without a word. -1: not found. */
+static long tiff_raw_photometric(int fd)
+{
+	uint8_t h[8], e[12];
+	bool le;
+	uint32_t off;
+	uint16_t n;
+
+	if (pread(fd, h, 8, 0) != 8)
+		return -1;
+	le = h[0] == 'I';
+	off = le ? (uint32_t)h[4] | (uint32_t)h[5] << 8 | (uint32_t)h[6] << 16 | (uint32_t)h[7] << 24
+		 : (uint32_t)h[7] | (uint32_t)h[6] << 8 | (uint32_t)h[5] << 16 | (uint32_t)h[4] << 24;
+	if (pread(fd, e, 2, off) != 2)
+		return -1;
+	n = le ? (uint16_t)(e[0] | e[1] << 8) : (uint16_t)(e[1] | e[0] << 8);
+	for (uint32_t i = 0; i < n && i < 4096; i++) {
+		if (pread(fd, e, 12, (off_t)off + 2 + 12 * (off_t)i) != 12)
+			return -1;
+		unsigned tag = le ? (unsigned)(e[0] | e[1] << 8) : (unsigned)(e[1] | e[0] << 8);
+		unsigned type = le ? (unsigned)(e[2] | e[3] << 8) : (unsigned)(e[3] | e[2] << 8);
+		if (tag == TIFFTAG_PHOTOMETRIC && type == TIFF_SHORT)
+			return le ? (long)(e[8] | e[9] << 8) : (long)(e[9] | e[8] << 8);
+	}
+	return -1;
+}
+
+/* What libtiff would read leniently: a photometric it changed (a palette
  * image without its colormap read as grey), more than one page. */
 static int tiff_strict(TIFF *tif, const struct tiff_ctx *c, struct sink *s)
 {
+	long photo = tiff_raw_photometric(TIFFFileno(tif));
 	tdir_t pages;
+
+	if (photo >= 0 && photo != PHOTOMETRIC_MINISBLACK)
+		return facet_err_set(s->err, -EINVAL,
+				     "%s: TIFF photometric %ld%s, expected min-is-black greyscale", s->path,
+				     photo, photo == PHOTOMETRIC_PALETTE ? " (palette)" : "");
 
 	if (strstr(c->warning, "hotometric") || strstr(c->warning, "olormap"))
 		return facet_err_set(s->err, -EINVAL, "%s: bad TIFF: %s", s->path, c->warning);
@@ -440,11 +509,11 @@ static int tiff_read_file(struct sink *s, int fd)
 
 	if (!tif)
 		return -EINVAL;
-	r = tiff_strict(tif, &c, s);
+	r = tiff_sample_type(tif, s, &type, &spp);
+	if (r == 0)
+		r = tiff_strict(tif, &c, s);
 	TIFFGetField(tif, TIFFTAG_IMAGEWIDTH, &w);
 	TIFFGetField(tif, TIFFTAG_IMAGELENGTH, &h);
-	if (r == 0)
-		r = tiff_sample_type(tif, s, &type, &spp);
 	if (r == 0)
 		r = sink_begin(s, (int)(w > MAX_SIDE ? MAX_SIDE + 1 : w),
 			       (int)(h > MAX_SIDE ? MAX_SIDE + 1 : h), spp, type);

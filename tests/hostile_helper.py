@@ -10,6 +10,10 @@ JSON object with what it measured.
   flood SOCK N SECS   N connections dribbling a byte each every 0.5 s; after
                       SECS of it, five new clients ask for status: their
                       latencies, and how many of the N the daemon closed
+  img KIND OUT W H    a hostile image file (no output): png-extra-data,
+                      png-too-much-data, png-bomb-header (IHDR of WxH 16-bit,
+                      then only a sliver of IDAT), tiff-palette-nocmap,
+                      tiff-two-pages, pgm-maxval-255-16bit
 """
 import errno
 import json
@@ -17,8 +21,10 @@ import os
 import resource
 import selectors
 import socket
+import struct
 import sys
 import time
+import zlib
 
 
 def connect(path, timeout=5.0):
@@ -175,6 +181,65 @@ def flood(path, n, secs):
             "status_ok": oks, "worst_ms": max(lat)}
 
 
+def png_chunk(kind, data):
+    return (struct.pack(">I", len(data)) + kind + data +
+            struct.pack(">I", zlib.crc32(kind + data) & 0xffffffff))
+
+
+def png_grey(w, h, depth, rows, extra_idat=b""):
+    ihdr = struct.pack(">IIBBBBB", w, h, depth, 0, 0, 0, 0)
+    out = b"\x89PNG\r\n\x1a\n" + png_chunk(b"IHDR", ihdr) + png_chunk(b"IDAT", rows)
+    if extra_idat:
+        out += png_chunk(b"IDAT", extra_idat)
+    return out + png_chunk(b"IEND", b"")
+
+
+def tiff_ifd(entries, next_off):
+    b = struct.pack("<H", len(entries))
+    for tag, typ, val in sorted(entries):
+        b += struct.pack("<HHI", tag, typ, 1) + (struct.pack("<HH", val, 0) if typ == 3 else struct.pack("<I", val))
+    return b + struct.pack("<I", next_off)
+
+
+def tiff_grey8(w, h, photometric, pages):
+    # header, then per page: pixels, IFD
+    out = bytearray(b"II*\x00" + struct.pack("<I", 0))
+    prev_next = 4
+    for _ in range(pages):
+        pix_off = len(out)
+        out += bytes((x * 7) & 0xff for x in range(w * h))
+        if len(out) % 2:
+            out += b"\x00"
+        ifd_off = len(out)
+        struct.pack_into("<I", out, prev_next, ifd_off)
+        ents = [(256, 3, w), (257, 3, h), (258, 3, 8), (259, 3, 1), (262, 3, photometric),
+                (273, 4, pix_off), (277, 3, 1), (278, 3, h), (279, 4, w * h)]
+        out += tiff_ifd(ents, 0)
+        prev_next = len(out) - 4
+    return bytes(out)
+
+
+def img(kind, path, w, h):
+    rows8 = b"".join(b"\x00" + bytes(x & 0xff for x in range(w)) for _ in range(h)) if w * h < 1 << 22 else b""
+    if kind == "png-extra-data":        # the image, then a second zlib stream
+        data = png_grey(w, h, 8, zlib.compress(rows8), zlib.compress(b"\x00" * 64))
+    elif kind == "png-too-much-data":   # one row more than the header says
+        data = png_grey(w, h, 8, zlib.compress(rows8 + b"\x00" + bytes(w)))
+    elif kind == "png-bomb-header":     # declares w x h 16-bit; a sliver follows
+        co = zlib.compressobj()
+        data = png_grey(w, h, 16, co.compress(b"\x00" * (2 * w + 1) * 4) + co.flush(zlib.Z_SYNC_FLUSH))
+    elif kind == "tiff-palette-nocmap":
+        data = tiff_grey8(w, h, 3, 1)
+    elif kind == "tiff-two-pages":
+        data = tiff_grey8(w, h, 1, 2)
+    elif kind == "pgm-maxval-255-16bit":
+        data = b"P5\n%d %d\n255\n" % (w, h) + bytes(2 * w * h)
+    else:
+        raise SystemExit("unknown image kind " + kind)
+    with open(path, "wb") as f:
+        f.write(data)
+
+
 def main():
     cmd = sys.argv[1]
     if cmd == "badreply":
@@ -183,6 +248,9 @@ def main():
         res = dribble(sys.argv[2], float(sys.argv[3]))
     elif cmd == "flood":
         res = flood(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))
+    elif cmd == "img":
+        img(sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))
+        return 0
     else:
         print(__doc__, file=sys.stderr)
         return 2
