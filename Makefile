@@ -1,4 +1,4 @@
-# facet — plain GNU Makefile. Targets: all check bench demo install clean.
+# facet — plain GNU Makefile. Targets: all check bench demo install clean fuzz.
 #   make SAN=1 ...   AddressSanitizer + UBSan build in build-san/
 #   make check       builds both and runs every test tier (plain, sanitized)
 PREFIX   ?= /usr/local
@@ -173,6 +173,9 @@ install: all
 	scripts/install-data.sh "$(DESTDIR)" "$(PREFIX)"
 
 clean:
-	rm -rf build build-san
+	rm -rf build build-san build-fuzz
+
+# libFuzzer harnesses: make fuzz [FUZZ_SECONDS=60]
+include tests/fuzz/fuzz.mk
 
 -include $(shell find $(BUILD) -name '*.d' 2>/dev/null)

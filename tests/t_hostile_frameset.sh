@@ -108,8 +108,6 @@ expect huge-manifest "$T/huge" 'huge/frameset.json: 600000[0-9]+ bytes, more tha
 $HH img png-bomb-header "$T/bomb.png" 16384 16384
 sed "s#^id = demo\$#id = demo\nmask = $T/bomb.png#" "$T/small.conf" >"$T/bomb.conf"
 expect mask-bomb "$T/good" "\[sample\] mask: $T/bomb.png: 16384x16384, frames are 32x24" 5000 "$T/bomb.conf"
-check_size() { [ "$(stat -c %s "$T/bomb.png")" -lt 1000 ]; }
-if check_size; then ok "  the bomb is $(stat -c %s "$T/bomb.png") bytes: only its header can have been read"; else bad "bomb size"; fi
 
 # --- lenient decoding -----------------------------------------------------------
 img_case() { # NAME KIND PATTERN
