@@ -315,6 +315,96 @@ static void test_check_config(void **state)
 	freecfg(two);
 }
 
+static void expect_check_errno(const struct facet_frameset *fs, const struct facet_config *cfg,
+			       int code, const char *needle)
+{
+	struct facet_err err = { "" };
+	assert_int_equal(facet_frameset_check_config(fs, cfg, &err), code);
+	if (!strstr(err.msg, needle))
+		fail_msg("message \"%s\" lacks \"%s\"", err.msg, needle);
+}
+
+/* Issue 14: every file the manifest names is checked (lit frames beyond
+ * frames_per_exposure too), symbolic links, FIFOs and directories refused
+ * with their own words; frame files open through the set's directory. */
+static void test_hostile_files(void **state)
+{
+	(void)state;
+	const char *dir = subdir("hostile");
+	struct facet_config *cfg = mkcfg(2, 2, true);
+	struct facet_frameset *fs;
+	struct facet_err err = { "" };
+	char path[1024], target[1100], name[256];
+	float px[12];
+
+	write_set(dir, cfg, true);
+	assert_int_equal(facet_frameset_read(dir, &fs, &err), 0);
+	assert_true(fs->dir_fd >= 0);
+	cfg->camera.frames_per_exposure = 1;   /* the set's second frames are extra */
+	assert_int_equal(facet_frameset_check_config(fs, cfg, &err), 0);
+	/* frames[] order: dark x2, L1 x2, L2 x2 per exposure; L1-e1000-1 is index 3 */
+	snprintf(name, sizeof(name), "%s", fs->frames[3].file);
+	assert_string_equal(name, "L1-e1000-1.png");
+	snprintf(path, sizeof(path), "%s/%s", dir, name);
+	snprintf(target, sizeof(target), "%s.keep", path);
+	assert_int_equal(rename(path, target), 0);
+	expect_check_errno(fs, cfg, -ENOENT, "L1-e1000-1.png: No such file or directory (frames[3])");
+	assert_int_equal(symlink(target, path), 0);
+	expect_check_errno(fs, cfg, -ELOOP, "L1-e1000-1.png: is a symbolic link");
+	assert_int_equal(facet_frameset_read_frame_f32(fs, 3, px, &err), -ELOOP);
+	assert_non_null(strstr(err.msg, "L1-e1000-1.png: is a symbolic link"));
+	unlink(path);
+	assert_int_equal(mkfifo(path, 0600), 0);
+	expect_check_errno(fs, cfg, -EINVAL, "L1-e1000-1.png: a FIFO, not an image file (frames[3])");
+	assert_int_equal(facet_frameset_read_frame_f32(fs, 3, px, &err), -EINVAL);   /* no hang */
+	assert_non_null(strstr(err.msg, "L1-e1000-1.png: a FIFO, not a regular file"));
+	unlink(path);
+	assert_int_equal(mkdir(path, 0700), 0);
+	expect_check_errno(fs, cfg, -EISDIR, "L1-e1000-1.png: a directory, not an image file (frames[3])");
+	rmdir(path);
+	assert_int_equal(rename(target, path), 0);
+	assert_int_equal(facet_frameset_check_config(fs, cfg, &err), 0);
+	assert_int_equal(facet_frameset_read_frame_f32(fs, 3, px, &err), 0);
+	assert_true(px[11] == 100 * 11 + 7);
+	facet_frameset_free(fs);
+	freecfg(cfg);
+}
+
+/* Issue 14 D9: a manifest above the limit is refused from its size. */
+static void test_hostile_manifest_size(void **state)
+{
+	(void)state;
+	const char *dir = subdir("big");
+	struct facet_frameset *fs;
+	struct facet_err err = { "" };
+	char path[600], want[128];
+	FILE *f;
+
+	snprintf(path, sizeof(path), "%s/frameset.json", dir);
+	f = fopen(path, "w");
+	assert_non_null(f);
+	assert_int_equal(fseek(f, FACET_FRAMESET_MANIFEST_MAX, SEEK_SET), 0);   /* sparse */
+	fputc('}', f);
+	fclose(f);
+	assert_int_equal(facet_frameset_read(dir, &fs, &err), -EFBIG);
+	snprintf(want, sizeof(want), "big/frameset.json: %d bytes, more than the %d-byte limit",
+		 FACET_FRAMESET_MANIFEST_MAX + 1, FACET_FRAMESET_MANIFEST_MAX);
+	if (!strstr(err.msg, want))
+		fail_msg("message \"%s\" lacks \"%s\"", err.msg, want);
+	/* a plain name with ".." inside is fine; "." and ".." are not */
+	f = fopen(path, "w");
+	fputs(HDR "\"frames\": [{\"file\": \"a..b.png\", \"light\": null, \"exposure_us\": 5}]}", f);
+	fclose(f);
+	assert_int_equal(facet_frameset_read(dir, &fs, &err), 0);
+	assert_string_equal(fs->frames[0].file, "a..b.png");
+	facet_frameset_free(fs);
+	f = fopen(path, "w");
+	fputs(HDR "\"frames\": [{\"file\": \"..\", \"light\": null, \"exposure_us\": 5}]}", f);
+	fclose(f);
+	assert_int_equal(facet_frameset_read(dir, &fs, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "frames[0].file: must be a plain file name"));
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -323,6 +413,8 @@ int main(void)
 		cmocka_unit_test(test_manifest_errors),
 		cmocka_unit_test(test_manifest_ok_and_missing),
 		cmocka_unit_test(test_check_config),
+		cmocka_unit_test(test_hostile_files),
+		cmocka_unit_test(test_hostile_manifest_size),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }

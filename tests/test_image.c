@@ -387,6 +387,49 @@ static void test_f32_wrong_size(void **state)
 	facet_image_free(&img);
 }
 
+/* Issue 14: what is not a regular file fails at once (a FIFO never blocks),
+ * the expected size is checked from the header before any pixel is
+ * decoded, and a PGM must be exactly as long as its header says. */
+static void test_hostile_files(void **state)
+{
+	(void)state;
+	struct facet_image img, a = make_u16(40, 30);
+	struct facet_err err = { "" };
+	const char *fifo = tpath("fifo.png"), *dir = tpath("dir.png"), *p = tpath("cut.png");
+	uint8_t buf[4096];
+	FILE *f;
+	size_t n;
+
+	assert_int_equal(mkfifo(fifo, 0600), 0);
+	assert_int_equal(facet_image_read(fifo, &img, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "fifo.png: a FIFO, not an image file"));
+	assert_int_equal(mkdir(dir, 0700), 0);
+	assert_int_equal(facet_image_read(dir, &img, &err), -EISDIR);
+	assert_non_null(strstr(err.msg, "dir.png: a directory, not an image file"));
+
+	/* a 40x30 PNG cut after its first 100 bytes: as 40x30 it is truncated,
+	 * as anything else it is refused from the header */
+	assert_int_equal(facet_image_write_png(p, &a, &err), 0);
+	f = fopen(p, "rb");
+	n = fread(buf, 1, sizeof(buf), f);
+	fclose(f);
+	assert_true(n > 100);
+	write_bytes(p, buf, 100);
+	assert_int_equal(facet_image_read_expect(p, 40, 30, "frames are", &img, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "truncated PNG"));
+	assert_int_equal(facet_image_read_expect(p, 640, 480, "frames are", &img, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "cut.png: 40x30, frames are 640x480"));
+	assert_null(img.data);
+	facet_image_free(&a);
+
+	/* maxval 255 over 16-bit data: twice the bytes the header allows */
+	memcpy(buf, "P5 2 1 255\n\x00\x10\x00\x20", 15);
+	write_bytes(tpath("half.pgm"), buf, 15);
+	assert_int_equal(facet_image_read(tpath("half.pgm"), &img, &err), -EINVAL);
+	assert_non_null(strstr(err.msg, "oversized PGM: 2x1 with maxval 255 needs 2 bytes of pixel "
+				       "data, the file has 4"));
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -403,6 +446,7 @@ int main(void)
 		cmocka_unit_test(test_truncated_tiff_is_quiet),
 		cmocka_unit_test(test_unknown_and_missing),
 		cmocka_unit_test(test_f32_wrong_size),
+		cmocka_unit_test(test_hostile_files),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }
