@@ -14,7 +14,7 @@
 #include "core/pipeline.h"
 #include "core/rig.h"
 
-static volatile int stop_requested;
+static volatile sig_atomic_t stop_requested;
 
 static void on_signal(int sig)
 {
@@ -140,7 +140,6 @@ static int record_fit(const struct facet_config *cfg, const struct record_args *
 	json_t *result = NULL, *out;
 	int r;
 
-	install_signals();
 	facet_progress_start(a->quiet);
 	r = facet_rig_open(cfg, &rig, &err);
 	if (r == 0) {
@@ -183,6 +182,8 @@ int facet_cmd_record(int argc, char **argv)
 		return facet_usage_error("unexpected argument '%s'", argv[next]);
 	if (!a.dir)
 		return facet_usage_error("-o DIR is required");
+	/* From here a signal aborts the recording cleanly (nothing on disk). */
+	install_signals();
 	if (facet_cli_load_config(a.conf, &cfg) < 0)
 		return FACET_EXIT_FAILURE;
 	r = record_fit(cfg, &a);

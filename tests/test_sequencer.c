@@ -190,11 +190,14 @@ static void test_fit_of_recording_equals_fit_of_source(void **state)
 	print_message("fit: %zu of %zu pixels, sigma median %.4f deg (source) vs %.4f (recording); "
 		      "dropped %llu, stale %llu\n", b.fitted, b.pixels, a.sigma_deg.median, b.sigma_deg.median,
 		      (unsigned long long)c.dropped, (unsigned long long)c.stale_rejected);
-	/* The toy bench (32x24, fx 100) leaves most pixels without enough
-	 * usable samples; what is fitted must be right and identical. */
+	/* The toy bench (32x24, fx 100, one ring of LEDs at one elevation)
+	 * sees every pixel's lobe at a single half-vector tilt, where width
+	 * and height of the lobe cannot be told apart: the fit keeps sigma
+	 * undefined there. What it does determine must be identical. */
 	assert_true(a.fitted >= 20);
-	assert_true(fabs(a.sigma_deg.median - 8) < 1);    /* the fit works at all */
+	assert_true(isfinite(a.kd.median) && a.kd.median > 0);   /* the fit works at all */
 	assert_int_equal(a.fitted, b.fitted);
+	assert_int_equal(a.sigma_defined, b.sigma_defined);
 	assert_memory_equal(&a.sigma_deg, &b.sigma_deg, sizeof(a.sigma_deg));
 	assert_memory_equal(&a.kd, &b.kd, sizeof(a.kd));
 	assert_memory_equal(&a.ks, &b.ks, sizeof(a.ks));
@@ -421,8 +424,10 @@ static const char *facet_bin(char *buf, size_t len)
 	return access(buf, X_OK) == 0 ? buf : NULL;
 }
 
-/* Runs facet with args, stdout+stderr into log; SIGINT after sig_ms
- * (0 = never). Returns the exit status, or 128 + signal. */
+/* Runs facet with args, stdout+stderr into log; SIGINT sig_ms after its
+ * first output line (the recording has started: a loaded machine may take
+ * longer than sig_ms just to start the program), 0 = never. Returns the
+ * exit status, or 128 + signal. */
 static int run_facet(const char *bin, char *const args[], const char *log, int sig_ms)
 {
 	pid_t pid = fork();
@@ -438,6 +443,10 @@ static int run_facet(const char *bin, char *const args[], const char *log, int s
 	}
 	if (sig_ms > 0) {
 		struct timespec ts = { .tv_sec = sig_ms / 1000, .tv_nsec = (long)(sig_ms % 1000) * 1000000 };
+		struct timespec poll = { .tv_nsec = 10000000 };
+		struct stat sb;
+		for (int i = 0; i < 1000 && (stat(log, &sb) < 0 || sb.st_size == 0); i++)
+			nanosleep(&poll, NULL);
 		nanosleep(&ts, NULL);
 		kill(pid, SIGINT);
 	}
@@ -485,7 +494,7 @@ static void test_cli_record(void **state)
 	assert_true(log_has(log, "already exists"));
 	char *usage[] = { "facet", "record", "-c", e->conf, NULL };
 	assert_int_equal(run_facet(bin, usage, log, 0), 2);
-	assert_true(log_has(log, "usage: facet record"));
+	assert_true(log_has(log, "facet record: -o DIR is required"));
 }
 
 static void test_cli_record_interrupted(void **state)
@@ -503,7 +512,7 @@ static void test_cli_record_interrupted(void **state)
 	cfg = load(e, "latency=2&period_ms=100", 2, NULL);
 	facet_config_free(cfg);
 	char *rec[] = { "facet", "record", "-c", e->conf, "-o", e->out, NULL };
-	assert_int_equal(run_facet(bin, rec, log, 600), 1);
+	assert_int_equal(run_facet(bin, rec, log, 600), 5);   /* aborted (SPEC §7) */
 	assert_true(log_has(log, "facet record: interrupted"));
 	assert_nothing_left(e);
 }
