@@ -140,7 +140,6 @@ static int record_fit(const struct facet_config *cfg, const struct record_args *
 	json_t *result = NULL, *out;
 	int r;
 
-	install_signals();
 	facet_progress_start(a->quiet);
 	r = facet_rig_open(cfg, &rig, &err);
 	if (r == 0) {
@@ -175,7 +174,11 @@ int facet_cmd_record(int argc, char **argv)
 {
 	struct record_args a = { .conf = FACET_DEFAULT_CONFIG };
 	struct facet_config *cfg = NULL;
-	int next, r = facet_args_parse(&record_cmd, argc, argv, on_opt, &a, &next);
+	int next, r;
+
+	/* First: a Ctrl-C while the configuration loads still ends cleanly. */
+	install_signals();
+	r = facet_args_parse(&record_cmd, argc, argv, on_opt, &a, &next);
 
 	if (r != FACET_ARGS_CONTINUE)
 		return r;

@@ -421,8 +421,22 @@ static const char *facet_bin(char *buf, size_t len)
 	return access(buf, X_OK) == 0 ? buf : NULL;
 }
 
-/* Runs facet with args, stdout+stderr into log; SIGINT after sig_ms
- * (0 = never). Returns the exit status, or 128 + signal. */
+static bool log_contains(const char *log, const char *text)
+{
+	char buf[8192] = "";
+	FILE *f = fopen(log, "re");
+	size_t n;
+
+	if (!f)
+		return false;
+	n = fread(buf, 1, sizeof(buf) - 1, f);
+	buf[n] = '\0';
+	fclose(f);
+	return strstr(buf, text) != NULL;
+}
+
+/* Runs facet with args, stdout+stderr into log; SIGINT sig_ms after its
+ * recording started (0 = never). Returns the exit status, or 128 + signal. */
 static int run_facet(const char *bin, char *const args[], const char *log, int sig_ms)
 {
 	pid_t pid = fork();
@@ -438,6 +452,11 @@ static int run_facet(const char *bin, char *const args[], const char *log, int s
 	}
 	if (sig_ms > 0) {
 		struct timespec ts = { .tv_sec = sig_ms / 1000, .tv_nsec = (long)(sig_ms % 1000) * 1000000 };
+		struct timespec tick = { 0, 10000000 };
+		/* From the first progress line on: the recording is under way
+		 * (a loaded machine may take longer than sig_ms to start). */
+		for (int i = 0; i < 1000 && !log_contains(log, "facet record: record"); i++)
+			nanosleep(&tick, NULL);
 		nanosleep(&ts, NULL);
 		kill(pid, SIGINT);
 	}
@@ -448,17 +467,18 @@ static int run_facet(const char *bin, char *const args[], const char *log, int s
 static bool log_has(const char *log, const char *text)
 {
 	char buf[8192] = "";
-	FILE *f = fopen(log, "re");
+	FILE *f;
 	size_t n;
 
-	if (!f)
-		return false;
-	n = fread(buf, 1, sizeof(buf) - 1, f);
-	buf[n] = '\0';
-	fclose(f);
-	if (!strstr(buf, text))
-		print_message("log %s: %s\n", log, buf);
-	return strstr(buf, text) != NULL;
+	if (log_contains(log, text))
+		return true;
+	if ((f = fopen(log, "re"))) {
+		n = fread(buf, 1, sizeof(buf) - 1, f);
+		buf[n] = '\0';
+		fclose(f);
+	}
+	print_message("log %s: %s\n", log, buf);
+	return false;
 }
 
 static void test_cli_record(void **state)
@@ -485,7 +505,7 @@ static void test_cli_record(void **state)
 	assert_true(log_has(log, "already exists"));
 	char *usage[] = { "facet", "record", "-c", e->conf, NULL };
 	assert_int_equal(run_facet(bin, usage, log, 0), 2);
-	assert_true(log_has(log, "usage: facet record"));
+	assert_true(log_has(log, "facet record: -o DIR is required (usage: 'facet record --help')"));
 }
 
 static void test_cli_record_interrupted(void **state)
@@ -503,7 +523,7 @@ static void test_cli_record_interrupted(void **state)
 	cfg = load(e, "latency=2&period_ms=100", 2, NULL);
 	facet_config_free(cfg);
 	char *rec[] = { "facet", "record", "-c", e->conf, "-o", e->out, NULL };
-	assert_int_equal(run_facet(bin, rec, log, 600), 1);
+	assert_int_equal(run_facet(bin, rec, log, 600), 5);   /* aborted (SPEC §7) */
 	assert_true(log_has(log, "facet record: interrupted"));
 	assert_nothing_left(e);
 }
