@@ -190,8 +190,10 @@ sed 's/^lights_timeout_s = 60/lights_timeout_s = 1/' "$T/small/keep.conf.orig" >
 r=$($H req "$S" '{"cmd":"reload"}')
 check "reload command with a good file: ok" [ "$(echo "$r" | jget ok)" = true ]
 wait_state "$S" idle
-"$FACET" lights L2 --socket "$S" >/dev/null
-check "reloaded lights_timeout_s = 1: L2 on" [ "$("$FACET" status --json --socket "$S" | jget lights)" = L2 ]
+# The reply itself says L2 is on: a second client's start-up (slow under
+# ASan on a loaded machine) could outlast the 1 s.
+r=$("$FACET" lights L2 --json --socket "$S")
+check "reloaded lights_timeout_s = 1: L2 on, auto-off 1 s" [ "$(echo "$r" | jget lights)" = L2 -a "$(echo "$r" | jget auto_off_s)" = 1 ]
 sleep 1.6
 check "  and off automatically after 1 s" [ "$("$FACET" status --json --socket "$S" | jget lights)" = null ]
 stop $small_pid
