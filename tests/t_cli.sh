@@ -198,25 +198,7 @@ check "measure --json: the result with its warnings (rc $rc)" rc_and $rc 0 \
 check "  progress as JSON lines on stderr, ending at write" isjson --lines <(grep -v ': warning: ' "$T/j1.err") stage='"write"'
 
 # Through a pseudo-terminal: the progress line is rewritten in place.
-$PY - "$FACET" "$S" "$T/pty.out" <<'PY'
-import os, pty, sys, time
-facet, sock, out = sys.argv[1:4]
-pid, fd = pty.fork()
-if pid == 0:
-    os.execv(facet, [facet, "measure", "--sample", "PTY", "--socket", sock])
-data = b""
-while True:
-    try:
-        chunk = os.read(fd, 4096)
-    except OSError:
-        break
-    if not chunk:
-        break
-    data += chunk
-_, status = os.waitpid(pid, 0)
-open(out, "wb").write(data)
-sys.exit(os.waitstatus_to_exitcode(status))
-PY
+$PY "$top/tests/pty_run.py" "$T/pty.out" "$FACET" measure --sample PTY --socket "$S"
 rc=$?
 check "facet measure on a terminal (pty): exit 0 (rc $rc)" [ $rc -eq 0 ]
 check "  its progress line updates in place (several percentages, rising)" $PY - "$T/pty.out" <<'PY'

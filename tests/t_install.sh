@@ -7,15 +7,7 @@
 # (an edited facet.conf stays), and every man page renders with `man -l`
 # without warnings, with an EXAMPLES section and no literal backticks.
 set -u
-top=$(cd "$(dirname "$0")/.." && pwd)
-B=${FACET_BUILD:-$top/build}
-pass=0 fail=0
-ok() { pass=$((pass + 1)); echo "ok   $*"; }
-bad() { fail=$((fail + 1)); echo "FAIL $*"; }
-check() { local d=$1; shift; if "$@"; then ok "$d"; else bad "$d"; fi; }
-T=$(mktemp -d)
-trap 'rm -rf "$T"' EXIT
-[ -x "$B/facet" ] && [ -x "$B/facetd" ] || { echo "SKIP: $B/facet or facetd not built"; exit 77; }
+. "$(dirname "$0")/daemon_lib.sh"   # top, B, T, check, finish
 build=$(basename "$B")
 D=$T/dest
 make -C "$top" -s install BUILD="$build" DESTDIR="$D" PREFIX=/usr >"$T/install.log" 2>&1; rc=$?
@@ -55,8 +47,7 @@ check "  and uninstall says so" grep -q "was edited; left as it is" "$T/uninstal
 
 if ! command -v man >/dev/null; then
 	echo "SKIP: man not installed (man-db): pages not rendered"
-	echo "$pass passed, $fail failed, 1 skipped"
-	[ $fail -eq 0 ]; exit
+	finish; exit
 fi
 for page in "$top"/docs/man/*.[158]; do
 	name=$(basename "$page")
@@ -71,5 +62,4 @@ for c in eval render fit record measure status abort lights reload calibrate con
 	check "facet(1) describes 'facet $c'" grep -qE "^ {7}(calibrate )?$c( |$)" "$T/page.txt"
 done
 check "facet(1) documents the exit statuses 0 to 5" [ "$(sed -n '/^EXIT STATUS/,/^FILES/p' "$T/page.txt" | grep -cE '^ {7}[0-5] ')" -eq 6 ]
-echo "$pass passed, $fail failed"
-[ $fail -eq 0 ]
+finish

@@ -90,23 +90,7 @@ PY
 conf j bad.conf '\n[fit]\nmin_samples = -3\n'
 "$FACETD" -c "$T/j/bad.conf" 2>"$T/plain.log"
 check "stderr a file: sd-daemon '<3>' prefixes" grep -q '^<3>.*bad.conf:[0-9]*: ' "$T/plain.log"
-$PY - "$FACETD" "$T/j/bad.conf" "$T/tty.log" <<'PY'
-import os, pty, sys
-pid, fd = pty.fork()
-if pid == 0:
-    os.execv(sys.argv[1], [sys.argv[1], "-c", sys.argv[2]])
-data = b""
-while True:
-    try:
-        chunk = os.read(fd, 4096)
-    except OSError:
-        break
-    if not chunk:
-        break
-    data += chunk
-os.waitpid(pid, 0)
-open(sys.argv[3], "wb").write(data)
-PY
+$PY "$top/tests/pty_run.py" "$T/tty.log" "$FACETD" -c "$T/j/bad.conf"
 check "stderr a terminal: timestamped lines, no '<N>'" \
 	grep -qE '^[0-9]{4}-[0-9]{2}-[0-9]{2} [0-9]{2}:[0-9]{2}:[0-9]{2}\.[0-9]{3} error: .*bad.conf:[0-9]+: ' "$T/tty.log"
 check "  and no line starts with '<'" [ -z "$(grep '^<' "$T/tty.log")" ]
