@@ -174,7 +174,11 @@ int facet_cmd_record(int argc, char **argv)
 {
 	struct record_args a = { .conf = FACET_DEFAULT_CONFIG };
 	struct facet_config *cfg = NULL;
-	int next, r = facet_args_parse(&record_cmd, argc, argv, on_opt, &a, &next);
+	int next, r;
+
+	/* First: a Ctrl-C while the configuration loads still ends cleanly. */
+	install_signals();
+	r = facet_args_parse(&record_cmd, argc, argv, on_opt, &a, &next);
 
 	if (r != FACET_ARGS_CONTINUE)
 		return r;

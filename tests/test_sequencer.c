@@ -424,10 +424,22 @@ static const char *facet_bin(char *buf, size_t len)
 	return access(buf, X_OK) == 0 ? buf : NULL;
 }
 
+static bool log_contains(const char *log, const char *text)
+{
+	char buf[8192] = "";
+	FILE *f = fopen(log, "re");
+	size_t n;
+
+	if (!f)
+		return false;
+	n = fread(buf, 1, sizeof(buf) - 1, f);
+	buf[n] = '\0';
+	fclose(f);
+	return strstr(buf, text) != NULL;
+}
+
 /* Runs facet with args, stdout+stderr into log; SIGINT sig_ms after its
- * first output line (the recording has started: a loaded machine may take
- * longer than sig_ms just to start the program), 0 = never. Returns the
- * exit status, or 128 + signal. */
+ * recording started (0 = never). Returns the exit status, or 128 + signal. */
 static int run_facet(const char *bin, char *const args[], const char *log, int sig_ms)
 {
 	pid_t pid = fork();
@@ -443,10 +455,11 @@ static int run_facet(const char *bin, char *const args[], const char *log, int s
 	}
 	if (sig_ms > 0) {
 		struct timespec ts = { .tv_sec = sig_ms / 1000, .tv_nsec = (long)(sig_ms % 1000) * 1000000 };
-		struct timespec poll = { .tv_nsec = 10000000 };
-		struct stat sb;
-		for (int i = 0; i < 1000 && (stat(log, &sb) < 0 || sb.st_size == 0); i++)
-			nanosleep(&poll, NULL);
+		struct timespec tick = { 0, 10000000 };
+		/* From the first progress line on: the recording is under way
+		 * (a loaded machine may take longer than sig_ms to start). */
+		for (int i = 0; i < 1000 && !log_contains(log, "facet record: record"); i++)
+			nanosleep(&tick, NULL);
 		nanosleep(&ts, NULL);
 		kill(pid, SIGINT);
 	}
@@ -457,17 +470,18 @@ static int run_facet(const char *bin, char *const args[], const char *log, int s
 static bool log_has(const char *log, const char *text)
 {
 	char buf[8192] = "";
-	FILE *f = fopen(log, "re");
+	FILE *f;
 	size_t n;
 
-	if (!f)
-		return false;
-	n = fread(buf, 1, sizeof(buf) - 1, f);
-	buf[n] = '\0';
-	fclose(f);
-	if (!strstr(buf, text))
-		print_message("log %s: %s\n", log, buf);
-	return strstr(buf, text) != NULL;
+	if (log_contains(log, text))
+		return true;
+	if ((f = fopen(log, "re"))) {
+		n = fread(buf, 1, sizeof(buf) - 1, f);
+		buf[n] = '\0';
+		fclose(f);
+	}
+	print_message("log %s: %s\n", log, buf);
+	return false;
 }
 
 static void test_cli_record(void **state)
@@ -494,7 +508,7 @@ static void test_cli_record(void **state)
 	assert_true(log_has(log, "already exists"));
 	char *usage[] = { "facet", "record", "-c", e->conf, NULL };
 	assert_int_equal(run_facet(bin, usage, log, 0), 2);
-	assert_true(log_has(log, "facet record: -o DIR is required"));
+	assert_true(log_has(log, "facet record: -o DIR is required (usage: 'facet record --help')"));
 }
 
 static void test_cli_record_interrupted(void **state)
