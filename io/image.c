@@ -711,16 +711,21 @@ static int read_any(struct sink *s)
 	return r;
 }
 
-int facet_image_read(const char *path, struct facet_image *img, struct facet_err *err)
+/* Image mode: s->img starts empty and is released again on failure. */
+static int read_image(struct sink *s, int (*decode)(struct sink *))
 {
-	struct sink s = { .path = path, .err = err, .img = img };
 	int r;
 
-	memset(img, 0, sizeof(*img));
-	r = read_any(&s);
+	memset(s->img, 0, sizeof(*s->img));
+	r = decode(s);
 	if (r < 0)
-		facet_image_free(img);
+		facet_image_free(s->img);
 	return r;
+}
+
+int facet_image_read(const char *path, struct facet_image *img, struct facet_err *err)
+{
+	return facet_image_read_expect(path, 0, 0, NULL, img, err);
 }
 
 int facet_image_read_f32_ex(const char *path, int w, int h, float *dst, const char *size_source,
@@ -741,13 +746,7 @@ int facet_image_read_expect(const char *path, int w, int h, const char *size_sou
 {
 	struct sink s = { .path = path, .err = err, .img = img, .want_w = w, .want_h = h,
 			  .size_source = size_source ? size_source : "expected" };
-	int r;
-
-	memset(img, 0, sizeof(*img));
-	r = read_any(&s);
-	if (r < 0)
-		facet_image_free(img);
-	return r;
+	return read_image(&s, read_any);
 }
 
 int facet_image_read_fd(int fd, const char *path, int w, int h, const char *size_source,
@@ -755,13 +754,7 @@ int facet_image_read_fd(int fd, const char *path, int w, int h, const char *size
 {
 	struct sink s = { .path = path, .err = err, .fd = fd, .img = img, .want_w = w,
 			  .want_h = h, .size_source = size_source ? size_source : "expected" };
-	int r;
-
-	memset(img, 0, sizeof(*img));
-	r = decode_fd(&s);
-	if (r < 0)
-		facet_image_free(img);
-	return r;
+	return read_image(&s, decode_fd);
 }
 
 int facet_image_read_f32_fd(int fd, const char *path, int w, int h, float *dst,

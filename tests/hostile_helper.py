@@ -77,6 +77,14 @@ def badreply(path):
     return out
 
 
+def sent(s, data):
+    try:
+        s.send(data)
+        return True
+    except OSError:
+        return False
+
+
 def dribble(path, secs):
     slow = connect(path)
     chatty = connect(path)
@@ -89,16 +97,10 @@ def dribble(path, secs):
     while time.monotonic() - t0 < secs:
         now = time.monotonic()
         if slow_closed is None and now >= next_slow:
-            try:
-                slow.send(b" ")
-            except OSError:
-                slow_closed = now - t0
+            slow_closed = None if sent(slow, b" ") else now - t0
             next_slow += 0.2
         if chatty_closed is None and now >= next_chatty:
-            try:
-                chatty.send(b'{"cmd":"status"}\n')
-            except OSError:
-                chatty_closed = now - t0
+            chatty_closed = None if sent(chatty, b'{"cmd":"status"}\n') else now - t0
             next_chatty += 0.3
         for s, name in ((slow, "slow"), (chatty, "chatty")):
             try:

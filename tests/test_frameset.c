@@ -255,13 +255,19 @@ static void test_manifest_ok_and_missing(void **state)
 	assert_non_null(strstr(err.msg, "empty/frameset.json: No such file or directory"));
 }
 
+static void expect_check_errno(const struct facet_frameset *fs, const struct facet_config *cfg,
+			       int code, const char *needle)
+{
+	struct facet_err err = { "" };
+	assert_int_equal(facet_frameset_check_config(fs, cfg, &err), code);
+	if (!strstr(err.msg, needle))
+		fail_msg("message \"%s\" lacks \"%s\"", err.msg, needle);
+}
+
 static void expect_check_error(const struct facet_frameset *fs, const struct facet_config *cfg,
 			       const char *needle)
 {
-	struct facet_err err = { "" };
-	assert_int_equal(facet_frameset_check_config(fs, cfg, &err), -EINVAL);
-	if (!strstr(err.msg, needle))
-		fail_msg("message \"%s\" lacks \"%s\"", err.msg, needle);
+	expect_check_errno(fs, cfg, -EINVAL, needle);
 }
 
 static void test_check_config(void **state)
@@ -313,15 +319,6 @@ static void test_check_config(void **state)
 	facet_frameset_free(fs);
 	freecfg(cfg);
 	freecfg(two);
-}
-
-static void expect_check_errno(const struct facet_frameset *fs, const struct facet_config *cfg,
-			       int code, const char *needle)
-{
-	struct facet_err err = { "" };
-	assert_int_equal(facet_frameset_check_config(fs, cfg, &err), code);
-	if (!strstr(err.msg, needle))
-		fail_msg("message \"%s\" lacks \"%s\"", err.msg, needle);
 }
 
 /* Issue 14: every file the manifest names is checked (lit frames beyond

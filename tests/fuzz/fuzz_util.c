@@ -42,9 +42,13 @@ static void fuzz_rmdir(void)
 const char *fuzz_tmpdir(void)
 {
 	if (!fuzz_dir[0]) {
-		snprintf(fuzz_dir, sizeof(fuzz_dir), "/tmp/facet-fuzz-XXXXXX");
-		if (!mkdtemp(fuzz_dir))
-			abort();
+		/* tmpfs where there is one: a file is written for every input */
+		snprintf(fuzz_dir, sizeof(fuzz_dir), "/dev/shm/facet-fuzz-XXXXXX");
+		if (!mkdtemp(fuzz_dir)) {
+			snprintf(fuzz_dir, sizeof(fuzz_dir), "/tmp/facet-fuzz-XXXXXX");
+			if (!mkdtemp(fuzz_dir))
+				abort();
+		}
 		atexit(fuzz_rmdir);
 	}
 	return fuzz_dir;
