@@ -10,6 +10,7 @@ JSON object with what it measured.
   flood SOCK N SECS   N connections dribbling a byte each every 0.5 s; after
                       SECS of it, five new clients ask for status: their
                       latencies, and how many of the N the daemon closed
+  abort SOCK          a measurement aborted as soon as it started: ms to idle
   img KIND OUT W H    a hostile image file (no output): png-extra-data,
                       png-too-much-data, png-bomb-header (IHDR of WxH 16-bit,
                       then only a sliver of IDAT), tiff-palette-nocmap,
@@ -242,6 +243,33 @@ def img(kind, path, w, h):
         f.write(data)
 
 
+def request(path, obj):
+    s = connect(path)
+    s.sendall((json.dumps(obj) + "\n").encode())
+    lines = read_lines(s, 1)
+    s.close()
+    return parse(lines[0]) if lines else {}
+
+
+def abort_timing(path):
+    """measure (no wait), abort as soon as it runs, then status every 10 ms
+    until idle: milliseconds from the abort request to idle."""
+    r = request(path, {"cmd": "measure", "wait": False, "sample": "abort-me"})
+    t = time.monotonic()
+    a = request(path, {"cmd": "abort"})
+    st = {}
+    while time.monotonic() - t < 10:
+        st = request(path, {"cmd": "status"})
+        if st.get("state") == "idle":
+            break
+        time.sleep(0.01)
+    last = st.get("last") or {}
+    return {"measure_ok": r.get("ok"), "aborted": a.get("aborted"),
+            "idle_ms": round((time.monotonic() - t) * 1000.0, 1), "state": st.get("state"),
+            "last_id": last.get("id"), "measure_id": r.get("id"),
+            "last_aborted": last.get("aborted")}
+
+
 def main():
     cmd = sys.argv[1]
     if cmd == "badreply":
@@ -250,6 +278,8 @@ def main():
         res = dribble(sys.argv[2], float(sys.argv[3]))
     elif cmd == "flood":
         res = flood(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))
+    elif cmd == "abort":
+        res = abort_timing(sys.argv[2])
     elif cmd == "img":
         img(sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))
         return 0

@@ -82,10 +82,11 @@ rm "$T/fifo/frames/$victim"; cp "$T/small/frames/$victim" "$T/fifo/frames/$victi
 start fifo facet.conf || exit 1
 pid=$dpid
 wait_state "$S" idle
-"$FACET" measure --no-wait --sample A1 --socket "$S" >/dev/null
-t0=$(ms); "$FACET" abort --socket "$S" >/dev/null
-wait_state "$S" idle 40; dt=$(( $(ms) - t0 ))
-check "D5 abort during a measurement: idle again within 2 s ($dt ms)" [ $dt -lt 2000 ]
+ab=$($HH abort "$S")
+echo "abort: $ab"
+aborted() { $PY -c "import sys,json; d=json.loads(sys.argv[1]); sys.exit(not (d['aborted'] is True and
+	d['state'] == 'idle' and d['idle_ms'] < 2000 and d['last_id'] == d['measure_id'] and d['last_aborted'] is True))" "$ab"; }
+check "D5 abort during a measurement: aborted, idle again within 2 s ($(echo "$ab" | jget idle_ms) ms)" aborted
 "$FACET" measure --no-wait --sample T1 --socket "$S" >/dev/null
 t0=$(ms); stop $pid; rc=$?; dt=$(( $(ms) - t0 ))
 check "D5 SIGTERM during a measurement: exit within 2 s ($dt ms)" [ $dt -lt 2000 ]
