@@ -125,10 +125,13 @@ def dribble(path, secs):
 
 def status_latency(path):
     t = time.monotonic()
-    s = connect(path, 5.0)
-    s.sendall(b'{"cmd":"status"}\n')
-    lines = read_lines(s, 1, 5.0)
-    s.close()
+    try:
+        s = connect(path, 5.0)
+        s.sendall(b'{"cmd":"status"}\n')
+        lines = read_lines(s, 1, 5.0)
+        s.close()
+    except OSError:   # refused, or no accept within 5 s: not answered
+        lines = []
     ok = bool(lines) and parse(lines[0]).get("ok") is True
     return (time.monotonic() - t) * 1000.0, ok
 
