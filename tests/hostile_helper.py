@@ -10,6 +10,7 @@ JSON object with what it measured.
   flood SOCK N SECS   N connections dribbling a byte each every 0.5 s; after
                       SECS of it, five new clients ask for status: their
                       latencies, and how many of the N the daemon closed
+  abort SOCK          a measurement aborted as soon as it started: ms to idle
   img KIND OUT W H    a hostile image file (no output): png-extra-data,
                       png-too-much-data, png-bomb-header (IHDR of WxH 16-bit,
                       then only a sliver of IDAT), tiff-palette-nocmap,
@@ -77,6 +78,14 @@ def badreply(path):
     return out
 
 
+def sent(s, data):
+    try:
+        s.send(data)
+        return True
+    except OSError:
+        return False
+
+
 def dribble(path, secs):
     slow = connect(path)
     chatty = connect(path)
@@ -89,16 +98,10 @@ def dribble(path, secs):
     while time.monotonic() - t0 < secs:
         now = time.monotonic()
         if slow_closed is None and now >= next_slow:
-            try:
-                slow.send(b" ")
-            except OSError:
-                slow_closed = now - t0
+            slow_closed = None if sent(slow, b" ") else now - t0
             next_slow += 0.2
         if chatty_closed is None and now >= next_chatty:
-            try:
-                chatty.send(b'{"cmd":"status"}\n')
-            except OSError:
-                chatty_closed = now - t0
+            chatty_closed = None if sent(chatty, b'{"cmd":"status"}\n') else now - t0
             next_chatty += 0.3
         for s, name in ((slow, "slow"), (chatty, "chatty")):
             try:
@@ -122,10 +125,13 @@ def dribble(path, secs):
 
 def status_latency(path):
     t = time.monotonic()
-    s = connect(path, 5.0)
-    s.sendall(b'{"cmd":"status"}\n')
-    lines = read_lines(s, 1, 5.0)
-    s.close()
+    try:
+        s = connect(path, 5.0)
+        s.sendall(b'{"cmd":"status"}\n')
+        lines = read_lines(s, 1, 5.0)
+        s.close()
+    except OSError:   # refused, or no accept within 5 s: not answered
+        lines = []
     ok = bool(lines) and parse(lines[0]).get("ok") is True
     return (time.monotonic() - t) * 1000.0, ok
 
@@ -240,6 +246,33 @@ def img(kind, path, w, h):
         f.write(data)
 
 
+def request(path, obj):
+    s = connect(path)
+    s.sendall((json.dumps(obj) + "\n").encode())
+    lines = read_lines(s, 1)
+    s.close()
+    return parse(lines[0]) if lines else {}
+
+
+def abort_timing(path):
+    """measure (no wait), abort as soon as it runs, then status every 10 ms
+    until idle: milliseconds from the abort request to idle."""
+    r = request(path, {"cmd": "measure", "wait": False, "sample": "abort-me"})
+    t = time.monotonic()
+    a = request(path, {"cmd": "abort"})
+    st = {}
+    while time.monotonic() - t < 10:
+        st = request(path, {"cmd": "status"})
+        if st.get("state") == "idle":
+            break
+        time.sleep(0.01)
+    last = st.get("last") or {}
+    return {"measure_ok": r.get("ok"), "aborted": a.get("aborted"),
+            "idle_ms": round((time.monotonic() - t) * 1000.0, 1), "state": st.get("state"),
+            "last_id": last.get("id"), "measure_id": r.get("id"),
+            "last_aborted": last.get("aborted")}
+
+
 def main():
     cmd = sys.argv[1]
     if cmd == "badreply":
@@ -248,6 +281,8 @@ def main():
         res = dribble(sys.argv[2], float(sys.argv[3]))
     elif cmd == "flood":
         res = flood(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))
+    elif cmd == "abort":
+        res = abort_timing(sys.argv[2])
     elif cmd == "img":
         img(sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))
         return 0
