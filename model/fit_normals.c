@@ -15,6 +15,12 @@
 
 #define LM_MAX_ITER 25
 
+FK_INLINE double nv_of(const double n[3], const double v[3])
+{
+	return n[0] * v[0] + n[1] * v[1] + n[2] * v[2];
+}
+
+
 /* Orthonormal tangent basis (t1, t2) of unit n. */
 static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 {
@@ -197,8 +203,68 @@ static inline void normal_from_tilt(const double n0[3], const double t1[3], cons
 	n[2] /= l;
 }
 
-/* Jacobian of the model at x = (kd, ks, sigma, p, q), analytic for the
- * first three and forward differences for the tilts, and the weighted
+/* d I_j / d(p, q) for the two tilts of the normal n = (n0 + p t1 + q t2) /
+ * |...|, analytic, at the bases of the current normal nrm (SPEC §2):
+ *   d(n.l)/dn = l,   d a/dn = -(alpha / sin alpha) h   (a = alpha^2 / 2),
+ *   d ln B/dn = d ln G/dn - v / (n.v), with G = 2 (n.h)(n.m)/(v.h) on its
+ *   active branch (m = v or l; 0 where G = 1),
+ * so dI/dn = k_d cam E l + q B e (d ln B/dn - t da/dn) on lit samples, and
+ * dn/dp = (t1 - n (n.t1)) / |n0 + p t1 + q t2|. The branch switches of G
+ * and of n.l are not differentiable; the active branch is used. */
+FK_INLINE void tilt_jacobian(int n, const struct scratch *s, const struct pixel_in *px,
+			     const double n0[3], const double t1[3], const double t2[3],
+			     const double nrm[3], const double x[5], double t, double c,
+			     double *Jp, double *Jq)
+{
+	const double *v = px->v;
+	double m[3], dn[2][3];
+	for (int i = 0; i < 3; i++)
+		m[i] = n0[i] + x[3] * t1[i] + x[4] * t2[i];
+	double ml = sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+	double nt1 = nv_of(nrm, t1), nt2 = nv_of(nrm, t2);
+	for (int i = 0; i < 3; i++) {
+		dn[0][i] = (t1[i] - nrm[i] * nt1) / ml;
+		dn[1][i] = (t2[i] - nrm[i] * nt2) / ml;
+	}
+	const double nv = nv_of(nrm, v), q = x[1] * c;
+	for (int j = 0; j < n; j++) {
+		double l[3] = { s->lx[j], s->ly[j], s->lz[j] };
+		double nl = nv_of(nrm, l);
+		double grad[3] = { 0, 0, 0 };
+		if (nl > 0) {
+			double k = x[0] * px->cam * s->E[j];
+			for (int i = 0; i < 3; i++)
+				grad[i] = k * l[i];
+			if (s->B[j] > 0) {
+				double h[3] = { l[0] + v[0], l[1] + v[1], l[2] + v[2] };
+				double hl = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+				for (int i = 0; i < 3; i++)
+					h[i] /= hl;
+				double nh = nv_of(nrm, h), vh = nv_of(v, h);
+				double g_v = 2 * nh * nv / vh, g_l = 2 * nh * nl / vh;
+				double dlnb[3];
+				for (int i = 0; i < 3; i++) {
+					double dg = 0;
+					if (g_v < 1 && g_v <= g_l)
+						dg = h[i] / nh + v[i] / nv;
+					else if (g_l < 1)
+						dg = h[i] / nh + l[i] / nl;
+					dlnb[i] = dg - v[i] / nv;
+				}
+				double alpha = sqrt(2 * s->a[j]), sa = sqrt(fmax(0.0, 1 - nh * nh));
+				double ratio = sa > 1e-12 ? alpha / sa : 1.0;
+				double spec = q * s->B[j] * s->ek[j];
+				for (int i = 0; i < 3; i++)
+					grad[i] += spec * (dlnb[i] + t * ratio * h[i]);
+			}
+		}
+		Jp[j] = nv_of(grad, dn[0]);
+		Jq[j] = nv_of(grad, dn[1]);
+	}
+}
+
+/* Jacobian of the model at x = (kd, ks, sigma, p, q), analytic
+ * (tilt_jacobian() for the tilts), and the weighted
  * normal matrix M = J^T W J and gradient g = J^T W r. pred holds the model
  * at x; on return the bases are those of the normal nrm (= tilt x[3], x[4]). */
 FK_INLINE void lm_normal_matrix(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
@@ -208,7 +274,6 @@ FK_INLINE void lm_normal_matrix(const struct fit_job *job, struct scratch *s, st
 				double M[SPD_MAX][SPD_MAX], double g[5])
 {
 	const int n = job->L.n;
-	const double h = 1e-6;
 	double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
 	double t = 1.0 / (x[2] * x[2]);
 
@@ -219,15 +284,7 @@ FK_INLINE void lm_normal_matrix(const struct fit_job *job, struct scratch *s, st
 		J[1][j] = c * s->B[j] * e;
 		J[2][j] = x[1] * s->B[j] * e * (dc + c * 2.0 * s->a[j] / (x[2] * x[2] * x[2]));
 	}
-	for (int d = 0; d < 2; d++) {
-		double np[3];
-		normal_from_tilt(n0, t1, t2, x[3] + (d == 0 ? h : 0), x[4] + (d == 1 ? h : 0), np);
-		bases_for_normal(job, s, px, np);
-		chi2_at(n, s, wall, x[0], x[1] * c, t, J[3 + d]);
-		for (int j = 0; j < n; j++)
-			J[3 + d][j] = (J[3 + d][j] - pred[j]) / h;
-	}
-	bases_for_normal(job, s, px, nrm);
+	tilt_jacobian(n, s, px, n0, t1, t2, nrm, x, t, c, J[3], J[4]);
 	memset(M, 0, sizeof(double) * 25);
 	memset(g, 0, sizeof(double) * 5);
 	for (int j = 0; j < n; j++) {
@@ -255,11 +312,6 @@ FK_INLINE double diffuse_chi2(int n, const struct scratch *s, const double *w)
 	}
 	double SS = fk_hsum(vSS), SA = fk_hsum(vSA), AA = fk_hsum(vAA);
 	return AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
-}
-
-FK_INLINE double nv_of(const double n[3], const double v[3])
-{
-	return n[0] * v[0] + n[1] * v[1] + n[2] * v[2];
 }
 
 /* Largest k_s the data can support at sigma (KS_PEAK_RATIO), for the

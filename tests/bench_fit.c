@@ -92,8 +92,10 @@ static int fit_child(const char *conf, const char *set, const char *out, bool no
 	return 0;
 }
 
-/* Runs fn in a child; returns its peak RSS in KiB (or -1). */
-static long run_child(int (*fn)(void *), void *arg)
+/* Runs fn in a child; returns its peak RSS in KiB (or -1) and, when cpu_s
+ * is not NULL, its CPU time (user + system, all threads) in seconds: on a
+ * loaded machine that is the fairer comparison of two fits. */
+static long run_child(int (*fn)(void *), void *arg, double *cpu_s)
 {
 	struct rusage ru;
 	int status;
@@ -104,6 +106,9 @@ static long run_child(int (*fn)(void *), void *arg)
 		_exit(fn(arg));
 	if (wait4(pid, &status, 0, &ru) < 0 || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
 		return -1;
+	if (cpu_s)
+		*cpu_s = (double)ru.ru_utime.tv_sec + 1e-6 * (double)ru.ru_utime.tv_usec +
+			 (double)ru.ru_stime.tv_sec + 1e-6 * (double)ru.ru_stime.tv_usec;
 	return ru.ru_maxrss;
 }
 
@@ -137,7 +142,8 @@ static int bench_fit(const char *conf, const char *set, const char *out, bool no
 	if (pipe(fds) < 0)
 		return -1;
 	struct fit_args fa = { conf, set, out, normals, fds[1] };
-	long rss = run_child(fit_thunk, &fa);
+	double cpu = 0;
+	long rss = run_child(fit_thunk, &fa, &cpu);
 	close(fds[1]);
 	ssize_t n = read(fds[0], &sum, sizeof(sum));
 	close(fds[0]);
@@ -147,6 +153,8 @@ static int bench_fit(const char *conf, const char *set, const char *out, bool no
 	       "sigma median %.3f deg\n",
 	       normals ? "normals" : "planar", sum.pixels, sum.fit_seconds,
 	       (double)sum.pixels / sum.fit_seconds, sum.merge_seconds, sum.sigma_deg.median);
+	printf("bench: %-8s CPU time of the whole fit process (decode, merge, fit, outputs) %.2f s\n",
+	       normals ? "normals" : "planar", cpu);
 	printf("bench: %-8s peak RSS of the whole fit process %.1f MiB = %.2f x the decoded samples (%.1f MiB as 16-bit)\n",
 	       normals ? "normals" : "planar", (double)rss / 1024.0, (double)rss * 1024.0 / (double)decoded_bytes,
 	       (double)decoded_bytes / 1048576.0);
@@ -248,7 +256,7 @@ int main(int argc, char **argv)
 	facet_rmtree(out1);
 	facet_rmtree(out2);
 	struct render_args ra = { argv[1], set };
-	if (run_child(render_thunk, &ra) < 0) {
+	if (run_child(render_thunk, &ra, NULL) < 0) {
 		fprintf(stderr, "bench: rendering failed\n");
 		return 1;
 	}
