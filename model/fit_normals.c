@@ -366,8 +366,10 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	 * whose planar fit explains the data best starts the joint fit. */
 	double cand[3][3] = { { 0, 0, 1 } };
 	int ncand = 1;
-	if (photometric_normal(n, s, px->cam, cand[ncand], &kd_ps) == 0)
-		ncand++;
+	/* The nominal +z only where photometric stereo fails (it is the
+	 * better start wherever it succeeds: one planar search less). */
+	if (photometric_normal(n, s, px->cam, cand[0], &kd_ps) < 0)
+		memcpy(cand[0], (const double[3]){ 0, 0, 1 }, sizeof(cand[0]));
 	if (peak_half_vector(n, s, px, cand[ncand]) == 0)
 		ncand++;
 	double best_chi2 = INFINITY, chi2_diff = INFINITY;
