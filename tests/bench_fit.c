@@ -163,7 +163,8 @@ static int bench_fit(const char *conf, const char *set, const char *out, bool no
 
 /* Writes WORKDIR/numpy.bin: header, lights, then per subset pixel
  * P(3) v(3) cam S(n) w(n) sigma_c. Weights are computed exactly as the C
- * fit does (io/merge.h noise model); unusable samples have w = 0. */
+ * fit does (noise model of model/fit_types.h plus the [fit] model_error
+ * floor); unusable samples have w = 0. */
 static int dump_subset(const char *conf, const char *set, const char *result, const char *path)
 {
 	struct facet_config *cfg = load_cfg(conf);
@@ -218,7 +219,8 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 				if (used & (1u << e))
 					T += sig->exposure_s[e];
 			T *= sig->frames_per_exposure;
-			var = used ? (fmax(S, 0) * T / sig->electrons_per_dn + N * sig->read_var_dn2) / (T * T) : 0;
+			var = used ? (fmax(S, 0) * T / sig->electrons_per_dn + N * sig->read_var_dn2) / (T * T) +
+					     pow(cfg->fit.model_error * fmax(S, 0), 2) : 0;
 			rec[7 + j] = used && isfinite(S) ? S : 0;
 			rec[7 + cfg->n_lights + j] = used && isfinite(S) && var > 0 ? 1.0 / var : 0;
 		}

@@ -172,8 +172,14 @@ static void test_fit_of_recording_equals_fit_of_source(void **state)
 	cfg = load(e, opts, 2, NULL);
 	acq_fixture_rmtree(e->src);
 	facet_render_opts_defaults(&ro);
-	ro.sigma_deg = 8;
+	/* The ring of LEDs sees the lobe ~19 deg off (within 2 sigma of 12),
+	 * and a glossy sample (k_s = 20 k_d) makes it significant above the
+	 * fit's 3% model-error floor. */
+	ro.sigma_deg = 12;
 	ro.noise = true;
+	if (facet_render_auto_k(cfg, &ro, &ro.kd, &ro.ks, &err) < 0)
+		fail_msg("render: %s", err.msg);
+	ro.ks = 20 * ro.kd;
 	if (facet_render_frameset(cfg, e->src, &ro, &err) < 0)
 		fail_msg("render: %s", err.msg);
 	if (record(e, opts, NULL, NULL, &c, &err) < 0)
@@ -193,7 +199,7 @@ static void test_fit_of_recording_equals_fit_of_source(void **state)
 	/* The toy bench (32x24, fx 100) leaves most pixels without enough
 	 * usable samples; what is fitted must be right and identical. */
 	assert_true(a.fitted >= 20);
-	assert_true(fabs(a.sigma_deg.median - 8) < 1);    /* the fit works at all */
+	assert_true(fabs(a.sigma_deg.median - 12) < 1.5); /* the fit works at all */
 	assert_int_equal(a.fitted, b.fitted);
 	assert_memory_equal(&a.sigma_deg, &b.sigma_deg, sizeof(a.sigma_deg));
 	assert_memory_equal(&a.kd, &b.kd, sizeof(a.kd));
