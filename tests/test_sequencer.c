@@ -172,8 +172,14 @@ static void test_fit_of_recording_equals_fit_of_source(void **state)
 	cfg = load(e, opts, 2, NULL);
 	acq_fixture_rmtree(e->src);
 	facet_render_opts_defaults(&ro);
-	ro.sigma_deg = 8;
+	/* The ring of LEDs sees the lobe ~19 deg off (within 2 sigma of 12),
+	 * and a glossy sample (k_s = 20 k_d) makes it significant above the
+	 * fit's 3% model-error floor. */
+	ro.sigma_deg = 12;
 	ro.noise = true;
+	if (facet_render_auto_k(cfg, &ro, &ro.kd, &ro.ks, &err) < 0)
+		fail_msg("render: %s", err.msg);
+	ro.ks = 20 * ro.kd;
 	if (facet_render_frameset(cfg, e->src, &ro, &err) < 0)
 		fail_msg("render: %s", err.msg);
 	if (record(e, opts, NULL, NULL, &c, &err) < 0)
@@ -190,12 +196,10 @@ static void test_fit_of_recording_equals_fit_of_source(void **state)
 	print_message("fit: %zu of %zu pixels, sigma median %.4f deg (source) vs %.4f (recording); "
 		      "dropped %llu, stale %llu\n", b.fitted, b.pixels, a.sigma_deg.median, b.sigma_deg.median,
 		      (unsigned long long)c.dropped, (unsigned long long)c.stale_rejected);
-	/* The toy bench (32x24, fx 100, one ring of LEDs at one elevation)
-	 * sees every pixel's lobe at a single half-vector tilt, where width
-	 * and height of the lobe cannot be told apart: the fit keeps sigma
-	 * undefined there. What it does determine must be identical. */
+	/* The toy bench (32x24, fx 100) leaves most pixels without enough
+	 * usable samples; what is fitted must be right and identical. */
 	assert_true(a.fitted >= 20);
-	assert_true(isfinite(a.kd.median) && a.kd.median > 0);   /* the fit works at all */
+	assert_true(fabs(a.sigma_deg.median - 12) < 1.5); /* the fit works at all */
 	assert_int_equal(a.fitted, b.fitted);
 	assert_int_equal(a.sigma_defined, b.sigma_defined);
 	assert_memory_equal(&a.sigma_deg, &b.sigma_deg, sizeof(a.sigma_deg));
