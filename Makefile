@@ -39,7 +39,7 @@ LDFLAGS  += $(SANFLAGS)
 endif
 
 # --- required libraries ---------------------------------------------------
-REQ_PKGS := libpng libtiff-4 jansson inih libsystemd libcrypto
+REQ_PKGS := libpng libtiff-4 jansson inih libsystemd libcrypto sqlite3 libmosquitto
 PKG_CFLAGS := $(shell $(PKG_CONFIG) --cflags $(REQ_PKGS))
 PKG_LIBS   := $(shell $(PKG_CONFIG) --libs $(REQ_PKGS))
 

@@ -17,5 +17,7 @@ int facet_cmd_abort(int argc, char **argv);
 int facet_cmd_lights(int argc, char **argv);
 int facet_cmd_calibrate(int argc, char **argv);
 int facet_cmd_config(int argc, char **argv);
+int facet_cmd_history(int argc, char **argv);   /* cmd_history.c (archive) */
+int facet_cmd_show(int argc, char **argv);
 
 #endif

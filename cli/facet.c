@@ -17,6 +17,8 @@
 #pragma weak facet_cmd_lights
 #pragma weak facet_cmd_calibrate
 #pragma weak facet_cmd_config
+#pragma weak facet_cmd_history
+#pragma weak facet_cmd_show
 
 struct subcommand {
 	const char *name;
@@ -35,6 +37,8 @@ static const struct subcommand subcommands[] = {
 	{ "lights", facet_cmd_lights, "lights [NAME|off]" },
 	{ "calibrate", facet_cmd_calibrate, "calibrate camera|pose|lights|intensity ..." },
 	{ "config", facet_cmd_config, "config --dump|--check [-c FILE]" },
+	{ "history", facet_cmd_history, "history [--sample ID] [--since ISO8601] [--limit N] [--json]" },
+	{ "show", facet_cmd_show, "show ID [--json]" },
 };
 
 static void usage(FILE *f)

@@ -112,6 +112,7 @@ struct facet_output_cfg {
 	bool save_frames;
 	int keep_last;                /* 0 = unlimited (extension) */
 	long long max_bytes;          /* 0 = unlimited (extension) */
+	char database[FACET_PATH_MAX]; /* SQLite archive (SPEC §9), relative to directory */
 };
 
 struct facet_daemon_cfg {

@@ -148,6 +148,8 @@ const struct cfg_key facet_cfg_keys[] = {
 	  NULL, "0", "keep only the newest N measurements (0 = unlimited)" },
 	{ G_OUTPUT, "max_bytes", T_LLONG, 0, 0, 9.2e18, C(output.max_bytes), 0, 0, 0,
 	  NULL, "0", "delete the oldest measurements beyond this many bytes (0 = unlimited)" },
+	{ G_OUTPUT, "database", T_STRING, KF_NONEMPTY, 0, 0, C(output.database), CSZ(output.database), 0, 0,
+	  NULL, "facet.db", "SQLite archive of every measurement (relative to directory)" },
 
 	/* [daemon] */
 	{ G_DAEMON, "socket", T_STRING, KF_NONEMPTY, 0, 0, C(daemon.socket), CSZ(daemon.socket), 0, 0,

@@ -70,6 +70,24 @@ out:
 
 /* ---- atomic result directories ------------------------------------ */
 
+/* Result directories are readable by the service's group (SPEC §6): the
+ * process umask applied to 0777, never narrower than 0750. The umask is
+ * read from /proc (umask(2) cannot read it without changing it under the
+ * other threads); 022 where /proc is absent. */
+static mode_t result_dir_mode(void)
+{
+	char line[128];
+	unsigned mask = 022;
+	FILE *f = fopen("/proc/self/status", "re");
+
+	while (f && fgets(line, sizeof(line), f))
+		if (sscanf(line, "Umask: %o", &mask) == 1)
+			break;
+	if (f)
+		fclose(f);
+	return (mode_t)((0777 & ~mask) | 0750);
+}
+
 int facet_tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err)
 {
 	char copy1[FACET_PATH_MAX], copy2[FACET_PATH_MAX];
@@ -92,6 +110,11 @@ int facet_tmpdir_create(const char *final_dir, char *tmp, size_t len, struct fac
 	if (!mkdtemp(tmp))
 		return facet_err_set(err, -errno, "%s: cannot create temporary directory: %s", tmp,
 				     strerror(errno));
+	if (chmod(tmp, result_dir_mode()) < 0) { /* mkdtemp makes it 0700 */
+		int e = errno;
+		rmdir(tmp);
+		return facet_err_set(err, -e, "%s: chmod: %s", tmp, strerror(e));
+	}
 	return 0;
 }
 
@@ -299,6 +322,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 		.finished_unix_ns = now_unix_ns(),
 		.fit_seconds = t2 - t1,
 		.acquisition_json = opts->acquisition_json,
+		.camera = opts->camera,
 		.warnings = warn_ptr,
 		.n_warnings = nw,
 	};

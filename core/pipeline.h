@@ -13,6 +13,7 @@
 struct facet_pipeline_opts {
 	const char *sample_id;          /* NULL: [sample] id, else "unnamed" */
 	const char *acquisition_json;   /* counters of the recording, or NULL */
+	const char *camera;             /* the open camera's description for report.json, or NULL */
 	/* stage: "merge" or "fit"; done/total within the stage. Non-zero aborts. */
 	int (*progress)(const char *stage, size_t done, size_t total, void *user);
 	void *user;

@@ -9,6 +9,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "daemon/archive.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
 
@@ -257,9 +258,13 @@ json_t *facetd_handle_request(struct facetd *d, const char *line, size_t len, ui
 		reply = cmd_lights(d, req);
 	else if (!strcmp(cmd, "reload"))
 		reply = cmd_reload(d);
+	else if (!strcmp(cmd, "history"))   /* daemon/archive.c */
+		reply = facetd_cmd_history(d->archive, req);
+	else if (!strcmp(cmd, "show"))
+		reply = facetd_cmd_show(d->archive, req);
 	else
 		reply = facetd_error_reply("bad request: unknown cmd \"%.64s\" (status, measure, "
-					   "abort, lights, reload)", cmd);
+					   "abort, lights, reload, history, show)", cmd);
 	json_decref(req);
 	return reply;
 }

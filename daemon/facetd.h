@@ -18,6 +18,8 @@
 #define FACETD_DEFAULT_CONFIG "/etc/facet/facet.conf"
 
 struct facetd_server;
+struct facet_archive;
+struct facetd_mqtt;
 
 struct facetd_counters {
 	uint64_t connections, requests, bad_requests, rejected_clients;
@@ -30,6 +32,8 @@ struct facetd {
 	struct facet_config *pending_cfg;  /* reloaded while busy: applied when idle */
 	struct facetd_worker *worker;
 	struct facetd_server *server;
+	struct facet_archive *archive;     /* SPEC §9; NULL when it cannot be opened */
+	struct facetd_mqtt *mqtt;          /* SPEC §10; NULL without [mqtt] broker */
 	uint64_t started_usec;             /* CLOCK_MONOTONIC */
 	struct facetd_counters counters;
 	/* Worker news already handled by the loop. */

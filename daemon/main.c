@@ -14,6 +14,7 @@
 
 #include <systemd/sd-daemon.h>
 
+#include "daemon/archive.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
 #include "daemon/notify.h"
@@ -347,6 +348,13 @@ static int run(struct facetd *d)
 		log_err("worker: %s", err.msg[0] ? err.msg : "cannot watch its eventfd");
 		return 1;
 	}
+	/* Archive (SPEC §9): the worker writes a row as each measurement ends;
+	 * ids continue from the last one archived. */
+	if ((d->archive = facetd_archive_open(d->cfg))) {
+		uint64_t last = 0;
+		facet_archive_max_id(d->archive, &last, NULL);
+		facetd_worker_set_archive(d->worker, d->archive, last + 1);
+	}
 	if ((n = facetd_remove_stale_tmp(d->cfg->output.directory)) > 0)
 		log_notice("removed %d unfinished result director%s left by an earlier run", n,
 			   n == 1 ? "y" : "ies");
@@ -365,6 +373,8 @@ static int run(struct facetd *d)
 	before = facetd_worker_stop(d->worker, &sim_after);
 	facetd_worker_free(d->worker);
 	d->worker = NULL;
+	facet_archive_close(d->archive);
+	d->archive = NULL;
 	if (before != -1 || sim_after >= 0) {
 		log_err("stopped in %.2f s, but a light was still on (state %d, sim %d)",
 			(double)(now_usec() - t_stop) / 1e6, before, sim_after);

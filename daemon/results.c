@@ -201,6 +201,13 @@ static int list_results(const char *outdir, struct result_entry **out, size_t *n
 int facetd_retention_apply(const char *outdir, int keep_last, long long max_bytes, int *removed,
 			   struct facet_err *err)
 {
+	return facetd_retention_apply_cb(outdir, keep_last, max_bytes, NULL, NULL, removed, err);
+}
+
+int facetd_retention_apply_cb(const char *outdir, int keep_last, long long max_bytes,
+			      facetd_pruned_fn *pruned, void *user, int *removed,
+			      struct facet_err *err)
+{
 	struct result_entry *v = NULL;
 	size_t n = 0, first = 0;
 	long long total = 0;
@@ -225,6 +232,8 @@ int facetd_retention_apply(const char *outdir, int keep_last, long long max_byte
 			free(v);
 			return r;
 		}
+		if (pruned)
+			pruned(path, user);
 		total -= v[first].bytes;
 		first++;
 		count++;

@@ -35,6 +35,13 @@ bool facetd_tmp_name_is_ours(const char *name);
 int facetd_retention_apply(const char *outdir, int keep_last, long long max_bytes, int *removed,
 			   struct facet_err *err);
 
+/* The same; pruned (may be NULL) is called with the path of each result
+ * directory removed, after its removal (the archive marks its row). */
+typedef void facetd_pruned_fn(const char *path, void *user);
+int facetd_retention_apply_cb(const char *outdir, int keep_last, long long max_bytes,
+			      facetd_pruned_fn *pruned, void *user, int *removed,
+			      struct facet_err *err);
+
 /* Removes temporaries a killed facetd left behind; returns how many. */
 int facetd_remove_stale_tmp(const char *outdir);
 

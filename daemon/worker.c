@@ -11,6 +11,7 @@
 #include <unistd.h>
 
 #include "core/rig.h"
+#include "daemon/archive.h"
 #include "daemon/log.h"
 #include "drivers/light.h"
 
@@ -42,6 +43,7 @@ struct facetd_worker {
 	struct facet_rig *rig;
 	volatile int abort_flag;
 	int64_t last_wake_ns;
+	struct facet_archive *archive;   /* not owned; may be NULL */
 };
 
 const char *facetd_state_name(enum facetd_state s)
@@ -62,6 +64,14 @@ static int64_t mono_ns(void)
 
 	clock_gettime(CLOCK_MONOTONIC, &ts);
 	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static int64_t unix_ms(void)
+{
+	struct timespec ts;
+
+	clock_gettime(CLOCK_REALTIME, &ts);
+	return (int64_t)ts.tv_sec * 1000LL + ts.tv_nsec / 1000000;
 }
 
 static void wake(struct facetd_worker *w)
@@ -162,6 +172,7 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag };
 	struct facet_pipeline_opts opts = {
 		.sample_id = sample, .progress = fit_progress, .user = w, .abort = &w->abort_flag,
+		.camera = facet_rig_describe(w->rig),
 	};
 	struct facet_acq_counters counters;
 	char frames[FACET_PATH_MAX + 16], acq_json[2048];
@@ -185,13 +196,15 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	return facet_tmpdir_commit(tmp, final, err);
 }
 
-static void apply_retention(const struct facet_config *cfg)
+static void apply_retention(const struct facet_config *cfg, struct facet_archive *archive)
 {
 	struct facet_err err = { "" };
 	int removed = 0;
 
-	if (facetd_retention_apply(cfg->output.directory, cfg->output.keep_last,
-				   cfg->output.max_bytes, &removed, &err) < 0)
+	/* Removed result directories keep their archive rows, marked pruned. */
+	if (facetd_retention_apply_cb(cfg->output.directory, cfg->output.keep_last,
+				      cfg->output.max_bytes, facetd_archive_pruned, archive,
+				      &removed, &err) < 0)
 		log_warn("retention: %s", err.msg);
 	else if (removed)
 		log_info("retention: removed %d old result director%s", removed,
@@ -213,6 +226,7 @@ static void run_measure(struct facetd_worker *w)
 	res.id = w->job_id;
 	snprintf(res.sample, sizeof(res.sample), "%s", w->job_sample);
 	pthread_mutex_unlock(&w->mtx);
+	res.started_unix_ms = unix_ms();
 	log_info("measurement %llu (sample %s) started", (unsigned long long)res.id, res.sample);
 	set_progress(w, FACETD_MEASURING, "record", 0, 0, 0.0, 0.5);
 
@@ -230,6 +244,7 @@ static void run_measure(struct facetd_worker *w)
 			facet_rmtree(tmp);
 	}
 	res.seconds = (double)(mono_ns() - t0) / 1e9;
+	res.finished_unix_ms = unix_ms();
 	res.ok = r == 0;
 	res.aborted = r == -ECANCELED || (r < 0 && __atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST));
 	if (res.ok) {
@@ -237,7 +252,6 @@ static void run_measure(struct facetd_worker *w)
 		log_info("measurement %llu done: %s, sigma median %.3f deg, %zu of %zu pixels fitted, %.2f s",
 			 (unsigned long long)res.id, final, res.summary.sigma_deg.median,
 			 res.summary.fitted, res.summary.pixels, res.seconds);
-		apply_retention(cfg);
 	} else if (res.aborted) {
 		snprintf(res.error, sizeof(res.error), "aborted");
 		log_notice("measurement %llu aborted after %.2f s; no result kept",
@@ -247,6 +261,11 @@ static void run_measure(struct facetd_worker *w)
 		log_err("measurement %llu failed: %s", (unsigned long long)res.id, res.error);
 		lost = is_device_loss(r);
 	}
+	/* Archive row first (SPEC §9), so that whoever sees the result can
+	 * find it in the history; then retention, which may mark old rows. */
+	facetd_archive_record(w->archive, &res);
+	if (res.ok)
+		apply_retention(cfg, w->archive);
 
 	pthread_mutex_lock(&w->mtx);
 	w->snap.last = res;
@@ -474,6 +493,15 @@ bool facetd_worker_busy(struct facetd_worker *w)
 	b = w->running;
 	pthread_mutex_unlock(&w->mtx);
 	return b;
+}
+
+void facetd_worker_set_archive(struct facetd_worker *w, struct facet_archive *a, uint64_t next_id)
+{
+	pthread_mutex_lock(&w->mtx);
+	w->archive = a;
+	if (next_id > w->next_id)
+		w->next_id = next_id;
+	pthread_mutex_unlock(&w->mtx);
 }
 
 void facetd_worker_snapshot(struct facetd_worker *w, struct facetd_snapshot *s)

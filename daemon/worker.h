@@ -32,6 +32,7 @@ struct facetd_result {
 	char error[FACET_ERR_MAX];
 	struct facet_pipeline_summary summary;
 	double seconds;            /* record + fit wall time */
+	int64_t started_unix_ms, finished_unix_ms;  /* CLOCK_REALTIME, for the archive */
 };
 
 struct facetd_snapshot {
@@ -77,6 +78,12 @@ bool facetd_worker_abort(struct facetd_worker *w);
 /* Alignment light: index or -1 for off. -EBUSY while a job runs. */
 int facetd_worker_light(struct facetd_worker *w, int index, struct facet_err *err);
 bool facetd_worker_busy(struct facetd_worker *w);
+
+/* The archive each finished measurement is written to (before its result
+ * is published) and whose rows retention marks pruned; measurement ids
+ * continue after next_id - 1. Call before the first job. a may be NULL. */
+struct facet_archive;
+void facetd_worker_set_archive(struct facetd_worker *w, struct facet_archive *a, uint64_t next_id);
 
 void facetd_worker_snapshot(struct facetd_worker *w, struct facetd_snapshot *s);
 

@@ -543,7 +543,10 @@ static int write_frame_png(struct facet_frameset_writer *w, const char *path, co
 		img.type = FACET_SAMPLE_U8;
 		img.data = w->px8;
 	}
-	return facet_image_write_png(path, &img, err);
+	/* sBIT: the camera's significant bits (12-bit data in 16-bit PNG). */
+	return facet_image_write_png_meta(path, &img,
+					  &(struct facet_image_meta){ .significant_bits = w->fs.bit_depth },
+					  err);
 }
 
 static bool light_id_ok(const char *s)

@@ -611,13 +611,18 @@ static void png_w_error(png_structp png, png_const_charp msg)
 }
 
 static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, int depth, int ctype,
-		      const uint8_t *data, size_t stride)
+		      const uint8_t *data, size_t stride, int sbit)
 {
 	if (setjmp(png_jmpbuf(png)))
 		return -EIO;
 	png_init_io(png, f);
 	png_set_IHDR(png, info, (png_uint_32)w, (png_uint_32)h, depth, ctype, PNG_INTERLACE_NONE,
 		     PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+	if (sbit > 0 && sbit < depth && ctype == PNG_COLOR_TYPE_GRAY) {
+		/* 12-bit data in 16-bit samples: viewers may scale by it. */
+		png_color_8 sig = { .gray = (png_byte)sbit };
+		png_set_sBIT(png, info, &sig);
+	}
 	png_set_compression_level(png, 3); /* frames are written during acquisition: be quick */
 	png_write_info(png, info);
 #if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
@@ -631,7 +636,7 @@ static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, in
 }
 
 static int png_write(const char *path, int w, int h, int depth, int ctype, const void *data,
-		     size_t stride, struct facet_err *err)
+		     size_t stride, int sbit, struct facet_err *err)
 {
 	struct png_wctx c = { .msg = "" };
 	png_structp png;
@@ -646,7 +651,7 @@ static int png_write(const char *path, int w, int h, int depth, int ctype, const
 	png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &c, png_w_error, png_on_warning);
 	if (png)
 		info = png_create_info_struct(png);
-	r = info ? png_encode(png, info, f, w, h, depth, ctype, data, stride) : -ENOMEM;
+	r = info ? png_encode(png, info, f, w, h, depth, ctype, data, stride, sbit) : -ENOMEM;
 	png_destroy_write_struct(&png, &info);
 	e = errno;
 	if (fclose(f) != 0 && r == 0) {
@@ -663,6 +668,12 @@ static int png_write(const char *path, int w, int h, int depth, int ctype, const
 
 int facet_image_write_png(const char *path, const struct facet_image *img, struct facet_err *err)
 {
+	return facet_image_write_png_meta(path, img, NULL, err);
+}
+
+int facet_image_write_png_meta(const char *path, const struct facet_image *img,
+			       const struct facet_image_meta *meta, struct facet_err *err)
+{
 	int r = image_check(path, img, 1, err);
 
 	if (r < 0)
@@ -671,7 +682,8 @@ int facet_image_write_png(const char *path, const struct facet_image *img, struc
 		return facet_err_set(err, -EINVAL, "%s: PNG cannot hold float samples", path);
 	int depth = img->type == FACET_SAMPLE_U8 ? 8 : 16;
 	return png_write(path, img->width, img->height, depth, PNG_COLOR_TYPE_GRAY, img->data,
-			 (size_t)img->width * (size_t)(depth / 8), err);
+			 (size_t)img->width * (size_t)(depth / 8), meta ? meta->significant_bits : 0,
+			 err);
 }
 
 int facet_image_write_png_rgb(const char *path, int w, int h, const uint8_t *rgb,
@@ -681,7 +693,7 @@ int facet_image_write_png_rgb(const char *path, int w, int h, const uint8_t *rgb
 
 	if (r < 0)
 		return r;
-	return png_write(path, w, h, 8, PNG_COLOR_TYPE_RGB, rgb, (size_t)w * 3, err);
+	return png_write(path, w, h, 8, PNG_COLOR_TYPE_RGB, rgb, (size_t)w * 3, 0, err);
 }
 
 static int tiff_write_rows(TIFF *tif, const struct facet_image *img)
@@ -694,8 +706,31 @@ static int tiff_write_rows(TIFF *tif, const struct facet_image *img)
 	return TIFFWriteDirectory(tif) ? 0 : -EIO;
 }
 
+static void tiff_set_meta(TIFF *tif, const struct facet_image_meta *m)
+{
+	if (!m)
+		return;
+	if (m->description)
+		TIFFSetField(tif, TIFFTAG_IMAGEDESCRIPTION, m->description);
+	if (m->software)
+		TIFFSetField(tif, TIFFTAG_SOFTWARE, m->software);
+	if (m->datetime)
+		TIFFSetField(tif, TIFFTAG_DATETIME, m->datetime);
+	if (m->pixel_mm > 0 && isfinite(m->pixel_mm)) {
+		TIFFSetField(tif, TIFFTAG_RESOLUTIONUNIT, (uint16_t)RESUNIT_CENTIMETER);
+		TIFFSetField(tif, TIFFTAG_XRESOLUTION, (float)(10.0 / m->pixel_mm));
+		TIFFSetField(tif, TIFFTAG_YRESOLUTION, (float)(10.0 / m->pixel_mm));
+	}
+}
+
 int facet_image_write_tiff_ex(const char *path, const struct facet_image *img, bool deflate,
 			      struct facet_err *err)
+{
+	return facet_image_write_tiff_meta(path, img, deflate, NULL, err);
+}
+
+int facet_image_write_tiff_meta(const char *path, const struct facet_image *img, bool deflate,
+				const struct facet_image_meta *meta, struct facet_err *err)
 {
 	struct tiff_ctx c = { .msg = "" };
 	TIFF *tif;
@@ -719,6 +754,7 @@ int facet_image_write_tiff_ex(const char *path, const struct facet_image *img, b
 	TIFFSetField(tif, TIFFTAG_PLANARCONFIG, PLANARCONFIG_CONTIG);
 	TIFFSetField(tif, TIFFTAG_COMPRESSION, deflate ? COMPRESSION_ADOBE_DEFLATE : COMPRESSION_NONE);
 	TIFFSetField(tif, TIFFTAG_ROWSPERSTRIP, TIFFDefaultStripSize(tif, 0));
+	tiff_set_meta(tif, meta);
 	r = tiff_write_rows(tif, img);
 	TIFFClose(tif);
 	if (r < 0) {

@@ -53,6 +53,22 @@ int facet_image_write_tiff(const char *path, const struct facet_image *img, stru
 /* facet_image_write_tiff writes deflate-compressed strips; _ex chooses. */
 int facet_image_write_tiff_ex(const char *path, const struct facet_image *img, bool deflate,
 			      struct facet_err *err);
+/* What written files say about themselves (SPEC §6): PNG frames carry an
+ * sBIT chunk with the significant bits; TIFF maps carry ImageDescription
+ * (JSON: quantity, unit, ...), Software, DateTime and, with a pixel size,
+ * X/YResolution in pixels per centimetre. Zero/NULL fields are left out. */
+struct facet_image_meta {
+	int significant_bits;       /* PNG: sBIT when 0 < bits < the sample depth */
+	const char *description;    /* TIFF ImageDescription */
+	const char *software;       /* TIFF Software */
+	const char *datetime;       /* TIFF DateTime, "YYYY:MM:DD HH:MM:SS" */
+	double pixel_mm;            /* TIFF: > 0 writes X/YResolution */
+};
+
+int facet_image_write_png_meta(const char *path, const struct facet_image *img,
+			       const struct facet_image_meta *meta, struct facet_err *err);
+int facet_image_write_tiff_meta(const char *path, const struct facet_image *img, bool deflate,
+				const struct facet_image_meta *meta, struct facet_err *err);
 int facet_image_write_pgm(const char *path, const struct facet_image *img, struct facet_err *err);
 
 #endif

@@ -3,13 +3,19 @@
 #include "io/output.h"
 
 #include <errno.h>
+#include <fcntl.h>
 #include <jansson.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <limits.h>
+#include <unistd.h>
 
+#include <openssl/evp.h>
+
+#include "common/version.h"
 #include "io/colormap.h"
 #include "io/image.h"
 #include "io/jsonfile.h"
@@ -257,30 +263,88 @@ int facet_preview_write(const char *path, const float *sigma_rad, int w, int h, 
 
 /* ---- maps ---------------------------------------------------------------- */
 
-static int write_map(const char *dir, const char *name, const float *data, int w, int h,
-		     int channels, struct facet_err *err)
-{
-	char path[FACET_PATH_MAX + 64];
-	struct facet_image img = { .width = w, .height = h, .channels = channels,
-				   .type = FACET_SAMPLE_F32, .data = (void *)data };
+static json_t *jstr(const char *s);
 
-	if (!data)
-		return facet_err_set(err, -EINVAL, "%s: no %s map to write", dir, name);
-	snprintf(path, sizeof(path), "%s/%s", dir, name);
-	return facet_image_write_tiff(path, &img, err);
+/* What every map says about itself (SPEC §6): TIFF ImageDescription JSON
+ * {"quantity", "unit", ...}, Software, DateTime, pixel size. */
+struct map_ctx {
+	const char *dir, *sample_id;
+	char datetime[24];            /* TIFF "YYYY:MM:DD HH:MM:SS", UTC */
+	double pixel_mm;              /* orthographic projection only; else 0 */
+};
+
+struct map_spec {
+	const char *file, *quantity, *unit, *about;
+};
+
+static const struct map_spec map_specs[] = {
+	{ "sigma_alpha.tiff", "sigma_alpha", "rad", "Torrance-Sparrow facet-slope parameter; NaN where not sigma-defined" },
+	{ "sigma_alpha_err.tiff", "sigma_alpha_err", "rad", "standard error of sigma_alpha; NaN where not sigma-defined" },
+	{ "k_d.tiff", "k_d", "DN/s", "diffuse (Lambertian) coefficient of the merged signal; NaN where not fitted" },
+	{ "k_s.tiff", "k_s", "DN/s", "specular coefficient of the merged signal; NaN where not sigma-defined" },
+	{ "residual.tiff", "residual_rel", "1", "rms residual over mean signal; NaN where not fitted" },
+	{ "normal.tiff", "normal", "1", "unit surface normal x, y, z (world frame); NaN where not fitted" },
+};
+
+static void map_ctx_init(struct map_ctx *c, const char *dir, const struct facet_config *cfg,
+			 const struct facet_report_info *info)
+{
+	int64_t ns = info->finished_unix_ns > 0 ? info->finished_unix_ns : (int64_t)time(NULL) * 1000000000LL;
+	time_t t = (time_t)(ns / 1000000000);
+	struct tm tm;
+
+	c->dir = dir;
+	c->sample_id = info->sample_id && *info->sample_id ? info->sample_id : cfg->sample.id;
+	c->datetime[0] = '\0';
+	if (gmtime_r(&t, &tm))
+		strftime(c->datetime, sizeof(c->datetime), "%Y:%m:%d %H:%M:%S", &tm);
+	c->pixel_mm = cfg->camera.projection == FACET_PROJ_ORTHOGRAPHIC ? cfg->camera.pixel_mm : 0;
 }
 
-static int write_maps(const char *dir, const struct facet_fit_maps *m, struct facet_err *err)
+static int write_map(const struct map_ctx *c, const struct map_spec *ms, const float *data, int w,
+		     int h, int channels, struct facet_err *err)
+{
+	char path[FACET_PATH_MAX + 64], *desc;
+	struct facet_image img = { .width = w, .height = h, .channels = channels,
+				   .type = FACET_SAMPLE_F32, .data = (void *)data };
+	json_t *d;
+	int r;
+
+	if (!data)
+		return facet_err_set(err, -EINVAL, "%s: no %s map to write", c->dir, ms->file);
+	d = json_pack("{s:s, s:s, s:s, s:o, s:s, s:s}", "quantity", ms->quantity, "unit", ms->unit,
+		      "description", ms->about, "sample_id", jstr(c->sample_id), "report",
+		      "report.json", "software", "facet " FACET_VERSION);
+	if (d && c->pixel_mm > 0)
+		json_object_set_new(d, "pixel_mm", json_real(c->pixel_mm));
+	desc = d ? json_dumps(d, JSON_COMPACT) : NULL;
+	json_decref(d);
+	if (!desc)
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", c->dir);
+	snprintf(path, sizeof(path), "%s/%s", c->dir, ms->file);
+	r = facet_image_write_tiff_meta(path, &img, true,
+					&(struct facet_image_meta){
+						.description = desc,
+						.software = "facet " FACET_VERSION,
+						.datetime = c->datetime[0] ? c->datetime : NULL,
+						.pixel_mm = c->pixel_mm,
+					},
+					err);
+	free(desc);
+	return r;
+}
+
+static int write_maps(const struct map_ctx *c, const struct facet_fit_maps *m, struct facet_err *err)
 {
 	int w = m->width, h = m->height, r;
 
-	if ((r = write_map(dir, "sigma_alpha.tiff", m->sigma, w, h, 1, err)) < 0 ||
-	    (r = write_map(dir, "sigma_alpha_err.tiff", m->sigma_err, w, h, 1, err)) < 0 ||
-	    (r = write_map(dir, "k_d.tiff", m->kd, w, h, 1, err)) < 0 ||
-	    (r = write_map(dir, "k_s.tiff", m->ks, w, h, 1, err)) < 0 ||
-	    (r = write_map(dir, "residual.tiff", m->residual, w, h, 1, err)) < 0)
+	if ((r = write_map(c, &map_specs[0], m->sigma, w, h, 1, err)) < 0 ||
+	    (r = write_map(c, &map_specs[1], m->sigma_err, w, h, 1, err)) < 0 ||
+	    (r = write_map(c, &map_specs[2], m->kd, w, h, 1, err)) < 0 ||
+	    (r = write_map(c, &map_specs[3], m->ks, w, h, 1, err)) < 0 ||
+	    (r = write_map(c, &map_specs[4], m->residual, w, h, 1, err)) < 0)
 		return r;
-	return m->normal ? write_map(dir, "normal.tiff", m->normal, w, h, 3, err) : 0;
+	return m->normal ? write_map(c, &map_specs[5], m->normal, w, h, 3, err) : 0;
 }
 
 /* ---- report.json --------------------------------------------------------- */
@@ -424,8 +488,25 @@ static int add_acquisition(json_t *root, const struct facet_report_info *info,
 	return 0;
 }
 
+/* Camera identity and exposures: the configured camera and, when the rig
+ * was open, what its driver says it is. */
+static json_t *camera_json(const struct facet_config *cfg, const struct facet_report_info *info)
+{
+	const struct facet_camera_cfg *c = &cfg->camera;
+	json_t *exp = json_array();
+
+	for (int i = 0; i < c->n_exposures; i++)
+		json_array_append_new(exp, json_real(c->exposures_us[i]));
+	return json_pack("{s:s, s:o, s:o, s:i, s:i, s:i, s:f, s:i, s:o}", "driver", c->driver,
+			 "device", jstr(c->device), "description", jstr(info->camera), "width",
+			 c->width, "height", c->height, "bit_depth", c->bit_depth, "gain_db",
+			 c->gain_db, "frames_per_exposure", c->frames_per_exposure, "exposures_us",
+			 exp);
+}
+
 static json_t *report_json(const struct facet_config *cfg, const struct facet_fit_maps *m,
-			   const struct facet_report_info *info)
+			   const struct facet_report_info *info, const char *config_hash,
+			   const char *frameset)
 {
 	const char *id = info->sample_id && *info->sample_id ? info->sample_id : cfg->sample.id;
 
@@ -438,9 +519,9 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 			 "finished", iso_time(info->finished_unix_ns),
 			 "finished_unix_ns", (json_int_t)info->finished_unix_ns,
 			 "fit_seconds", jnum(info->fit_seconds),
-			 "config_hash", jstr(info->config_hash),
-			 "config_path", jstr(cfg->path),
-			 "frameset", jstr(info->frameset),
+			 "config_hash", jstr(config_hash),
+			 "config_path", jstr(cfg->path[0] && access(cfg->path, F_OK) == 0 ? cfg->path : NULL),
+			 "frameset", jstr(frameset),
 			 "width", m->width, "height", m->height,
 			 "counts", "pixels", (json_int_t)m->n_pixels, "fitted", (json_int_t)m->n_fitted,
 			 "stats", stats_json(m),
@@ -452,16 +533,97 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 			 "notes", REPORT_NOTES);
 }
 
+/* A new file in the (still temporary) result directory, fsync'd. */
+static int write_file_synced(const char *path, const char *data, size_t len, struct facet_err *err)
+{
+	int fd = open(path, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666), e = 0;
+
+	if (fd < 0)
+		return facet_err_set(err, -errno, "%s: cannot create: %s", path, strerror(errno));
+	for (size_t off = 0; off < len && !e;) {
+		ssize_t n = write(fd, data + off, len - off);
+		if (n < 0 && errno != EINTR)
+			e = errno;
+		else if (n > 0)
+			off += (size_t)n;
+	}
+	if (!e && fsync(fd) != 0)
+		e = errno;
+	if (close(fd) != 0 && !e)
+		e = errno;
+	if (e) {
+		unlink(path);
+		return facet_err_set(err, -e, "%s: cannot write: %s", path, strerror(e));
+	}
+	return 0;
+}
+
+/* The configuration in force, as facet.conf in the result; its SHA-256
+ * is the report's config_hash. */
+static int write_config(const char *dir, const struct facet_config *cfg, char hash[65],
+			struct facet_err *err)
+{
+	char path[FACET_PATH_MAX + 64], *text = NULL;
+	unsigned char md[EVP_MAX_MD_SIZE];
+	unsigned int mdlen = 0;
+	size_t len = 0;
+	FILE *mem = open_memstream(&text, &len);
+	int r = mem ? facet_config_dump(cfg, mem) : -ENOMEM;
+
+	if (mem && fclose(mem) != 0 && r == 0)
+		r = -ENOMEM;
+	if (r == 0 && !EVP_Digest(text, len, md, &mdlen, EVP_sha256(), NULL))
+		r = -ENOMEM;
+	if (r < 0) {
+		free(text);
+		return facet_err_set(err, r, "%s: cannot dump the configuration: %s", dir, strerror(-r));
+	}
+	for (unsigned int i = 0; i < mdlen && i < 32; i++)
+		snprintf(hash + 2 * i, 3, "%02x", md[i]);
+	snprintf(path, sizeof(path), "%s/facet.conf", dir);
+	r = write_file_synced(path, text, len, err);
+	free(text);
+	return r;
+}
+
+/* The frame set the report names (SPEC §6: only paths that exist): one
+ * recorded into the result is "frames" (relative to the result directory)
+ * when [output] save_frames keeps it, else none; any other by its
+ * absolute path. */
+static void frameset_ref(const char *dir, const struct facet_config *cfg, const char *frameset,
+			 char *out, size_t len)
+{
+	size_t n = strlen(dir);
+
+	out[0] = '\0';
+	if (!frameset || !*frameset)
+		return;
+	if (!strncmp(frameset, dir, n) && frameset[n] == '/') {
+		if (cfg->output.save_frames)
+			snprintf(out, len, "%s", frameset + n + 1);
+		return;
+	}
+	if (!realpath(frameset, out))
+		out[0] = '\0';
+}
+
 static int write_report(const char *dir, const struct facet_config *cfg,
 			const struct facet_fit_maps *m, const struct facet_report_info *info,
 			struct facet_err *err)
 {
-	char path[FACET_PATH_MAX + 64];
-	json_t *root = report_json(cfg, m, info);
+	char path[FACET_PATH_MAX + 64], hash[65] = "", frameset[PATH_MAX];
+	json_t *root;
 	int r;
 
+	if ((r = write_config(dir, cfg, hash, err)) < 0)
+		return r;
+	frameset_ref(dir, cfg, info->frameset, frameset, sizeof(frameset));
+	root = report_json(cfg, m, info, hash, frameset);
 	if (!root)
 		return facet_err_set(err, -ENOMEM, "%s: cannot build report.json", dir);
+	json_object_set_new(root, "facet_version", json_string(FACET_VERSION));
+	json_object_set_new(root, "camera", camera_json(cfg, info));
+	json_object_set_new(json_object_get(root, "files"), "config", json_string("facet.conf"));
 	snprintf(path, sizeof(path), "%s/report.json", dir);
 	r = add_acquisition(root, info, err);
 	if (r == 0)
@@ -477,9 +639,12 @@ int facet_output_write(const char *dir, const struct facet_config *cfg,
 	char path[FACET_PATH_MAX + 64];
 	int r;
 
+	struct map_ctx mc;
+
 	if (!maps || !maps->sigma || maps->width <= 0 || maps->height <= 0)
 		return facet_err_set(err, -EINVAL, "%s: no fit maps to write", dir);
-	if ((r = write_maps(dir, maps, err)) < 0)
+	map_ctx_init(&mc, dir, cfg, info);
+	if ((r = write_maps(&mc, maps, err)) < 0)
 		return r;
 	snprintf(path, sizeof(path), "%s/preview.png", dir);
 	if ((r = facet_preview_write(path, maps->sigma, maps->width, maps->height, NAN, NAN, err)) < 0)

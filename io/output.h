@@ -16,8 +16,9 @@ struct facet_stat {
 
 struct facet_report_info {
 	const char *sample_id;
-	const char *config_hash;       /* hex SHA-256 of the configuration text */
+	const char *config_hash;       /* unused: the report hashes the dump it writes (facet.conf) */
 	const char *frameset;          /* source frame set path, may be NULL */
+	const char *camera;            /* the open camera's description (facetd), may be NULL */
 	int64_t started_unix_ns, finished_unix_ns;
 	double fit_seconds;
 	/* Acquisition counters (NULL when fitting a recorded set). */
@@ -29,7 +30,8 @@ struct facet_report_info {
 /* Statistics over finite values (NaN skipped); n = 0 gives NaNs. */
 void facet_stat_compute(const float *v, size_t n, struct facet_stat *out);
 
-/* report.json, the float32 TIFF maps, preview.png. */
+/* report.json, facet.conf (the configuration in force, hashed into
+ * report.json), the float32 TIFF maps, preview.png. */
 int facet_output_write(const char *dir, const struct facet_config *cfg,
 		       const struct facet_fit_maps *maps, const struct facet_report_info *info,
 		       struct facet_err *err);
