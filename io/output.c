@@ -536,7 +536,7 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 /* A new file in the (still temporary) result directory, fsync'd. */
 static int write_file_synced(const char *path, const char *data, size_t len, struct facet_err *err)
 {
-	int fd = open(path, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666), e = 0;
+	int fd = open(path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666), e = 0;
 
 	if (fd < 0)
 		return facet_err_set(err, -errno, "%s: cannot create: %s", path, strerror(errno));

@@ -130,6 +130,7 @@ struct fixture {
 static void fixture_init(struct fixture *f, size_t n_fitted)
 {
 	memset(f, 0, sizeof(*f));
+	facet_config_defaults(&f->cfg);
 	for (int p = 0; p < 32; p++) {
 		bool fitted = (size_t)p < n_fitted;
 		f->sigma[p] = fitted ? (float)((1 + 0.1 * p) * DEG) : NAN;
@@ -218,8 +219,13 @@ static void test_report(void **state)
 	json_t *r = load_report(dir);
 	assert_string_equal(json_string_value(json_object_get(r, "format")), "facet-report/1");
 	assert_string_equal(json_string_value(json_object_get(r, "sample_id")), "S-17");
-	assert_string_equal(json_string_value(json_object_get(r, "config_hash")), "abc123");
-	assert_string_equal(json_string_value(json_object_get(r, "frameset")), "/data/fs1");
+	/* The hash is of the dump written beside the report, not info's. */
+	assert_int_equal(strlen(json_string_value(json_object_get(r, "config_hash"))), 64);
+	snprintf(path, sizeof(path), "%s/facet.conf", dir);
+	assert_int_equal(access(path, R_OK), 0);
+	/* Only paths that exist: /data/fs1 does not, the config file neither. */
+	assert_true(json_is_null(json_object_get(r, "frameset")));
+	assert_true(json_is_null(json_object_get(r, "config_path")));
 	assert_string_equal(json_string_value(json_object_get(r, "started")), "2023-11-14T22:13:20.123Z");
 	assert_int_equal(json_integer_value(json_object_get(r, "started_unix_ns")), 1700000000123456789LL);
 	assert_string_equal(json_string_value(json_object_get(r, "finished")), "2023-11-14T22:13:25.000Z");
