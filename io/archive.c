@@ -244,8 +244,11 @@ int facet_archive_insert(struct facet_archive *a, const struct facet_archive_row
 	bind_text(st, 9, summary ? summary : "{}");
 	rc = sqlite3_step(st);
 	if (rc == SQLITE_CONSTRAINT)
-		r = facet_err_set(err, -EEXIST, "%s: measurement %llu: %s", a->path,
-				  (unsigned long long)row->id, sqlite3_errmsg(a->db));
+		r = facet_err_set(err,
+				  sqlite3_extended_errcode(a->db) == SQLITE_CONSTRAINT_PRIMARYKEY
+					  ? -EEXIST : -EINVAL,
+				  "%s: measurement %llu: %s", a->path, (unsigned long long)row->id,
+				  sqlite3_errmsg(a->db));
 	else if (rc != SQLITE_DONE)
 		r = db_err(a, rc == SQLITE_BUSY ? -EBUSY : -EIO, "insert", err);
 	sqlite3_finalize(st);
