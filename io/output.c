@@ -493,15 +493,23 @@ static int add_acquisition(json_t *root, const struct facet_report_info *info,
 static json_t *camera_json(const struct facet_config *cfg, const struct facet_report_info *info)
 {
 	const struct facet_camera_cfg *c = &cfg->camera;
-	json_t *exp = json_array();
+	const char *q = strchr(c->device, '?');
+	char device[FACET_PATH_MAX];
+	json_t *exp = json_array(), *o;
 
 	for (int i = 0; i < c->n_exposures; i++)
 		json_array_append_new(exp, json_real(c->exposures_us[i]));
-	return json_pack("{s:s, s:o, s:o, s:i, s:i, s:i, s:f, s:i, s:o}", "driver", c->driver,
-			 "device", jstr(c->device), "description", jstr(info->camera), "width",
+	/* A replay device is "FRAMESET?options": the path alone is a path. */
+	snprintf(device, sizeof(device), "%.*s", q ? (int)(q - c->device) : (int)strlen(c->device),
+		 c->device);
+	o = json_pack("{s:s, s:o, s:o, s:i, s:i, s:i, s:f, s:i, s:o}", "driver", c->driver,
+			 "device", jstr(device), "description", jstr(info->camera), "width",
 			 c->width, "height", c->height, "bit_depth", c->bit_depth, "gain_db",
 			 c->gain_db, "frames_per_exposure", c->frames_per_exposure, "exposures_us",
 			 exp);
+	if (o && q)
+		json_object_set_new(o, "device_options", json_string(q + 1));
+	return o;
 }
 
 static json_t *report_json(const struct facet_config *cfg, const struct facet_fit_maps *m,
