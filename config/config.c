@@ -421,7 +421,7 @@ static void enter_group(struct parser *p, char *s)
 		return;
 	}
 	add_error(p, p->line, s[0] ? s : "?",
-		  "unknown group (expected camera, sample, light NAME, acquisition, fit, output, daemon)");
+		  "unknown group (expected camera, sample, light NAME, acquisition, fit, output, daemon, mqtt)");
 }
 
 /* ---- keys -------------------------------------------------------------- */
@@ -924,6 +924,42 @@ static void check_daemon(struct parser *p)
 			  "is too long for a Unix socket (at most %zu bytes)", max);
 }
 
+int facet_mqtt_url_parse(const char *url, bool *tls, char *host, size_t host_len, int *port)
+{
+	const char *h, *colon;
+	size_t n;
+	long v = 0;
+
+	if (!strncmp(url, "mqtt://", 7))
+		*tls = false, h = url + 7;
+	else if (!strncmp(url, "mqtts://", 8))
+		*tls = true, h = url + 8;
+	else
+		return -EINVAL;
+	colon = strrchr(h, ':');
+	n = colon ? (size_t)(colon - h) : strlen(h);
+	if (n == 0 || n >= host_len || strchr(h, '/') || strchr(h, '@'))
+		return -EINVAL;
+	memcpy(host, h, n);
+	host[n] = 0;
+	if (colon && (facet_parse_long(colon + 1, &v) < 0 || v < 1 || v > 65535))
+		return -EINVAL;
+	*port = colon ? (int)v : *tls ? 8883 : 1883;
+	return 0;
+}
+
+static void check_mqtt(struct parser *p)
+{
+	char host[256];
+	bool tls;
+	int port;
+
+	if (p->cfg->mqtt.broker[0] && ok_key(p, G_MQTT, "broker") &&
+	    facet_mqtt_url_parse(p->cfg->mqtt.broker, &tls, host, sizeof(host), &port) < 0)
+		add_error(p, line_key(p, G_MQTT, "broker"), "mqtt.broker",
+			  "expected mqtt://HOST[:PORT] or mqtts://HOST[:PORT] (port 1 to 65535)");
+}
+
 /* ---- relative paths ---------------------------------------------------- */
 
 /* Lexically: "a//b/./c/../d" -> "a/b/d". Works in place on an absolute path. */
@@ -994,6 +1030,7 @@ static void validate(struct parser *p)
 	check_lights(p);
 	check_fit(p);
 	check_daemon(p);
+	check_mqtt(p);
 	resolve_paths(p);
 }
 
@@ -1197,7 +1234,7 @@ static locale_t c_numeric(void)
 
 static int dump_all(const struct facet_config *cfg, FILE *f)
 {
-	static const enum cfg_group after[] = { G_ACQ, G_FIT, G_OUTPUT, G_DAEMON };
+	static const enum cfg_group after[] = { G_ACQ, G_FIT, G_OUTPUT, G_DAEMON, G_MQTT };
 	int r;
 
 	fprintf(f, "# facet configuration: effective values, defaults included\n");

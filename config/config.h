@@ -122,6 +122,19 @@ struct facet_daemon_cfg {
 	int lights_timeout_s;         /* alignment light auto-off, default 60 */
 };
 
+struct facet_mqtt_cfg {
+	char broker[FACET_PATH_MAX];  /* "" = off; mqtt://HOST[:PORT] | mqtts://HOST[:PORT] */
+	char topic[256];              /* "" = facet/<hostname> */
+	char username[128];
+	char password_file[FACET_PATH_MAX];
+	char ca_file[FACET_PATH_MAX];
+	int queue;                    /* measurement messages kept while disconnected */
+};
+
+/* Parses [mqtt] broker: "mqtt://HOST[:PORT]" (1883) or "mqtts://..." (8883).
+ * -EINVAL for anything else. */
+int facet_mqtt_url_parse(const char *url, bool *tls, char *host, size_t host_len, int *port);
+
 struct facet_config {
 	char path[FACET_PATH_MAX];    /* file it was loaded from ("" if built in code) */
 	char dir[FACET_PATH_MAX];     /* its directory: base of relative paths */
@@ -133,6 +146,7 @@ struct facet_config {
 	struct facet_fit_cfg fit;
 	struct facet_output_cfg output;
 	struct facet_daemon_cfg daemon;
+	struct facet_mqtt_cfg mqtt;
 };
 
 /* All problems found in one pass, each "FILE:LINE: key: reason". */

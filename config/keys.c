@@ -160,6 +160,20 @@ const struct cfg_key facet_cfg_keys[] = {
 	  NULL, "0660", "permission bits of the socket, octal" },
 	{ G_DAEMON, "lights_timeout_s", T_INT, 0, 1, 86400, C(daemon.lights_timeout_s), 0, 0, 0,
 	  NULL, "60", "an alignment light switched on by 'facet lights' goes off after this" },
+
+	/* [mqtt] */
+	{ G_MQTT, "broker", T_STRING, 0, 0, 0, C(mqtt.broker), CSZ(mqtt.broker), 0, 0,
+	  NULL, "", "mqtt://HOST[:PORT] or mqtts://HOST[:PORT] (TLS); empty: no MQTT" },
+	{ G_MQTT, "topic", T_STRING, 0, 0, 0, C(mqtt.topic), CSZ(mqtt.topic), 0, 0,
+	  NULL, "", "topic prefix for TOPIC/state and TOPIC/measurements (empty: facet/HOSTNAME)" },
+	{ G_MQTT, "username", T_STRING, 0, 0, 0, C(mqtt.username), CSZ(mqtt.username), 0, 0,
+	  NULL, "", "user name at the broker (empty: anonymous)" },
+	{ G_MQTT, "password_file", T_STRING, KF_PATH, 0, 0, C(mqtt.password_file), CSZ(mqtt.password_file), 0, 0,
+	  NULL, "", "file whose first line is the password (relative to this file)" },
+	{ G_MQTT, "ca_file", T_STRING, KF_PATH, 0, 0, C(mqtt.ca_file), CSZ(mqtt.ca_file), 0, 0,
+	  NULL, "", "CA certificates (PEM) for mqtts:// (empty: the system's)" },
+	{ G_MQTT, "queue", T_INT, 0, 1, 1000000, C(mqtt.queue), 0, 0, 0,
+	  NULL, "1000", "measurement messages kept while the broker is unreachable; older ones are dropped (counted)" },
 };
 
 const size_t facet_cfg_n_keys = sizeof(facet_cfg_keys) / sizeof(facet_cfg_keys[0]);
@@ -169,7 +183,7 @@ const char *facet_cfg_group_name(enum cfg_group g)
 	static const char *const names[G_COUNT] = {
 		[G_CAMERA] = "camera", [G_SAMPLE] = "sample", [G_LIGHT] = "light",
 		[G_ACQ] = "acquisition", [G_FIT] = "fit", [G_OUTPUT] = "output",
-		[G_DAEMON] = "daemon",
+		[G_DAEMON] = "daemon", [G_MQTT] = "mqtt",
 	};
 	return (unsigned)g < G_COUNT ? names[g] : "?";
 }

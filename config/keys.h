@@ -19,6 +19,7 @@ enum cfg_group {
 	G_FIT,
 	G_OUTPUT,
 	G_DAEMON,
+	G_MQTT,
 	G_COUNT,
 };
 

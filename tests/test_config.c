@@ -540,7 +540,7 @@ static void test_duplicate_and_unknown(void **state)
 	/* the unknown group's keys are skipped, not reported one by one */
 	e = load_bad(t3);
 	assert_string_equal(e.lines[0], "bad.conf:18: lamp B: unknown group (expected camera, sample, "
-					"light NAME, acquisition, fit, output, daemon)");
+					"light NAME, acquisition, fit, output, daemon, mqtt)");
 	assert_int_equal(e.n, 2); /* and min_samples = 4 now exceeds 3 lights */
 	assert_non_null(strstr(e.lines[1], "fit.min_samples"));
 	facet_config_errors_free(&e);
