@@ -12,6 +12,7 @@
 #include "daemon/archive.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
+#include "daemon/mqtt.h"
 
 json_t *facetd_error_reply(const char *fmt, ...)
 {
@@ -115,6 +116,7 @@ json_t *facetd_status_json(struct facetd *d)
 			     "rejected_clients", (json_int_t)d->counters.rejected_clients);
 	json_object_set_new(o, "counters", counters);
 	json_object_set_new(o, "reload_pending", json_boolean(d->pending_cfg != NULL));
+	json_object_set_new(o, "mqtt", facetd_mqtt_status_json(d->mqtt));  /* null without [mqtt] */
 	return o;
 }
 

@@ -17,6 +17,7 @@
 #include "daemon/archive.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
+#include "daemon/mqtt.h"
 #include "daemon/notify.h"
 #include "daemon/results.h"
 
@@ -245,6 +246,12 @@ static int on_worker(sd_event_source *src, int fd, uint32_t revents, void *user)
 		d->seen_result_id = s.last.id;
 		facetd_server_complete(d->server, s.last.id, wrap);
 		json_decref(wrap);
+		/* MQTT (SPEC §10): one message per finished measurement, queued. */
+		if (d->mqtt) {
+			json_t *msg = facetd_measurement_json(&s.last);
+			facetd_mqtt_measurement(d->mqtt, msg);
+			json_decref(msg);
+		}
 	}
 	if (s.open_seq != d->seen_open_seq && s.state != FACETD_OPENING) {
 		d->seen_open_seq = s.open_seq;
@@ -256,6 +263,7 @@ static int on_worker(sd_event_source *src, int fd, uint32_t revents, void *user)
 		apply_config(d, cfg);
 	}
 	update_status(d, &s);
+	facetd_mqtt_state(d->mqtt, &s);   /* retained TOPIC/state */
 	return 0;
 }
 
@@ -358,6 +366,9 @@ static int run(struct facetd *d)
 	if ((n = facetd_remove_stale_tmp(d->cfg->output.directory)) > 0)
 		log_notice("removed %d unfinished result director%s left by an earlier run", n,
 			   n == 1 ? "y" : "ies");
+	/* MQTT publisher on this loop; a broker that is down is retried. */
+	if (facetd_mqtt_new(d->ev, d->cfg, &d->mqtt) < 0)
+		log_err("mqtt: cannot set up the client for %s; not publishing", d->cfg->mqtt.broker);
 	facetd_notify_watchdog_setup(d->ev);
 	open_rig(d);
 	facetd_notify_ready("starting: opening the rig");
@@ -375,6 +386,8 @@ static int run(struct facetd *d)
 	d->worker = NULL;
 	facet_archive_close(d->archive);
 	d->archive = NULL;
+	facetd_mqtt_free(d->mqtt);   /* retained "offline", then disconnect */
+	d->mqtt = NULL;
 	if (before != -1 || sim_after >= 0) {
 		log_err("stopped in %.2f s, but a light was still on (state %d, sim %d)",
 			(double)(now_usec() - t_stop) / 1e6, before, sim_after);
