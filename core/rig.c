@@ -205,6 +205,7 @@ static int record_into(struct facet_rig *rig, const char *tmp, const struct face
 
 	if (r < 0)
 		return r;
+	facet_frameset_writer_set_raw(w, hooks && hooks->raw_frames);
 	sink.user = w;
 	r = facet_sequence_run(rig->cam, rig->lights, rig->cfg, &rig->seq, &sink, hooks, c, err);
 	if (r == 0)

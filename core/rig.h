@@ -38,6 +38,8 @@ struct facet_acq_hooks {
 	void *user;
 	/* Polled between frames; set (from any thread) to abort (-ECANCELED). */
 	const volatile int *abort;
+	/* Frames as uncompressed PGM: the set is fitted and removed at once. */
+	bool raw_frames;
 };
 
 int facet_rig_open(const struct facet_config *cfg, struct facet_rig **out, struct facet_err *err);

@@ -169,7 +169,9 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 			const char *final, struct facetd_result *res, struct facet_err *err)
 {
 	const struct facet_config *cfg = w->cfg;
-	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag };
+	/* Frames that are not kept skip the PNG deflate/inflate round trip. */
+	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag,
+					 .raw_frames = !cfg->output.save_frames };
 	struct facet_pipeline_opts opts = {
 		.sample_id = sample, .progress = fit_progress, .user = w, .abort = &w->abort_flag,
 		.camera = facet_rig_describe(w->rig),

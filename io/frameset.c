@@ -456,7 +456,13 @@ struct facet_frameset_writer {
 	struct facet_frameset fs;
 	size_t cap;
 	uint8_t *px8;                 /* conversion buffer for bit_depth <= 8 */
+	bool raw;                     /* PGM frames: no compression (transient sets) */
 };
+
+void facet_frameset_writer_set_raw(struct facet_frameset_writer *w, bool raw)
+{
+	w->raw = raw;
+}
 
 int facet_frameset_writer_new(const char *dir, int width, int height, int bit_depth,
 			      struct facet_frameset_writer **out, struct facet_err *err)
@@ -498,7 +504,7 @@ static bool name_taken(const struct facet_frameset *fs, const char *name)
  * bumped past any name already used, so a light called "dark" cannot
  * overwrite a dark frame. */
 static int frame_name(const struct facet_frameset *fs, const char *light, double exposure_us,
-		      char *name, size_t size)
+		      const char *ext, char *name, size_t size)
 {
 	char exp[48];
 	size_t idx = facet_frameset_count(fs, light, exposure_us);
@@ -508,7 +514,7 @@ static int frame_name(const struct facet_frameset *fs, const char *light, double
 	else
 		snprintf(exp, sizeof(exp), "%.9g", exposure_us);
 	do {
-		if ((size_t)snprintf(name, size, "%s-e%s-%zu.png", light ? light : "dark", exp, idx++) >= size)
+		if ((size_t)snprintf(name, size, "%s-e%s-%zu.%s", light ? light : "dark", exp, idx++, ext) >= size)
 			return -ENAMETOOLONG;
 	} while (name_taken(fs, name));
 	return 0;
@@ -543,6 +549,8 @@ static int write_frame_png(struct facet_frameset_writer *w, const char *path, co
 		img.type = FACET_SAMPLE_U8;
 		img.data = w->px8;
 	}
+	if (w->raw) /* binary PGM: a copy with the bytes swapped, nothing to deflate */
+		return facet_image_write_pgm(path, &img, err);
 	/* sBIT: the camera's significant bits (12-bit data in 16-bit PNG). */
 	return facet_image_write_png_meta(path, &img,
 					  &(struct facet_image_meta){ .significant_bits = w->fs.bit_depth },
@@ -587,7 +595,7 @@ int facet_frameset_writer_add(struct facet_frameset_writer *w, const char *light
 				     w->fs.dir, exposure_us, gain_db, (long long)timestamp_ns);
 	if ((r = check_pixels(w, pixels, err)) < 0)
 		return r;
-	if (frame_name(&w->fs, light, exposure_us, fi.file, sizeof(fi.file)) < 0)
+	if (frame_name(&w->fs, light, exposure_us, w->raw ? "pgm" : "png", fi.file, sizeof(fi.file)) < 0)
 		return facet_err_set(err, -ENAMETOOLONG, "%s: frame name too long", w->fs.dir);
 	snprintf(fi.light, sizeof(fi.light), "%s", light ? light : "");
 	facet_frameset_path(w->fs.dir, fi.file, path, sizeof(path));

@@ -68,6 +68,9 @@ int facet_frameset_writer_add(struct facet_frameset_writer *w, const char *light
 			      double exposure_us, double gain_db, int64_t timestamp_ns,
 			      const uint16_t *pixels, struct facet_err *err);
 int facet_frameset_writer_finish(struct facet_frameset_writer *w, struct facet_err *err);
+/* raw: frames added from now on are binary PGM (".pgm"), not deflated PNG:
+ * for a frame set that is fitted and removed at once (save_frames = false). */
+void facet_frameset_writer_set_raw(struct facet_frameset_writer *w, bool raw);
 /* The frames added so far (valid until the next add or free). */
 const struct facet_frameset *facet_frameset_writer_frameset(const struct facet_frameset_writer *w);
 void facet_frameset_writer_free(struct facet_frameset_writer *w);
