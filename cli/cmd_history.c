@@ -180,23 +180,23 @@ static json_t *query(const struct hist_opts *o, const json_t *req, int *status)
 	return reply;
 }
 
-static double jnum(const json_t *o, const char *key)
+/* Member key of a reply row: a number (NaN when absent or null), a
+ * string (dflt when absent or null). */
+static double num_of(const json_t *o, const char *key)
 {
 	const json_t *v = json_object_get(o, key);
-
 	return json_is_number(v) ? json_number_value(v) : NAN;
 }
 
-static const char *jstr(const json_t *o, const char *key, const char *dflt)
+static const char *text_of(const json_t *o, const char *key, const char *dflt)
 {
-	const char *s = json_string_value(json_object_get(o, key));
-
-	return s ? s : dflt;
+	const json_t *v = json_object_get(o, key);
+	return json_is_string(v) ? json_string_value(v) : dflt;
 }
 
 static void print_row(const json_t *m)
 {
-	double s = jnum(m, "sigma_alpha_deg_median");
+	double s = num_of(m, "sigma_alpha_deg_median");
 	char sigma[32];
 
 	if (isfinite(s))
@@ -204,9 +204,9 @@ static void print_row(const json_t *m)
 	else
 		snprintf(sigma, sizeof(sigma), "-");
 	printf("%6lld  %-24s  %-16s  %-7s  %9s  %s%s\n",
-	       (long long)json_integer_value(json_object_get(m, "id")), jstr(m, "started", "?"),
-	       jstr(m, "sample", "?"), jstr(m, "state", "?"), sigma,
-	       jstr(m, "path", jstr(m, "error", "")),
+	       (long long)json_integer_value(json_object_get(m, "id")), text_of(m, "started", "?"),
+	       text_of(m, "sample", "?"), text_of(m, "state", "?"), sigma,
+	       text_of(m, "path", text_of(m, "error", "")),
 	       json_is_true(json_object_get(m, "pruned")) ? " (pruned)" : "");
 }
 
@@ -216,9 +216,9 @@ static void print_show(const json_t *m)
 	size_t i;
 
 	print_row(m);
-	printf("  finished %s after %.2f s\n", jstr(m, "finished", "?"), jnum(m, "seconds"));
+	printf("  finished %s after %.2f s\n", text_of(m, "finished", "?"), num_of(m, "seconds"));
 	if (json_object_get(m, "error") && !json_is_null(json_object_get(m, "error")))
-		printf("  error: %s\n", jstr(m, "error", ""));
+		printf("  error: %s\n", text_of(m, "error", ""));
 	if (json_array_size(files)) {
 		printf("  files:");
 		json_array_foreach(files, i, v)
@@ -237,7 +237,7 @@ static int finish(const struct hist_opts *o, json_t *reply, bool show)
 	char *text;
 
 	if (!json_is_true(json_object_get(reply, "ok"))) {
-		fprintf(stderr, "facet %s: %s\n", o->name, jstr(reply, "error", "failed"));
+		fprintf(stderr, "facet %s: %s\n", o->name, text_of(reply, "error", "failed"));
 		return 1;
 	}
 	json_object_del(reply, "ok");
