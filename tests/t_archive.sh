@@ -12,8 +12,8 @@ set -u
 gen a 64 48 6 || { echo "generator failed"; exit 1; }
 S=$T/a/facetd.sock
 conf a facet.conf '\n'
-# A 40 ms frame period: a measurement lasts long enough to be aborted.
-sed -i 's|^device = frames|device = frames?period_ms=40|; s|^save_frames = true|save_frames = true\nkeep_last = 3|' "$T/a/facet.conf"
+# A 100 ms frame period: a measurement (9 frames) lasts long enough to be aborted.
+sed -i 's|^device = frames|device = frames?period_ms=100|; s|^save_frames = true|save_frames = true\nkeep_last = 3|' "$T/a/facet.conf"
 start a facet.conf || exit 1
 apid=$dpid
 wait_state "$S" idle
