@@ -34,6 +34,9 @@ static const struct subcommand subcommands[] = {
 	  "bench calibration: intrinsics, pose, LED positions, LED intensities" },
 	{ "config", facet_cmd_config, "--dump|--check [-c FILE]",
 	  "print the effective configuration, or check it" },
+	{ "history", facet_cmd_history, "[--sample ID] [--since ISO8601] [--limit N] [--json]",
+	  "list the archived measurements, newest first (also with facetd stopped)" },
+	{ "show", facet_cmd_show, "ID [--json]", "one archived measurement: summary and files" },
 };
 
 #define N_SUBCOMMANDS (sizeof(subcommands) / sizeof(subcommands[0]))

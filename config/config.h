@@ -117,6 +117,7 @@ struct facet_output_cfg {
 	bool save_frames;
 	int keep_last;                /* 0 = unlimited (extension) */
 	long long max_bytes;          /* 0 = unlimited (extension) */
+	char database[FACET_PATH_MAX]; /* SQLite archive (SPEC §9), relative to directory */
 };
 
 struct facet_daemon_cfg {
@@ -135,6 +136,19 @@ struct facet_http_cfg {
 	int max_connections;          /* default 256 (extension) */
 };
 
+struct facet_mqtt_cfg {
+	char broker[FACET_PATH_MAX];  /* "" = off; mqtt://HOST[:PORT] | mqtts://HOST[:PORT] */
+	char topic[256];              /* "" = facet/<hostname> */
+	char username[128];
+	char password_file[FACET_PATH_MAX];
+	char ca_file[FACET_PATH_MAX];
+	int queue;                    /* measurement messages kept while disconnected */
+};
+
+/* Parses [mqtt] broker: "mqtt://HOST[:PORT]" (1883) or "mqtts://..." (8883).
+ * -EINVAL for anything else. */
+int facet_mqtt_url_parse(const char *url, bool *tls, char *host, size_t host_len, int *port);
+
 struct facet_config {
 	char path[FACET_PATH_MAX];    /* file it was loaded from ("" if built in code) */
 	char dir[FACET_PATH_MAX];     /* its directory: base of relative paths */
@@ -147,6 +161,7 @@ struct facet_config {
 	struct facet_output_cfg output;
 	struct facet_daemon_cfg daemon;
 	struct facet_http_cfg http;
+	struct facet_mqtt_cfg mqtt;
 };
 
 /* All problems found in one pass, each "FILE:LINE: key: reason". */

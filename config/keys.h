@@ -20,6 +20,7 @@ enum cfg_group {
 	G_OUTPUT,
 	G_DAEMON,
 	G_HTTP,
+	G_MQTT,
 	G_COUNT,
 };
 

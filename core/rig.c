@@ -224,6 +224,7 @@ static int record_into(struct facet_rig *rig, const char *tmp, const struct face
 		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 		return r;
 	}
+	facet_frameset_writer_set_raw(w, hooks && hooks->raw_frames);
 	sink.user = w;
 	r = facet_sequence_run(rig->cam, rig->lights, rig->cfg, &rig->seq, &sink, hooks, c, &rig->fault, err);
 	if (r == 0 && (r = facet_frameset_writer_finish(w, err)) < 0)

@@ -45,6 +45,8 @@ struct facet_acq_hooks {
 	void *user;
 	/* Polled between frames; set (from any thread) to abort (-ECANCELED). */
 	const volatile int *abort;
+	/* Frames as uncompressed PGM: the set is fitted and removed at once. */
+	bool raw_frames;
 };
 
 /* Why a recording stopped, for the caller to decide what to do. */

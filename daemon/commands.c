@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include "daemon/commands.h"
+#include "daemon/archive.h"
 #include "common/parse.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
@@ -57,35 +58,6 @@ static json_t *num(double v)
 static json_t *str_or_null(const char *s)
 {
 	return s && *s ? json_string(s) : json_null();
-}
-
-json_t *facetd_result_json(const struct facetd_result *r)
-{
-	json_t *o = json_object();
-	const struct facet_pipeline_summary *s = &r->summary;
-
-	json_object_set_new(o, "id", json_integer((json_int_t)r->id));
-	json_object_set_new(o, "sample", json_string(r->sample));
-	json_object_set_new(o, "ok", json_boolean(r->ok));
-	json_object_set_new(o, "aborted", json_boolean(r->aborted));
-	json_object_set_new(o, "seconds", num(r->seconds));
-	if (!r->ok) {
-		json_object_set_new(o, "error", json_string(r->error));
-		return o;
-	}
-	json_object_set_new(o, "path", json_string(r->path));
-	json_object_set_new(o, "pixels", json_integer((json_int_t)s->pixels));
-	json_object_set_new(o, "fitted", json_integer((json_int_t)s->fitted));
-	json_object_set_new(o, "sigma_defined", json_integer((json_int_t)s->sigma_defined));
-	json_object_set_new(o, "sigma_deg_median", num(s->sigma_deg.median));
-	json_object_set_new(o, "sigma_deg_mean", num(s->sigma_deg.mean));
-	json_object_set_new(o, "sigma_deg_p05", num(s->sigma_deg.p05));
-	json_object_set_new(o, "sigma_deg_p95", num(s->sigma_deg.p95));
-	json_object_set_new(o, "sdq_median", num(s->sdq.median));
-	json_object_set_new(o, "kd_median", num(s->kd.median));
-	json_object_set_new(o, "ks_median", num(s->ks.median));
-	json_object_set_new(o, "residual_rel_median", num(s->residual_rel.median));
-	return o;
 }
 
 json_t *facetd_result_reply(const struct facetd_result *r)
@@ -256,6 +228,53 @@ static json_t *cmd_reload(struct facetd_ctl *d, int *rc)
 			 facetd_ctl_reload_pending(d) ? "after the running measurement" : "now");
 }
 
+/* history and show: the archive (SPEC §9). */
+static json_t *no_archive(void)
+{
+	return facetd_error_reply("no archive: [output] database could not be opened (see the log)");
+}
+
+static json_t *cmd_history(struct facet_archive *a, json_t *req)
+{
+	struct facet_archive_query q = { 0 };
+	struct facet_err err = { "" };
+	json_t *js = json_object_get(req, "sample"), *jt = json_object_get(req, "since");
+	json_t *jl = json_object_get(req, "limit"), *out;
+
+	if (!a)
+		return no_archive();
+	if (js && !json_is_null(js) && !(q.sample = json_string_value(js)))
+		return facetd_error_reply("\"sample\" must be a string");
+	if (jt && !json_is_null(jt) &&
+	    (!json_is_string(jt) || facet_archive_parse_time(json_string_value(jt), &q.since_unix_ms) < 0))
+		return facetd_error_reply("\"since\" must be an ISO 8601 time (2026-12-16T05:42:00Z)");
+	if (jl && !json_is_null(jl)) {
+		if (!json_is_integer(jl) || json_integer_value(jl) < 1 ||
+		    json_integer_value(jl) > FACET_ARCHIVE_MAX_LIMIT)
+			return facetd_error_reply("\"limit\" must be an integer between 1 and %d",
+						  FACET_ARCHIVE_MAX_LIMIT);
+		q.limit = (int)json_integer_value(jl);
+	}
+	if (facet_archive_history(a, &q, &out, &err) < 0)
+		return facetd_error_reply("%s", err.msg);
+	json_object_set_new(out, "ok", json_true());
+	return out;
+}
+
+static json_t *cmd_show(struct facet_archive *a, json_t *req)
+{
+	json_t *jid = json_object_get(req, "id"), *m;
+	struct facet_err err = { "" };
+
+	if (!a)
+		return no_archive();
+	if (!json_is_integer(jid) || json_integer_value(jid) < 1)
+		return facetd_error_reply("\"id\" must be a measurement number (>= 1)");
+	if (facet_archive_show(a, (uint64_t)json_integer_value(jid), &m, &err) < 0)
+		return facetd_error_reply("%s", err.msg);
+	return json_pack("{s:b, s:o}", "ok", 1, "measurement", m);
+}
+
 json_t *facetd_command(struct facetd_ctl *d, json_t *req, const char *who, uint64_t *wait_id,
 		       int *rc)
 {
@@ -275,9 +294,14 @@ json_t *facetd_command(struct facetd_ctl *d, json_t *req, const char *who, uint6
 		reply = cmd_lights(d, req, rc);
 	else if (!strcmp(cmd, "reload"))
 		reply = cmd_reload(d, rc);
+	else if (!strcmp(cmd, "history"))
+		reply = cmd_history(facetd_ctl_archive(d), req);
+	else if (!strcmp(cmd, "show"))
+		reply = cmd_show(facetd_ctl_archive(d), req);
 	else
 		reply = facetd_error_reply("bad request: unknown cmd \"%.*s\" (status, measure, "
-					   "abort, lights, reload)", (int)facet_utf8_prefix(cmd, 64), cmd);
+					   "abort, lights, reload, history, show)",
+					   (int)facet_utf8_prefix(cmd, 64), cmd);
 	if (!cmd || (reply && json_is_false(json_object_get(reply, "ok")) && *rc == 0))
 		*rc = -EINVAL;
 	return reply;

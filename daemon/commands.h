@@ -24,7 +24,6 @@ json_t *facetd_command(struct facetd_ctl *ctl, json_t *req, const char *who, uin
 json_t *facetd_handle_request(void *ctl, const char *line, size_t len, uint64_t *wait_id);
 
 json_t *facetd_status_json(struct facetd_ctl *ctl);
-json_t *facetd_result_json(const struct facetd_result *r);
 /* {"ok", "id", "result"[, "error"]}: the late reply of measure wait=true. */
 json_t *facetd_result_reply(const struct facetd_result *r);
 json_t *facetd_error_reply(const char *fmt, ...) __attribute__((format(printf, 1, 2)));

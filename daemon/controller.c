@@ -5,6 +5,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "daemon/archive.h"
 #include "daemon/log.h"
 #include "daemon/notify.h"
 #include "daemon/results.h"
@@ -25,6 +26,7 @@ struct facetd_ctl {
 	struct facet_config *pending_cfg;  /* reloaded while busy: applied when idle */
 	struct facetd_worker *worker;
 	sd_event_source *worker_src;
+	struct facet_archive *archive;     /* NULL when it cannot be opened */
 	uint64_t started_usec;             /* CLOCK_MONOTONIC */
 	/* Worker news already handled by the loop. */
 	uint64_t seen_result_id, seen_open_seq;
@@ -339,6 +341,13 @@ void facetd_ctl_start(struct facetd_ctl *d)
 {
 	int n;
 
+	/* The worker writes a row as each measurement ends; ids continue
+	 * from the last one archived. Measurements run without an archive. */
+	if ((d->archive = facetd_archive_open(d->cfg))) {
+		uint64_t last = 0;
+		facet_archive_max_id(d->archive, &last, NULL);
+		facetd_worker_set_archive(d->worker, d->archive, last + 1);
+	}
 	if ((n = facetd_remove_stale_tmp(d->cfg->output.directory)) > 0)
 		log_notice("removed %d unfinished result director%s left by an earlier run", n,
 			   n == 1 ? "y" : "ies");
@@ -354,7 +363,13 @@ bool facetd_ctl_quit(struct facetd_ctl *d)
 
 int facetd_ctl_stop(struct facetd_ctl *d, int *sim_after)
 {
-	return facetd_worker_stop(d->worker, sim_after);
+	int r = facetd_worker_stop(d->worker, sim_after);
+
+	/* The worker thread is joined: nothing writes rows any more. */
+	facetd_worker_set_archive(d->worker, NULL, 0);
+	facet_archive_close(d->archive);
+	d->archive = NULL;
+	return r;
 }
 
 void facetd_ctl_free(struct facetd_ctl *d)
@@ -363,6 +378,7 @@ void facetd_ctl_free(struct facetd_ctl *d)
 		return;
 	sd_event_source_disable_unref(d->worker_src);
 	facetd_worker_free(d->worker);
+	facet_archive_close(d->archive);   /* after the worker that writes to it */
 	sd_event_source_disable_unref(d->reopen_timer);
 	sd_event_source_disable_unref(d->lights_timer);
 	facet_config_free(d->pending_cfg);
@@ -398,6 +414,11 @@ void facetd_ctl_counters_json(struct facetd_ctl *d, json_t *counters)
 void facetd_ctl_snapshot(struct facetd_ctl *d, struct facetd_snapshot *s)
 {
 	facetd_worker_snapshot(d->worker, s);
+}
+
+struct facet_archive *facetd_ctl_archive(struct facetd_ctl *d)
+{
+	return d->archive;
 }
 
 const struct facet_config *facetd_ctl_config(const struct facetd_ctl *d)

@@ -57,6 +57,9 @@ const char *facetd_ctl_config_path(const struct facetd_ctl *c);
 double facetd_ctl_uptime_s(const struct facetd_ctl *c);
 bool facetd_ctl_reload_pending(const struct facetd_ctl *c);
 bool facetd_ctl_busy(struct facetd_ctl *c);
+/* The measurement archive (SPEC §9), opened by facetd_ctl_start(); NULL
+ * when it could not be opened. */
+struct facet_archive *facetd_ctl_archive(struct facetd_ctl *c);
 /* Seconds an alignment light has been on since start. */
 double facetd_ctl_alignment_on_s(const struct facetd_ctl *c);
 

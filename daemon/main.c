@@ -14,11 +14,13 @@
 
 #include <systemd/sd-daemon.h>
 
+#include "daemon/archive.h"
 #include "daemon/commands.h"
 #include "daemon/controller.h"
 #include "daemon/facetd.h"
 #include "daemon/http.h"
 #include "daemon/log.h"
+#include "daemon/mqtt.h"
 #include "daemon/notify.h"
 #include "daemon/server.h"
 
@@ -29,6 +31,7 @@ struct facetd {
 	struct facetd_ctl *ctl;
 	struct facetd_server *server;
 	struct facetd_http *http;
+	struct facetd_mqtt *mqtt;          /* NULL without [mqtt] broker */
 	bool quitting;
 };
 
@@ -130,6 +133,44 @@ static int setup_loop(struct facetd *d)
 	return 0;
 }
 
+/* --- MQTT (SPEC §10): a listener of the controller ------------------------ */
+
+static void on_mqtt_state(void *user, const struct facetd_snapshot *s)
+{
+	facetd_mqtt_state(user, s);   /* retained TOPIC/state when it changed */
+}
+
+static void on_mqtt_result(void *user, const struct facetd_result *r)
+{
+	json_t *msg = facetd_measurement_json(r);
+
+	facetd_mqtt_measurement(user, msg);   /* queued, QoS 1 */
+	json_decref(msg);
+}
+
+static void mqtt_counters(void *user, json_t *counters)
+{
+	json_object_set_new(counters, "mqtt", facetd_mqtt_status_json(user));
+}
+
+static int start_mqtt(struct facetd *d)
+{
+	const struct facet_config *cfg = facetd_ctl_config(d->ctl);
+	struct facetd_ctl_listener l = { on_mqtt_state, on_mqtt_result, NULL };
+
+	/* A broker that is down is not an error: the client retries. */
+	if (facetd_mqtt_new(d->ev, cfg, &d->mqtt) < 0) {
+		log_err("mqtt: cannot set up the client for %s", cfg->mqtt.broker);
+		return -EINVAL;
+	}
+	if (!d->mqtt)
+		return 0;
+	l.user = d->mqtt;
+	facetd_ctl_add_listener(d->ctl, &l);
+	facetd_ctl_add_counters(d->ctl, mqtt_counters, d->mqtt);
+	return 0;
+}
+
 static int run(struct facetd *d, struct facet_config *cfg)
 {
 	static const struct facetd_ctl_listener waiters = { .result = on_result };
@@ -161,6 +202,8 @@ static int run(struct facetd *d, struct facet_config *cfg)
 		log_err("HTTP: %s", err.msg);
 		return 1;
 	}
+	if (start_mqtt(d) < 0)
+		return 1;
 	facetd_notify_watchdog_setup(d->ev);
 	facetd_ctl_start(d->ctl);
 	facetd_notify_ready("starting: opening the rig");
@@ -178,6 +221,8 @@ static int run(struct facetd *d, struct facet_config *cfg)
 	before = facetd_ctl_stop(d->ctl, &sim_after);
 	facetd_ctl_free(d->ctl);
 	d->ctl = NULL;
+	facetd_mqtt_free(d->mqtt);   /* retained "offline", then disconnect */
+	d->mqtt = NULL;
 	if (before != -1 || sim_after >= 0) {
 		log_err("stopped in %.2f s, but a light was still on (state %d, sim %d)",
 			(double)(now_usec() - t_stop) / 1e6, before, sim_after);

@@ -11,6 +11,7 @@
 #include <unistd.h>
 
 #include "core/rig.h"
+#include "daemon/archive.h"
 #include "daemon/log.h"
 #include "drivers/light.h"
 
@@ -42,6 +43,7 @@ struct facetd_worker {
 	struct facet_rig *rig;
 	volatile int abort_flag;
 	int64_t last_wake_ns;
+	struct facet_archive *archive;   /* not owned; may be NULL */
 };
 
 const char *facetd_state_name(enum facetd_state s)
@@ -62,6 +64,14 @@ static int64_t mono_ns(void)
 
 	clock_gettime(CLOCK_MONOTONIC, &ts);
 	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static int64_t unix_ms(void)
+{
+	struct timespec ts;
+
+	clock_gettime(CLOCK_REALTIME, &ts);
+	return (int64_t)ts.tv_sec * 1000LL + ts.tv_nsec / 1000000;
 }
 
 static void wake(struct facetd_worker *w)
@@ -213,9 +223,12 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 			struct facet_err *err)
 {
 	const struct facet_config *cfg = w->cfg;
-	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag };
+	/* Frames that are not kept skip the PNG deflate/inflate round trip. */
+	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag,
+					 .raw_frames = !cfg->output.save_frames };
 	struct facet_pipeline_opts opts = {
 		.sample_id = sample, .progress = fit_progress, .user = w, .abort = &w->abort_flag,
+		.camera = facet_rig_describe(w->rig),
 	};
 	struct facet_acq_counters counters;
 	char frames[FACET_PATH_MAX + 16], acq_json[2048];
@@ -242,13 +255,15 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	return facet_tmpdir_commit(tmp, final, err);
 }
 
-static void apply_retention(const struct facet_config *cfg)
+static void apply_retention(const struct facet_config *cfg, struct facet_archive *archive)
 {
 	struct facet_err err = { "" };
 	int removed = 0;
 
-	if (facetd_retention_apply(cfg->output.directory, cfg->output.keep_last,
-				   cfg->output.max_bytes, &removed, &err) < 0)
+	/* Removed result directories keep their archive rows, marked pruned. */
+	if (facetd_retention_apply_cb(cfg->output.directory, cfg->output.keep_last,
+				      cfg->output.max_bytes, facetd_archive_pruned, archive,
+				      &removed, &err) < 0)
 		log_warn("retention: %s", err.msg);
 	else if (removed)
 		log_info("retention: removed %d old result director%s", removed,
@@ -270,6 +285,7 @@ static void run_measure(struct facetd_worker *w)
 	res.id = w->job_id;
 	snprintf(res.sample, sizeof(res.sample), "%s", w->job_sample);
 	pthread_mutex_unlock(&w->mtx);
+	res.started_unix_ms = unix_ms();
 	facetd_log_meas(LOG_INFO, &(struct facetd_log_meas){ FACETD_MSGID_START, res.id, res.sample,
 							    "record", NULL },
 			"measurement %llu (sample %s) started", (unsigned long long)res.id, res.sample);
@@ -289,6 +305,7 @@ static void run_measure(struct facetd_worker *w)
 			facet_rmtree(tmp);
 	}
 	res.seconds = (double)(mono_ns() - t0) / 1e9;
+	res.finished_unix_ms = unix_ms();
 	res.ok = r == 0;
 	res.aborted = r == -ECANCELED || (r < 0 && __atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST));
 	if (res.ok) {
@@ -299,7 +316,6 @@ static void run_measure(struct facetd_worker *w)
 				"fitted, %.2f s", (unsigned long long)res.id, final,
 				res.summary.sigma_deg.median, res.summary.fitted, res.summary.pixels,
 				res.seconds);
-		apply_retention(cfg);
 	} else if (res.aborted) {
 		snprintf(res.error, sizeof(res.error), "aborted");
 		facetd_log_meas(LOG_NOTICE, &(struct facetd_log_meas){ FACETD_MSGID_ABORT, res.id,
@@ -326,6 +342,11 @@ static void run_measure(struct facetd_worker *w)
 		facet_rig_close(w->rig);
 		w->rig = NULL;
 	}
+	/* Archive row first (SPEC §9), so that whoever sees the result can
+	 * find it in the history; then retention, which may mark old rows. */
+	facetd_archive_record(w->archive, &res);
+	if (res.ok)
+		apply_retention(cfg, w->archive);
 
 	pthread_mutex_lock(&w->mtx);
 	w->snap.last = res;
@@ -551,6 +572,15 @@ bool facetd_worker_busy(struct facetd_worker *w)
 	b = w->running;
 	pthread_mutex_unlock(&w->mtx);
 	return b;
+}
+
+void facetd_worker_set_archive(struct facetd_worker *w, struct facet_archive *a, uint64_t next_id)
+{
+	pthread_mutex_lock(&w->mtx);
+	w->archive = a;
+	if (next_id > w->next_id)
+		w->next_id = next_id;
+	pthread_mutex_unlock(&w->mtx);
 }
 
 void facetd_worker_snapshot(struct facetd_worker *w, struct facetd_snapshot *s)
