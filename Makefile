@@ -96,7 +96,7 @@ BINS := $(BUILD)/facet $(BUILD)/facetd
 # Keep intermediate objects (test programs' .o files): no rebuild, no "rm" noise.
 .SECONDARY:
 
-.PHONY: all tests check check-plain check-san bench demo install clean deps check-vm
+.PHONY: all tests check check-plain check-san bench demo install clean deps check-vm check-layers
 all: $(BINS)
 
 $(BUILD)/%.o: %.c
@@ -140,7 +140,7 @@ $(BUILD)/tests/%: $(BUILD)/tests/%.o $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a
 tests: $(BINS) $(TEST_BINS) $(BENCH_BINS)
 
 # Both tiers; the runner prints one summary line last ("N passed, N failed").
-check: deps
+check: deps check-layers
 	$(MAKE) tests
 	$(MAKE) SAN=1 tests
 	scripts/run-tests.sh build build-san
@@ -151,6 +151,10 @@ check-plain: tests
 check-san:
 	$(MAKE) SAN=1 tests
 	scripts/run-tests.sh build-san
+
+# Includes point down the layers only (docs/architecture.md).
+check-layers:
+	@scripts/check-layers.sh
 
 check-vm: tests
 	tests/vm/run.sh $(BUILD)
