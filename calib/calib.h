@@ -1,10 +1,10 @@
-/* Bench calibration (issue 6): camera intrinsics and pose from chessboard
+/* Bench calibration: camera intrinsics and pose from chessboard
  * images, LED directions/positions from a mirror sphere, relative LED
  * intensities from a diffuse target. The logic is plain C; the OpenCV parts
  * (corner detection, calibrateCamera, solvePnP) go through calib/cv_shim.h
  * and return -ENOTSUP in a build without OpenCV. No logging: every function
  * returns a negative errno and one line in struct facet_err.
- * Conventions: docs/calibration.md. Owner: calib/. */
+ * Conventions: docs/calibration.md. */
 #ifndef FACET_CALIB_CALIB_H
 #define FACET_CALIB_CALIB_H
 

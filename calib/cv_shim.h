@@ -1,8 +1,7 @@
 /* Thin C interface over the OpenCV calib3d/imgproc calls used by calib/.
  * Only compiled when OpenCV headers exist (FACET_HAVE_OPENCV); callers guard
  * with #if FACET_HAVE_OPENCV. No C++ types or exceptions cross this header:
- * every function catches cv::Exception and returns a negative errno.
- * Owner: calib/. */
+ * every function catches cv::Exception and returns a negative errno. */
 #ifndef FACET_CALIB_CV_SHIM_H
 #define FACET_CALIB_CV_SHIM_H
 

@@ -4,8 +4,7 @@
  * runtime state lives in the objects built from it. It is plain data:
  * copy it by value, release it with facet_config_free(). Angles are stored
  * in the units the SPEC names for the file (degrees where the key has no
- * _rad suffix); lengths in mm; times in the unit of the key name.
- * Owner: config/ (parser, table of keys, dump). */
+ * _rad suffix); lengths in mm; times in the unit of the key name. */
 #ifndef FACET_CONFIG_H
 #define FACET_CONFIG_H
 

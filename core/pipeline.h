@@ -1,5 +1,5 @@
 /* Frame set -> result directory: merge, fit, outputs (SPEC §5, §6).
- * Owner: core (issue 2). Used by `facet fit`, `facet record --fit` and facetd. */
+ * Used by `facet fit`, `facet record --fit` and facetd. */
 #ifndef FACET_CORE_PIPELINE_H
 #define FACET_CORE_PIPELINE_H
 

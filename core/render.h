@@ -1,5 +1,4 @@
-/* Synthesises a frame set from the model (SPEC §7 `facet render`).
- * Owner: model/geometry (issue 2). */
+/* Synthesises a frame set from the model (SPEC §7 `facet render`). */
 #ifndef FACET_CORE_RENDER_H
 #define FACET_CORE_RENDER_H
 

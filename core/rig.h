@@ -1,6 +1,6 @@
 /* The bench: one camera and its lights, opened from a configuration and kept
  * open across measurements (GPIO lines are requested once per session).
- * Owner: acquisition (issue 3). The daemon and `facet record` use only this
+ * The daemon and `facet record` use only this
  * header; drivers/ stays behind it.
  *
  * Safety contract: every LED is off when facet_rig_open() returns, after

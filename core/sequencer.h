@@ -1,5 +1,5 @@
 /* The acquisition sequence: which LED is on for which frame, and which
- * frames are thrown away. Owner: acquisition (issue 3).
+ * frames are thrown away.
  *
  * Order: (dark frames at every exposure, all LEDs off, when dark_frames)
  * then for each light in configuration order: on -> wait settle_ms ->

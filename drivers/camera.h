@@ -1,7 +1,6 @@
 /* Camera drivers: one ops table for every backend (replay, v4l2, aravis,
- * libcamera). The core (core/camera.c) owns the lifecycle and state checks;
- * drivers fill in hooks only. No logging; negative errno returns.
- * Owner: acquisition (issue 3). */
+ * libcamera). The common part (drivers/camera.c) owns the lifecycle and state checks;
+ * drivers fill in hooks only. No logging; negative errno returns. */
 #ifndef FACET_DRIVERS_CAMERA_H
 #define FACET_DRIVERS_CAMERA_H
 

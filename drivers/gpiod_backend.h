@@ -5,8 +5,7 @@
  * A test installs a fake with facet_gpiod_backend_set() before opening the
  * lights, so the driver logic is tested identically with either version.
  * All functions return 0 or a negative errno. Values are logical (1 = LED
- * on): the backend asks the kernel to invert active-low lines.
- * Owner: acquisition (issue 3, drivers). */
+ * on): the backend asks the kernel to invert active-low lines. */
 #ifndef FACET_DRIVERS_GPIOD_BACKEND_H
 #define FACET_DRIVERS_GPIOD_BACKEND_H
 

@@ -9,7 +9,7 @@
  * completed request is returned by wait() and stays with the caller until
  * requeue() sends it back with the controls for its next use. Every
  * function returns 0 or a negative errno and, on failure, writes one line
- * into msg (never NULL, n > 0). Owner: acquisition (issue 3, drivers). */
+ * into msg (never NULL, n > 0). */
 #ifndef FACET_DRIVERS_LIBCAMERA_SHIM_H
 #define FACET_DRIVERS_LIBCAMERA_SHIM_H
 

@@ -2,7 +2,7 @@
  * "sim" (drivers/sim_lights.c; its state is readable by the replay camera)
  * and "gpiod" (drivers/gpiod.c over libgpiod v1.6 or v2, chosen at build
  * time). Lines are requested once in open and released in close; close
- * switches everything off first. No logging. Owner: acquisition (issue 3). */
+ * switches everything off first. No logging. */
 #ifndef FACET_DRIVERS_LIGHT_H
 #define FACET_DRIVERS_LIGHT_H
 

@@ -2,8 +2,7 @@
  * every system call the driver makes goes through one of these function
  * pointers. They default to the real syscalls; a test installs a fake
  * "kernel" with facet_v4l2_sys_set() before opening the camera (the driver
- * captures the table at open, so one camera keeps one kernel for its life).
- * Owner: acquisition (issue 3, drivers). */
+ * captures the table at open, so one camera keeps one kernel for its life). */
 #ifndef FACET_DRIVERS_V4L2_SYS_H
 #define FACET_DRIVERS_V4L2_SYS_H
 

@@ -1,4 +1,4 @@
-/* Perceptual colour map and a tiny bitmap font for previews. Owner: io/. */
+/* Perceptual colour map and a tiny bitmap font for previews. */
 #ifndef FACET_IO_COLORMAP_H
 #define FACET_IO_COLORMAP_H
 

@@ -1,5 +1,5 @@
 /* Frame sets (SPEC §5): a directory with frameset.json, facet.conf and one
- * image per frame. Owner: io/. JSON through jansson. */
+ * image per frame. JSON through jansson. */
 #ifndef FACET_IO_FRAMESET_H
 #define FACET_IO_FRAMESET_H
 

@@ -1,6 +1,6 @@
 /* Single-channel image files: PNG (8/16-bit), TIFF (8/16-bit, 32-bit float,
  * 1 or 3 samples for writing maps), binary PGM (P5, maxval <= 65535).
- * Owner: io/. Built on libpng and libtiff; PGM by hand (it is 10 lines). */
+ * Built on libpng and libtiff; PGM by hand (it is 10 lines). */
 #ifndef FACET_IO_IMAGE_H
 #define FACET_IO_IMAGE_H
 

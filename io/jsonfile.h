@@ -1,6 +1,6 @@
 /* Durable JSON files for io/: written to a temporary file in the same
  * directory, fsync'd, renamed over the target, directory fsync'd, so a
- * reader sees either the old file or the whole new one. Owner: io/. */
+ * reader sees either the old file or the whole new one. */
 #ifndef FACET_IO_JSONFILE_H
 #define FACET_IO_JSONFILE_H
 

@@ -1,5 +1,5 @@
 /* Dark subtraction, saturation and HDR merge (SPEC §5) of a frame set into
- * one signal per light and pixel, in DN/s. Owner: io/.
+ * one signal per light and pixel, in DN/s.
  *
  * Merge rule (docs/physics.md): for light j at a pixel, over every frame f of
  * every exposure e whose raw DN is below saturation,
@@ -31,7 +31,7 @@ struct facet_signals {
 	 * N = frames_per_exposure * popcount(mask), g = electrons_per_dn, the
 	 * fit weights each sample by 1/var(S):
 	 *   var(S) = (max(S,0) * T / g + N * read_var_dn2) / T^2.
-	 * One byte per sample keeps peak memory low (docs/performance.md). */
+	 * One byte per sample keeps peak memory low (docs/fit.md, speed). */
 	uint8_t *used;                  /* [n_lights][npix] */
 	double exposure_s[FACET_MAX_EXPOSURES];
 	int n_exposures;

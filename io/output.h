@@ -1,6 +1,6 @@
 /* Outputs of one measurement (SPEC §6), written into a directory that the
  * caller created under a temporary name (core/pipeline renames it when
- * complete). Owner: io/. */
+ * complete). */
 #ifndef FACET_IO_OUTPUT_H
 #define FACET_IO_OUTPUT_H
 

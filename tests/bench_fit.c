@@ -1,4 +1,4 @@
-/* make bench: fit throughput and peak memory (issue 2, item 8).
+/* make bench: fit throughput and peak memory.
  *
  * usage: bench_fit CONFIG WORKDIR
  *

@@ -1,5 +1,5 @@
 #!/bin/bash
-# facetd end to end in replay mode (issue 4), part 1: configuration check,
+# facetd end to end in replay mode, part 1: configuration check,
 # measure and its result directory, lights, hostile clients, retention,
 # stale and live sockets, reload. Part 2 is t_daemon_lifecycle.sh.
 # Frame sets come from tests/daemon_helper.py (the SPEC section 2 model in

@@ -1,5 +1,5 @@
 #!/bin/bash
-# facetd end to end in replay mode (issue 4), part 2: status latency during
+# facetd end to end in replay mode, part 2: status latency during
 # a fit, 100 concurrent clients, abort, SIGTERM during a measurement, camera
 # fault with back-off and recovery, sd_notify traffic with a fake systemd.
 set -u

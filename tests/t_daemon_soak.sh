@@ -1,5 +1,5 @@
 #!/bin/bash
-# facetd soak (issue 4): 200 consecutive measurements in replay mode on a
+# facetd soak: 200 consecutive measurements in replay mode on a
 # tiny frame set; the daemon's RSS and open file descriptors must stay flat
 # (read from /proc/PID/status and /proc/PID/fd after every measurement).
 set -u

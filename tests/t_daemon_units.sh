@@ -1,5 +1,5 @@
 #!/bin/bash
-# systemd integration files (issue 4): scripts/install-data.sh installs the
+# systemd integration files: scripts/install-data.sh installs the
 # units, sysusers/tmpfiles snippets, example config and man pages into a
 # DESTDIR; `systemd-analyze verify` on the installed units must print
 # nothing and `systemd-analyze security --offline=yes` must rate

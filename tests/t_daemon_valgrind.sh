@@ -1,5 +1,5 @@
 #!/bin/bash
-# facetd under valgrind (issue 4): start, measurements, status, lights,
+# facetd under valgrind: start, measurements, status, lights,
 # hostile input, reload, SIGTERM during a measurement; memcheck must report
 # no errors and no definite or indirect leaks.
 set -u

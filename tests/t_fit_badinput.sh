@@ -1,7 +1,7 @@
 #!/bin/bash
 # `facet fit` on bad input: one line on stderr naming the file (and field or
-# line), a non-zero exit, no result directory and no temporary left behind
-# (issue 2). Runs under the sanitizer build too, so a crash or a sanitizer
+# line), a non-zero exit, no result directory and no temporary left behind.
+# Runs under the sanitizer build too, so a crash or a sanitizer
 # report fails it. Prints "N passed, N failed" last.
 set -u
 B=${FACET_BUILD:-build}

@@ -1,5 +1,5 @@
 #!/bin/bash
-# render -> fit round trips against ground truth (issue 2 acceptance):
+# render -> fit round trips against ground truth (acceptance):
 #  1. 12-bit, shot + read noise, 2-exposure HDR (long exposure saturates on
 #     the narrow lobes), dark frames with an ambient offset, 4 frames per
 #     exposure, regions sigma = 3/6/10/16 deg: median |rel err| <= 0.5%
