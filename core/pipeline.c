@@ -17,24 +17,11 @@
 
 #include <openssl/evp.h>
 
+#include "common/clock.h"
 #include "io/frameset.h"
 #include "io/merge.h"
 #include "model/fit.h"
 #include "model/reflectance.h"
-
-static int64_t now_unix_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_REALTIME, &ts);
-	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-}
-
-static double mono_seconds(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
 
 int facet_file_sha256(const char *path, char hex[65])
 {
@@ -234,7 +221,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	char warn[16][256];
 	const char *warn_ptr[16];
 	struct facet_pipeline_summary local;
-	int64_t started = now_unix_ns();
+	int64_t started = facet_real_ns();
 	double t0, t1, t2;
 	int r;
 
@@ -254,14 +241,14 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	r = facet_frameset_check_config(fs, cfg, err);
 	if (r < 0)
 		goto out;
-	t0 = mono_seconds();
+	t0 = 1e-9 * (double)facet_mono_ns();
 	r = facet_merge_frameset(fs, cfg, &sig, progress_bridge, &pc, err);
 	if (r < 0)
 		goto out;
 	r = facet_pixel_mask_load(cfg, sig->width, sig->height, &mask, err);
 	if (r < 0)
 		goto out;
-	t1 = mono_seconds();
+	t1 = 1e-9 * (double)facet_mono_ns();
 	r = facet_fit_setup_from_config(cfg, &setup);
 	if (r < 0) {
 		facet_err_set(err, r, "%s: [camera]: invalid camera pose or intrinsics", cfg->path);
@@ -280,7 +267,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 		facet_err_set(err, r, "%s: fit failed: %s", frameset_dir, strerror(-r));
 		goto out;
 	}
-	t2 = mono_seconds();
+	t2 = 1e-9 * (double)facet_mono_ns();
 	summarise(maps, summary);
 	summary->merge_seconds = t1 - t0;
 	summary->fit_seconds = t2 - t1;
@@ -296,7 +283,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 		.config_hash = hash,
 		.frameset = frameset_dir,
 		.started_unix_ns = started,
-		.finished_unix_ns = now_unix_ns(),
+		.finished_unix_ns = facet_real_ns(),
 		.fit_seconds = t2 - t1,
 		.acquisition_json = opts->acquisition_json,
 		.warnings = warn_ptr,

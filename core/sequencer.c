@@ -7,6 +7,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/clock.h"
 #include "core/sequencer.h"
 
 /* Assumed pipeline depth for a driver that does not say. */
@@ -36,13 +37,6 @@ struct step {
 	int64_t not_before_ns;     /* exposure must start at or after this */
 	int discard;               /* frames still to discard (no timestamps) */
 };
-
-static int64_t now_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
 
 static void sleep_ms(int ms)
 {
@@ -203,7 +197,7 @@ static int run_exposures(struct seq *s, struct step *st, struct facet_err *err)
 			}
 			s->exposure_us = st->exposure_us;
 			/* Frames exposed before the change are at the old exposure. */
-			st->not_before_ns = now_ns();
+			st->not_before_ns = facet_mono_ns();
 			if (st->not_before_ns < settled)
 				st->not_before_ns = settled;
 			st->discard = s->caps.trustworthy_timestamps ? 0 : s->depth;
@@ -229,7 +223,7 @@ static int run_state(struct seq *s, int light, struct facet_err *err)
 	r = facet_lights_set(s->lights, light, err);
 	if (r < 0)
 		return r;
-	t_switch = now_ns();
+	t_switch = facet_mono_ns();
 	sleep_ms(s->cfg->acquisition.settle_ms);
 	st.not_before_ns = t_switch + (int64_t)s->cfg->acquisition.settle_ms * 1000000;
 	st.discard = s->caps.trustworthy_timestamps ? 0 : s->depth;
@@ -249,7 +243,7 @@ static int run_all(struct seq *s, struct facet_err *err)
 	r = facet_camera_start(s->cam, err);
 	if (r < 0)
 		return r;
-	s->t0_ns = now_ns();
+	s->t0_ns = facet_mono_ns();
 	if (s->cfg->acquisition.dark_frames && (r = run_state(s, -1, err)) < 0)
 		return r;
 	for (int i = 0; i < s->cfg->n_lights; i++)

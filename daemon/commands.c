@@ -9,6 +9,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "common/clock.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
 
@@ -32,14 +33,6 @@ static json_t *num(double v)
 static json_t *str_or_null(const char *s)
 {
 	return s && *s ? json_string(s) : json_null();
-}
-
-static uint64_t mono_usec(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (uint64_t)ts.tv_sec * 1000000ULL + (uint64_t)ts.tv_nsec / 1000;
 }
 
 json_t *facetd_result_json(const struct facetd_result *r)
@@ -94,7 +87,7 @@ json_t *facetd_status_json(struct facetd *d)
 	facetd_worker_snapshot(d->worker, &s);
 	o = json_pack("{s:b, s:s, s:s, s:i, s:f, s:s}", "ok", 1, "state", facetd_state_name(s.state),
 		      "version", FACETD_VERSION, "pid", (int)getpid(), "uptime_s",
-		      (double)(mono_usec() - d->started_usec) / 1e6, "config", d->config_path);
+		      (double)(facet_mono_us() - d->started_usec) / 1e6, "config", d->config_path);
 	json_object_set_new(o, "drivers", str_or_null(s.describe));
 	json_object_set_new(o, "fault", s.state == FACETD_FAULT ? json_string(s.fault) : json_null());
 	/* "lights" is left out while a measurement sequences hardware LEDs

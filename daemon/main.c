@@ -14,20 +14,13 @@
 
 #include <systemd/sd-daemon.h>
 
+#include "common/clock.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
 #include "daemon/notify.h"
 #include "daemon/results.h"
 
 #define BACKOFF_MAX_S 60
-
-static uint64_t now_usec(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (uint64_t)ts.tv_sec * 1000000ULL + (uint64_t)ts.tv_nsec / 1000;
-}
 
 static void print_errors(FILE *f, const struct facet_config_errors *errs, const char *path, int r,
 			 bool as_log)
@@ -200,7 +193,7 @@ int facetd_reload(struct facetd *d, json_t **errors_out)
 static void update_status(struct facetd *d, const struct facetd_snapshot *s)
 {
 	char text[256];
-	uint64_t now = now_usec();
+	uint64_t now = facet_mono_us();
 
 	switch (s->state) {
 	case FACETD_MEASURING:
@@ -356,7 +349,7 @@ static int run(struct facetd *d)
 	log_info("facetd %s ready (config %s)", FACETD_VERSION, d->config_path);
 
 	r = sd_event_loop(d->ev);
-	t_stop = now_usec();
+	t_stop = facet_mono_us();
 	facetd_server_fail_waiting(d->server, "facetd is shutting down; measurement aborted");
 	facetd_server_free(d->server);
 	d->server = NULL;
@@ -367,10 +360,10 @@ static int run(struct facetd *d)
 	d->worker = NULL;
 	if (before != -1 || sim_after >= 0) {
 		log_err("stopped in %.2f s, but a light was still on (state %d, sim %d)",
-			(double)(now_usec() - t_stop) / 1e6, before, sim_after);
+			(double)(facet_mono_us() - t_stop) / 1e6, before, sim_after);
 		return 1;
 	}
-	log_info("stopped in %.2f s; all lights off%s", (double)(now_usec() - t_stop) / 1e6,
+	log_info("stopped in %.2f s; all lights off%s", (double)(facet_mono_us() - t_stop) / 1e6,
 		 sim_after == -1 ? " (sim bench: all off)" : "");
 	return r < 0 ? 1 : 0;
 }
@@ -423,7 +416,7 @@ int main(int argc, char **argv)
 	/* Absolute, so that status names it unambiguously and reload finds it. */
 	if (!realpath(path, d.config_path))
 		snprintf(d.config_path, sizeof(d.config_path), "%s", path);
-	d.started_usec = now_usec();
+	d.started_usec = facet_mono_us();
 	r = facet_config_load(d.config_path, &d.cfg, &errs);
 	if (r < 0) {
 		print_errors(stderr, &errs, path, r, true);

@@ -10,6 +10,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "common/clock.h"
 #include "core/rig.h"
 #include "daemon/log.h"
 #include "drivers/light.h"
@@ -56,19 +57,11 @@ const char *facetd_state_name(enum facetd_state s)
 	return "unknown";
 }
 
-static int64_t mono_ns(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-}
-
 static void wake(struct facetd_worker *w)
 {
 	uint64_t one = 1;
 
-	w->last_wake_ns = mono_ns();
+	w->last_wake_ns = facet_mono_ns();
 	/* EAGAIN only when the counter is saturated: the loop wakes anyway. */
 	if (write(w->efd, &one, sizeof(one)) < 0 && errno != EAGAIN)
 		log_warn("worker: eventfd write failed: %s", strerror(errno));
@@ -88,7 +81,7 @@ static void set_progress(struct facetd_worker *w, enum facetd_state st, const ch
 	w->snap.done = done;
 	w->snap.total = total;
 	w->snap.progress = lo + (hi - lo) * (total ? (double)done / (double)total : 0.0);
-	if (changed || mono_ns() - w->last_wake_ns > 50000000LL)
+	if (changed || facet_mono_ns() - w->last_wake_ns > 50000000LL)
 		wake(w);
 	pthread_mutex_unlock(&w->mtx);
 }
@@ -204,7 +197,7 @@ static void run_measure(struct facetd_worker *w)
 	struct facetd_result res;
 	struct facet_err err = { "" };
 	char tmp[FACET_PATH_MAX + 64] = "", final[FACET_PATH_MAX];
-	int64_t t0 = mono_ns();
+	int64_t t0 = facet_mono_ns();
 	bool lost = false;
 	int r;
 
@@ -229,7 +222,7 @@ static void run_measure(struct facetd_worker *w)
 		if (r < 0)
 			facet_rmtree(tmp);
 	}
-	res.seconds = (double)(mono_ns() - t0) / 1e9;
+	res.seconds = (double)(facet_mono_ns() - t0) / 1e9;
 	res.ok = r == 0;
 	res.aborted = r == -ECANCELED || (r < 0 && __atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST));
 	if (res.ok) {

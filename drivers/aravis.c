@@ -29,6 +29,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/clock.h"
 #include "common/parse.h"
 #include "drivers/camera.h"
 
@@ -71,20 +72,6 @@ struct arv_cam {
 	uint64_t st_completed, st_failures, st_underruns, st_missing;  /* of closed streams */
 	char text[512];
 };
-
-static int64_t mono_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
-
-static int64_t real_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_REALTIME, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
 
 /* Moves a GError into err; true if there was one. A control timeout
  * marks the camera dead (it stopped answering). */
@@ -446,7 +433,7 @@ static int arv_trigger(void *priv, struct facet_err *err)
 		nanosleep(&ts, NULL);
 		flush_output(a);
 	}
-	a->trigger_ns = mono_ns();
+	a->trigger_ns = facet_mono_ns();
 	arv_camera_software_trigger(a->camera, &ge);
 	gerr(a, &ge, err, "TriggerSoftware", &rc);
 	return rc;
@@ -514,7 +501,7 @@ static void fill_frame(struct arv_cam *a, ArvBuffer *b, struct facet_frame *f)
 
 	f->sequence = unwrap_id(a, arv_buffer_get_frame_id(b));
 	/* Host time of arrival, moved from CLOCK_REALTIME to CLOCK_MONOTONIC. */
-	f->ts_end_ns = sys > 0 ? sys - (real_ns() - mono_ns()) : -1;
+	f->ts_end_ns = sys > 0 ? sys - (facet_real_ns() - facet_mono_ns()) : -1;
 	f->ts_start_ns = a->triggered ? a->trigger_ns : -1;
 	f->exposure_us = 0;          /* per-frame value unknown (no chunk data) */
 	f->gain_db = a->gain_db;

@@ -22,6 +22,7 @@
  * unpacked (16-bit LE, LSB-aligned) or MIPI CSI-2 packed (_CSI2P: RAW10 =
  * 4 pixels in 5 bytes, RAW12 = 2 in 3). Bayer -> luminance as in the v4l2
  * driver: the 2x2 mean, which is (R + 2G + B) / 4 for every Bayer order. */
+#include "common/clock.h"
 #include "drivers/libcamera_shim.h"
 
 #if defined(FACET_HAVE_LIBCAMERA) && FACET_HAVE_LIBCAMERA
@@ -315,13 +316,6 @@ static bool exposure_matches(const struct lc_cam *c, const struct facet_lc_frame
 	return true;
 }
 
-static int64_t clock_ns(clockid_t id)
-{
-	struct timespec ts;
-	clock_gettime(id, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
-
 static void fill_frame(struct lc_cam *c, const struct facet_lc_frame *lf, struct facet_frame *f)
 {
 	f->sequence = lf->sequence;
@@ -330,7 +324,7 @@ static void fill_frame(struct lc_cam *c, const struct facet_lc_frame *lf, struct
 	f->width = c->fmt.width;
 	f->height = c->fmt.height;
 	if (lf->sensor_ts_ns >= 0) {
-		int64_t boot_minus_mono = clock_ns(CLOCK_BOOTTIME) - clock_ns(CLOCK_MONOTONIC);
+		int64_t boot_minus_mono = facet_clock_ns(CLOCK_BOOTTIME) - facet_mono_ns();
 		int64_t ts = lf->sensor_ts_ns - (boot_minus_mono > 0 ? boot_minus_mono : 0);
 		int64_t exp_ns = (int64_t)llround(lf->exposure_us * 1000.0);
 		f->ts_start_ns = ts - exp_ns;
@@ -367,7 +361,7 @@ static int no_metadata_error(const struct lc_cam *c, unsigned seen, unsigned no_
 static int lc_get_frame(void *priv, int timeout_ms, struct facet_frame *f, struct facet_err *err)
 {
 	struct lc_cam *c = priv;
-	int64_t deadline = clock_ns(CLOCK_MONOTONIC) + (int64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000000;
+	int64_t deadline = facet_mono_ns() + (int64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000000;
 	char msg[256] = "";
 	unsigned no_metadata = 0, seen = 0;
 
@@ -380,7 +374,7 @@ static int lc_get_frame(void *priv, int timeout_ms, struct facet_frame *f, struc
 				     c->id);
 	for (;;) {
 		struct facet_lc_frame lf;
-		int64_t left = deadline - clock_ns(CLOCK_MONOTONIC);
+		int64_t left = deadline - facet_mono_ns();
 		int r = c->so->wait(c->shim, left > 0 ? (int)((left + 999999) / 1000000) : 0, &lf, msg,
 				    sizeof(msg));
 		if (r == -ETIMEDOUT)

@@ -22,6 +22,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/clock.h"
 #include "common/parse.h"
 #include "drivers/camera.h"
 #include "drivers/light.h"
@@ -68,13 +69,6 @@ struct replay {
 	int64_t last_event_ns;
 	unsigned long long rng;
 };
-
-static int64_t now_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
 
 static void sleep_until_ns(int64_t t)
 {
@@ -323,7 +317,7 @@ static int replay_stop(void *priv)
 static void expose(struct replay *r)
 {
 	struct replay_event *e = &r->fifo[r->fifo_n++];
-	int64_t t = now_ns();
+	int64_t t = facet_mono_ns();
 
 	if (r->opt.period_ms > 0 && r->last_event_ns) {
 		int64_t due = r->last_event_ns + (int64_t)(r->opt.period_ms * 1e6);
@@ -454,7 +448,7 @@ static int replay_get_frame(void *priv, int timeout_ms, struct facet_frame *f, s
 
 	for (;;) {
 		if (!next_event(r, &e)) {
-			sleep_until_ns(now_ns() + (int64_t)timeout_ms * 1000000);
+			sleep_until_ns(facet_mono_ns() + (int64_t)timeout_ms * 1000000);
 			f->status = FACET_FRAME_TIMEOUT;
 			return 0;
 		}

@@ -30,6 +30,7 @@
  * across wrap-around and continued across stop/start (the kernel restarts
  * at 0), so a gap in facet_frame.sequence is exactly a dropped frame.
  * Timestamps: used only when the buffer says CLOCK_MONOTONIC. */
+#include "common/clock.h"
 #include "drivers/camera.h"
 #include "drivers/v4l2_sys.h"
 
@@ -117,13 +118,6 @@ struct v4l2_cam {
 
 	char desc[512];
 };
-
-static int64_t now_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
 
 /* ioctl through the seam, restarted after a signal. */
 static int xioctl(struct v4l2_cam *c, unsigned long req, void *arg)
@@ -622,7 +616,7 @@ static int v4l2_set_exposure(void *priv, double exposure_us, double gain_db, str
 		c->prev_gain_db = c->gain_db;
 		c->exposure_us = us;
 		c->gain_db = db;
-		c->changed_ns = now_ns();
+		c->changed_ns = facet_mono_ns();
 	}
 	return 0;
 }
@@ -866,7 +860,7 @@ static int deliver(struct v4l2_cam *c, const struct v4l2_buffer *b, struct facet
 static int v4l2_get_frame(void *priv, int timeout_ms, struct facet_frame *f, struct facet_err *err)
 {
 	struct v4l2_cam *c = priv;
-	int64_t deadline = now_ns() + (int64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000000;
+	int64_t deadline = facet_mono_ns() + (int64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000000;
 	bool poll_error = false;
 
 	memset(f, 0, sizeof(*f));
@@ -886,7 +880,7 @@ static int v4l2_get_frame(void *priv, int timeout_ms, struct facet_frame *f, str
 		if (poll_error)
 			return facet_err_set(err, -EIO, "%s: poll reports an error but no buffer "
 					     "is ready (stream stopped by the driver?)", c->path);
-		int64_t left = deadline - now_ns();
+		int64_t left = deadline - facet_mono_ns();
 		if (left <= 0)
 			return 0;   /* FACET_FRAME_TIMEOUT */
 		struct pollfd p = { .fd = c->fd, .events = POLLIN };
