@@ -5,8 +5,6 @@
 
 #include <errno.h>
 #include <fcntl.h>
-#include <ftw.h>
-#include <libgen.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -15,111 +13,12 @@
 #include <time.h>
 #include <unistd.h>
 
-#include <openssl/evp.h>
-
 #include "common/clock.h"
+#include "common/fsutil.h"
 #include "io/frameset.h"
 #include "io/merge.h"
 #include "model/fit.h"
 #include "model/reflectance.h"
-
-int facet_file_sha256(const char *path, char hex[65])
-{
-	unsigned char buf[65536], md[EVP_MAX_MD_SIZE];
-	unsigned int mdlen = 0;
-	EVP_MD_CTX *ctx;
-	ssize_t n;
-	int fd, r = 0;
-
-	fd = open(path, O_RDONLY | O_CLOEXEC);
-	if (fd < 0)
-		return -errno;
-	ctx = EVP_MD_CTX_new();
-	if (!ctx || !EVP_DigestInit_ex(ctx, EVP_sha256(), NULL)) {
-		r = -ENOMEM;
-		goto out;
-	}
-	while ((n = read(fd, buf, sizeof(buf))) > 0)
-		EVP_DigestUpdate(ctx, buf, (size_t)n);
-	if (n < 0) {
-		r = -errno;
-		goto out;
-	}
-	EVP_DigestFinal_ex(ctx, md, &mdlen);
-	for (unsigned int i = 0; i < mdlen && i < 32; i++)
-		snprintf(hex + 2 * i, 3, "%02x", md[i]);
-	hex[64] = 0;
-out:
-	EVP_MD_CTX_free(ctx);
-	close(fd);
-	return r;
-}
-
-/* ---- atomic result directories ------------------------------------ */
-
-int facet_tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err)
-{
-	char copy1[FACET_PATH_MAX], copy2[FACET_PATH_MAX];
-	struct stat st;
-
-	if (strlen(final_dir) >= sizeof(copy1))
-		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
-	if (lstat(final_dir, &st) == 0)
-		return facet_err_set(err, -EEXIST, "%s: already exists (results are never overwritten)",
-				     final_dir);
-	strcpy(copy1, final_dir);
-	strcpy(copy2, final_dir);
-	const char *parent = dirname(copy1);
-	const char *base = basename(copy2);
-	if (stat(parent, &st) < 0 || !S_ISDIR(st.st_mode))
-		return facet_err_set(err, -ENOENT, "%s: parent directory %s does not exist", final_dir,
-				     parent);
-	if ((size_t)snprintf(tmp, len, "%s/.%s.tmp-XXXXXX", parent, base) >= len)
-		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
-	if (!mkdtemp(tmp))
-		return facet_err_set(err, -errno, "%s: cannot create temporary directory: %s", tmp,
-				     strerror(errno));
-	return 0;
-}
-
-int facet_tmpdir_commit(const char *tmp, const char *final_dir, struct facet_err *err)
-{
-	char copy[FACET_PATH_MAX];
-	int fd;
-
-	/* rename() would replace an empty final_dir; results never overwrite. */
-	if (access(final_dir, F_OK) == 0)
-		return facet_err_set(err, -EEXIST, "%s: already exists", final_dir);
-	if (rename(tmp, final_dir) < 0)
-		return facet_err_set(err, -errno, "%s: cannot rename into place: %s", final_dir,
-				     strerror(errno));
-	snprintf(copy, sizeof(copy), "%s", final_dir);
-	fd = open(dirname(copy), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-	if (fd >= 0) {
-		fsync(fd);
-		close(fd);
-	}
-	return 0;
-}
-
-static int rm_entry(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
-{
-	(void)sb;
-	(void)ftw;
-	if (flag == FTW_DP)
-		return rmdir(path) < 0 ? -1 : 0;
-	return unlink(path) < 0 ? -1 : 0;
-}
-
-int facet_rmtree(const char *path)
-{
-	struct stat st;
-	if (lstat(path, &st) < 0)
-		return errno == ENOENT ? 0 : -errno;
-	if (!S_ISDIR(st.st_mode))
-		return unlink(path) < 0 ? -errno : 0;
-	return nftw(path, rm_entry, 16, FTW_DEPTH | FTW_PHYS) < 0 ? -errno : 0;
-}
 
 /* ---- the pipeline -------------------------------------------------- */
 
@@ -304,14 +203,13 @@ int facet_pipeline_fit(const char *frameset_dir, const struct facet_config *cfg,
 		       const char *out_dir, const struct facet_pipeline_opts *opts,
 		       struct facet_pipeline_summary *summary, struct facet_err *err)
 {
-	char tmp[FACET_PATH_MAX];
-	int r = facet_tmpdir_create(out_dir, tmp, sizeof(tmp), err);
+	struct facet_tmpdir tmp;
+	int r = facet_tmpdir_create(&tmp, out_dir, "fit", err);
 	if (r < 0)
 		return r;
-	r = facet_pipeline_fit_into(frameset_dir, cfg, tmp, opts, summary, err);
+	r = facet_pipeline_fit_into(frameset_dir, cfg, tmp.path, opts, summary, err);
 	if (r == 0)
-		r = facet_tmpdir_commit(tmp, out_dir, err);
-	if (r < 0)
-		facet_rmtree(tmp);
+		r = facet_tmpdir_commit(&tmp, err);
+	facet_tmpdir_discard(&tmp);
 	return r;
 }

@@ -33,23 +33,12 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 			    const char *out_dir, const struct facet_pipeline_opts *opts,
 			    struct facet_pipeline_summary *summary, struct facet_err *err);
 
-/* Same, but creates out_dir atomically: written as a hidden sibling
- * ".NAME.tmp-XXXXXX" and renamed to out_dir when complete; on any failure
+/* Same, but creates out_dir atomically (common/fsutil.h): written as a
+ * hidden sibling ".NAME.tmp-fit-XXXXXX" and renamed to out_dir when complete; on any failure
  * the temporary directory is removed and out_dir does not exist. out_dir
  * must not exist beforehand (-EEXIST). */
 int facet_pipeline_fit(const char *frameset_dir, const struct facet_config *cfg,
 		       const char *out_dir, const struct facet_pipeline_opts *opts,
 		       struct facet_pipeline_summary *summary, struct facet_err *err);
-
-/* Helpers for atomic result directories, shared with acquisition/daemon:
- * creates ".NAME.tmp-XXXXXX" beside final_dir, returns its path in tmp. */
-int facet_tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err);
-/* rename(tmp, final) then fsync of the parent. */
-int facet_tmpdir_commit(const char *tmp, const char *final_dir, struct facet_err *err);
-/* Recursive removal (no symlink following). Accepts a path that does not exist. */
-int facet_rmtree(const char *path);
-
-/* Hex SHA-256 of a file's bytes, into hex[65]. */
-int facet_file_sha256(const char *path, char hex[65]);
 
 #endif

@@ -12,7 +12,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "core/pipeline.h"
+#include "common/fsutil.h"
 #include "core/rig.h"
 #include "core/sequencer.h"
 #include "drivers/camera.h"
@@ -219,22 +219,21 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 		     struct facet_acq_counters *counters, struct facet_err *err)
 {
 	struct facet_acq_counters local;
-	char tmp[FACET_PATH_MAX];
+	struct facet_tmpdir tmp;
 	int r;
 
 	if (!counters)
 		counters = &local;
 	memset(counters, 0, sizeof(*counters));
 	/* Refuses an existing dir; a missing parent is named. */
-	r = facet_tmpdir_create(dir, tmp, sizeof(tmp), err);
+	r = facet_tmpdir_create(&tmp, dir, "record", err);
 	if (r < 0)
 		return r;
-	r = record_into(rig, tmp, hooks, counters, err);
+	r = record_into(rig, tmp.path, hooks, counters, err);
 	facet_lights_set(rig->lights, -1, NULL);
 	if (r == 0)
-		r = facet_tmpdir_commit(tmp, dir, err);
-	if (r < 0)
-		facet_rmtree(tmp);
+		r = facet_tmpdir_commit(&tmp, err);
+	facet_tmpdir_discard(&tmp);
 	return r;
 }
 

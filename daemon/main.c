@@ -335,6 +335,11 @@ static int run(struct facetd *d)
 		log_err("control socket: %s", err.msg);
 		return 1;
 	}
+	if (facetd_output_lock(d->cfg->output.directory, &err) == -EBUSY) {
+		log_err("%s", err.msg);
+		facetd_server_free(d->server);
+		return 1;
+	}
 	if (facetd_worker_new(&d->worker, &err) < 0 ||
 	    sd_event_add_io(d->ev, NULL, facetd_worker_fd(d->worker), EPOLLIN, on_worker, d) < 0) {
 		log_err("worker: %s", err.msg[0] ? err.msg : "cannot watch its eventfd");

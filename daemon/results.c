@@ -9,6 +9,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "common/fsutil.h"
 #include "core/pipeline.h"
 
 static bool sample_char_ok(char c)
@@ -86,13 +87,11 @@ bool facetd_tmp_name_is_ours(const char *name)
 	const char *tail;
 	size_t n;
 
-	if (name[0] != '.')
+	if (!facet_tmpdir_name_is(name, FACETD_TMP_PRODUCER))
 		return false;
-	tail = strstr(name, ".tmp-");
-	if (!tail)
-		return false;
+	tail = strstr(name, ".tmp-" FACETD_TMP_PRODUCER "-");
 	n = (size_t)(tail - (name + 1));
-	if (n == 0 || n >= sizeof(base) || strlen(tail) != strlen(".tmp-XXXXXX"))
+	if (n >= sizeof(base))
 		return false;
 	memcpy(base, name + 1, n);
 	base[n] = '\0';
@@ -248,11 +247,29 @@ int facetd_remove_stale_tmp(const char *outdir)
 		if (!facetd_tmp_name_is_ours(e->d_name))
 			continue;
 		snprintf(path, sizeof(path), "%s/%s", outdir, e->d_name);
-		if (facet_rmtree(path) == 0)
+		if (facet_tmpdir_remove_stale(path) == 1)
 			count++;
 	}
 	closedir(d);
 	return count;
+}
+
+int facetd_output_lock(const char *outdir, struct facet_err *err)
+{
+	static int lock_fd = -1;
+	struct facet_err why = { "" };
+	int r;
+
+	if (lock_fd >= 0)
+		return 0;
+	r = facetd_mkdir_p(outdir, 0750);
+	if (r < 0)
+		return facet_err_set(err, r, "%s: cannot create: %s", outdir, strerror(-r));
+	r = facet_dir_lock(outdir, FACETD_LOCK_NAME, &lock_fd, &why);
+	if (r == -EBUSY)
+		return facet_err_set(err, r, "[output] directory %s is in use by another facetd (%s): "
+					     "give each instance its own directory", outdir, why.msg);
+	return r < 0 ? facet_err_set(err, r, "%s", why.msg) : 0;
 }
 
 int facetd_mkdir_p(const char *path, unsigned mode)

@@ -1,8 +1,10 @@
-/* Result directories under [output] directory: naming, retention and the
- * clean-up of temporaries left by a crash. facetd touches only directories
- * whose names it could have created ("YYYYmmddTHHMMSSZ-SAMPLE", and the
- * hidden ".YYYYmmddTHHMMSSZ-SAMPLE.tmp-XXXXXX" temporaries), never anything
- * else a user keeps there. */
+/* Result directories under [output] directory: naming, retention, the
+ * directory's lock and the clean-up of temporaries left by a crash. facetd
+ * touches only directories whose names it could have created
+ * ("YYYYmmddTHHMMSSZ-SAMPLE", and the hidden
+ * ".YYYYmmddTHHMMSSZ-SAMPLE.tmp-facetd-XXXXXX" temporaries, common/fsutil.h),
+ * never anything else a user keeps there: not the temporaries of a
+ * `facet fit` or `facet record` writing into the same directory. */
 #ifndef FACETD_RESULTS_H
 #define FACETD_RESULTS_H
 
@@ -13,6 +15,9 @@
 #include "common/err.h"
 
 #define FACETD_SAMPLE_MAX 64
+/* Producer name in facetd's temporaries; the lock file in [output] directory. */
+#define FACETD_TMP_PRODUCER "facetd"
+#define FACETD_LOCK_NAME ".facetd.lock"
 
 /* Sample id as it appears in a directory name: [A-Za-z0-9._-] kept, every
  * other byte becomes '_', at most FACETD_SAMPLE_MAX-1 characters, no
@@ -35,8 +40,15 @@ bool facetd_tmp_name_is_ours(const char *name);
 int facetd_retention_apply(const char *outdir, int keep_last, long long max_bytes, int *removed,
 			   struct facet_err *err);
 
-/* Removes temporaries a killed facetd left behind; returns how many. */
+/* Removes temporaries a killed facetd left behind (those whose lock no
+ * live process holds); returns how many. */
 int facetd_remove_stale_tmp(const char *outdir);
+
+/* Creates outdir if needed and locks it for the life of the process, so
+ * that a second facetd on the same directory refuses to start: -EBUSY with
+ * a message naming the running one's pid. Another negative errno when the
+ * directory cannot be created (each measurement then reports it). */
+int facetd_output_lock(const char *outdir, struct facet_err *err);
 
 /* Total apparent size of a directory tree (no symlink following). */
 long long facetd_tree_bytes(const char *path);

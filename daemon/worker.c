@@ -11,6 +11,7 @@
 #include <unistd.h>
 
 #include "common/clock.h"
+#include "common/fsutil.h"
 #include "core/rig.h"
 #include "daemon/log.h"
 #include "drivers/light.h"
@@ -148,8 +149,8 @@ static void run_open(struct facetd_worker *w)
 }
 
 /* Record into TMP/frames, fit into TMP, commit TMP as FINAL. */
-static int measure_into(struct facetd_worker *w, const char *sample, const char *tmp,
-			const char *final, struct facetd_result *res, struct facet_err *err)
+static int measure_into(struct facetd_worker *w, const char *sample, struct facet_tmpdir *tmp,
+			struct facetd_result *res, struct facet_err *err)
 {
 	const struct facet_config *cfg = w->cfg;
 	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag };
@@ -161,13 +162,13 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	int r;
 
 	memset(&counters, 0, sizeof(counters));
-	snprintf(frames, sizeof(frames), "%s/frames", tmp);
+	snprintf(frames, sizeof(frames), "%s/frames", tmp->path);
 	r = facet_rig_record(w->rig, frames, &hooks, &counters, err);
 	if (r < 0)
 		return r;
 	if (facet_acq_counters_json(&counters, acq_json, sizeof(acq_json)) == 0)
 		opts.acquisition_json = acq_json;
-	r = facet_pipeline_fit_into(frames, cfg, tmp, &opts, &res->summary, err);
+	r = facet_pipeline_fit_into(frames, cfg, tmp->path, &opts, &res->summary, err);
 	if (r < 0)
 		return r;
 	if (__atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST))
@@ -175,7 +176,7 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	set_progress(w, FACETD_FITTING, "write", 1, 1, 1.0, 1.0);
 	if (!cfg->output.save_frames && (r = facet_rmtree(frames)) < 0)
 		return facet_err_set(err, r, "%s: cannot remove: %s", frames, strerror(-r));
-	return facet_tmpdir_commit(tmp, final, err);
+	return facet_tmpdir_commit(tmp, err);
 }
 
 static void apply_retention(const struct facet_config *cfg)
@@ -196,7 +197,8 @@ static void run_measure(struct facetd_worker *w)
 	const struct facet_config *cfg = w->cfg;
 	struct facetd_result res;
 	struct facet_err err = { "" };
-	char tmp[FACET_PATH_MAX + 64] = "", final[FACET_PATH_MAX];
+	struct facet_tmpdir tmp = { .fd = -1 };
+	char final[FACET_PATH_MAX];
 	int64_t t0 = facet_mono_ns();
 	bool lost = false;
 	int r;
@@ -216,11 +218,10 @@ static void run_measure(struct facetd_worker *w)
 		r = facetd_result_path(cfg->output.directory, res.sample, time(NULL), final,
 				       sizeof(final), &err);
 	if (r == 0)
-		r = facet_tmpdir_create(final, tmp, sizeof(tmp), &err);
+		r = facet_tmpdir_create(&tmp, final, FACETD_TMP_PRODUCER, &err);
 	if (r == 0) {
-		r = measure_into(w, res.sample, tmp, final, &res, &err);
-		if (r < 0)
-			facet_rmtree(tmp);
+		r = measure_into(w, res.sample, &tmp, &res, &err);
+		facet_tmpdir_discard(&tmp);
 	}
 	res.seconds = (double)(facet_mono_ns() - t0) / 1e9;
 	res.ok = r == 0;

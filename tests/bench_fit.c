@@ -23,6 +23,7 @@
 #include <unistd.h>
 
 #include "config/config.h"
+#include "common/fsutil.h"
 #include "core/pipeline.h"
 #include "core/render.h"
 #include "io/frameset.h"

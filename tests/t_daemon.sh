@@ -95,12 +95,12 @@ conf small keep.conf '\n'
 sed -i 's/^save_frames = true/save_frames = false\nkeep_last = 3/' "$T/small/keep.conf"
 sed -i 's/^lights_timeout_s = 60/lights_timeout_s = 60\nsocket_mode = 0600/' "$T/small/keep.conf"
 mkdir -p "$T/small/results/notes"   # a user's directory: never touched
-mkdir -p "$T/small/results/.20250101T000000Z-X.tmp-Ab3dEf/frames"   # left by a kill -9
+mkdir -p "$T/small/results/.20250101T000000Z-X.tmp-facetd-Ab3dEf/frames"   # left by a kill -9
 mkdir -p "$T/small/results/.cache"
 FACETD_CLIENT_IDLE_MS=800 start small keep.conf || exit 1
 small_pid=$dpid
 check "socket_mode = 0600 applied" [ "$(stat -c %a "$S")" = 600 ]
-check "startup removes a temporary left by a killed facetd" [ ! -e "$T/small/results/.20250101T000000Z-X.tmp-Ab3dEf" ]
+check "startup removes a temporary left by a killed facetd" [ ! -e "$T/small/results/.20250101T000000Z-X.tmp-facetd-Ab3dEf" ]
 check "  but not other hidden directories" [ -d "$T/small/results/.cache" ]
 for i in 1 2 3 4 5; do "$FACET" measure --sample K$i --socket "$S" >/dev/null || bad "measure K$i"; done
 n=$(ls -d "$T"/small/results/*Z-* | wc -l)

@@ -22,6 +22,7 @@
 
 #include "calib/calib.h"
 #include "config/config.h"
+#include "common/fsutil.h"
 #include "core/pipeline.h"
 #include "core/render.h"
 #include "io/frameset.h"

@@ -71,11 +71,15 @@ static void test_names(void **state)
 	assert_false(facetd_result_name_is_ours("notes"));
 	assert_false(facetd_result_name_is_ours("20261214T221149Z-a/b"));
 	assert_false(facetd_result_name_is_ours("20261214T221149Z-a b"));
-	assert_true(facetd_tmp_name_is_ours(".20261214T221149Z-S1.tmp-Ab3dEf"));
-	assert_false(facetd_tmp_name_is_ours(".20261214T221149Z-S1.tmp-Ab3dEfG"));
+	assert_true(facetd_tmp_name_is_ours(".20261214T221149Z-S1.tmp-facetd-Ab3dEf"));
+	assert_true(facetd_tmp_name_is_ours(".20261214T221149Z-x.tmp-facetd-Ab3dEf.tmp-facetd-Ab3dEf"));
+	assert_false(facetd_tmp_name_is_ours(".20261214T221149Z-S1.tmp-facetd-Ab3dEfG"));
+	assert_false(facetd_tmp_name_is_ours(".20261214T221149Z-S1.tmp-Ab3dEf"));      /* no producer */
+	assert_false(facetd_tmp_name_is_ours(".20261214T221149Z-S1.tmp-fit-Ab3dEf"));  /* facet fit's */
+	assert_false(facetd_tmp_name_is_ours(".20261214T221149Z-S1.tmp-record-Ab3dEf"));
 	assert_false(facetd_tmp_name_is_ours(".cache"));
-	assert_false(facetd_tmp_name_is_ours(".notes.tmp-Ab3dEf"));
-	assert_false(facetd_tmp_name_is_ours("20261214T221149Z-S1.tmp-Ab3dEf"));
+	assert_false(facetd_tmp_name_is_ours(".notes.tmp-facetd-Ab3dEf"));
+	assert_false(facetd_tmp_name_is_ours("20261214T221149Z-S1.tmp-facetd-Ab3dEf"));
 }
 
 static void test_result_path(void **state)
@@ -177,14 +181,52 @@ static void test_max_bytes(void **state)
 
 static void test_stale_tmp(void **state)
 {
+	struct facet_tmpdir live;
+	char final[FACET_PATH_MAX];
+	const char *base;
+
 	(void)state;
-	make_result(".20261214T100000Z-S1.tmp-Ab3dEf", 100, 100);
+	make_result(".20261214T100000Z-S1.tmp-facetd-Ab3dEf", 100, 100);
+	make_result(".20261214T100000Z-S2.tmp-fit-Ab3dEf", 100, 100);   /* facet fit's */
 	make_result(".cache", 100, 100);
 	make_result("20261214T100000Z-S1", 100, 100);
+	/* In flight (its lock held): a second facetd's or this one's. */
+	snprintf(final, sizeof(final), "%s/20261214T100001Z-S3", dir);
+	assert_int_equal(facet_tmpdir_create(&live, final, FACETD_TMP_PRODUCER, NULL), 0);
+	base = strrchr(live.path, '/') + 1;
+	assert_true(facetd_tmp_name_is_ours(base));
 	assert_int_equal(facetd_remove_stale_tmp(dir), 1);
-	assert_false(exists(".20261214T100000Z-S1.tmp-Ab3dEf"));
+	assert_false(exists(".20261214T100000Z-S1.tmp-facetd-Ab3dEf"));
+	assert_true(exists(".20261214T100000Z-S2.tmp-fit-Ab3dEf"));
 	assert_true(exists(".cache"));
 	assert_true(exists("20261214T100000Z-S1"));
+	assert_true(exists(base));
+	assert_int_equal(facet_tmpdir_commit(&live, NULL), 0);
+	assert_true(exists("20261214T100001Z-S3"));
+}
+
+static void test_output_lock(void **state)
+{
+	struct facet_err err = { "" };
+	char out[FACET_PATH_MAX], lock[FACET_PATH_MAX + 32], pid[32];
+	FILE *f;
+	int fd = -1;
+
+	(void)state;
+	snprintf(out, sizeof(out), "%s/out/results", dir);
+	assert_int_equal(facetd_output_lock(out, &err), 0);        /* creates it */
+	assert_int_equal(facetd_output_lock(out, &err), 0);        /* already ours */
+	snprintf(lock, sizeof(lock), "%s/%s", out, FACETD_LOCK_NAME);
+	f = fopen(lock, "r");
+	assert_non_null(f);
+	assert_non_null(fgets(pid, sizeof(pid), f));
+	fclose(f);
+	assert_int_equal(atol(pid), (long)getpid());
+	/* Another open file description conflicts, as another process would. */
+	assert_int_equal(facet_dir_lock(out, FACETD_LOCK_NAME, &fd, &err), -EBUSY);
+	assert_int_equal(fd, -1);
+	assert_non_null(strstr(err.msg, "holds"));
+	assert_non_null(strstr(err.msg, pid[0] ? strtok(pid, "\n") : "?"));
 }
 
 static void test_mkdir_p(void **state)
@@ -213,6 +255,7 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_keep_last, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_max_bytes, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_stale_tmp, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_output_lock, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_mkdir_p, setup, teardown),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);

@@ -3,7 +3,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 
-#include "core/pipeline.h"
+#include "common/fsutil.h"
 
 char facet_test_tmpdir[256];
 

@@ -1,0 +1,296 @@
+#include "common/fsutil.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <ftw.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/file.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <openssl/evp.h>
+
+#define TMP_TAG ".tmp-"
+#define TMP_RANDOM 6   /* the XXXXXX of mkdtemp */
+
+/* Splits path into parent and last component (no trailing slash handling
+ * beyond what callers pass: result paths never end in '/'). */
+static int split_path(const char *path, char *parent, size_t plen, const char **base)
+{
+	const char *slash = strrchr(path, '/');
+
+	if (!slash) {
+		snprintf(parent, plen, ".");
+		*base = path;
+		return 0;
+	}
+	if ((size_t)(slash - path) >= plen)
+		return -ENAMETOOLONG;
+	if (slash == path)
+		snprintf(parent, plen, "/");
+	else
+		snprintf(parent, plen, "%.*s", (int)(slash - path), path);
+	*base = slash + 1;
+	return **base ? 0 : -EINVAL;
+}
+
+static void fsync_dir(const char *path)
+{
+	int fd = open(path, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+
+	if (fd >= 0) {
+		fsync(fd);
+		close(fd);
+	}
+}
+
+/* mkdtemp, open, lock. A stale-temporary clean-up may remove the directory
+ * between mkdtemp and flock (it finds it unlocked): then the directory has
+ * no links left once the lock is ours, and a new one is made. */
+static int make_locked(struct facet_tmpdir *t, const char *pattern)
+{
+	for (int attempt = 0; attempt < 8; attempt++) {
+		struct stat st;
+
+		snprintf(t->path, sizeof(t->path), "%s", pattern);
+		if (!mkdtemp(t->path))
+			return -errno;
+		t->fd = open(t->path, O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
+		if (t->fd < 0) {
+			if (errno == ENOENT)
+				continue;
+			return -errno;
+		}
+		if (flock(t->fd, LOCK_EX) < 0 || fstat(t->fd, &st) < 0) {
+			int e = errno;
+			close(t->fd);
+			t->fd = -1;
+			rmdir(t->path);
+			return -e;
+		}
+		if (st.st_nlink > 0)
+			return 0;
+		close(t->fd);
+		t->fd = -1;
+	}
+	return -EAGAIN;
+}
+
+int facet_tmpdir_create(struct facet_tmpdir *t, const char *final_dir, const char *producer,
+			struct facet_err *err)
+{
+	char parent[PATH_MAX], pattern[PATH_MAX];
+	const char *base;
+	struct stat st;
+	int r;
+
+	t->fd = -1;
+	t->path[0] = '\0';
+	if ((size_t)snprintf(t->final, sizeof(t->final), "%s", final_dir) >= sizeof(t->final) ||
+	    split_path(final_dir, parent, sizeof(parent), &base) < 0)
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
+	if (lstat(final_dir, &st) == 0)
+		return facet_err_set(err, -EEXIST, "%s: already exists (results are never overwritten)",
+				     final_dir);
+	if (stat(parent, &st) < 0 || !S_ISDIR(st.st_mode))
+		return facet_err_set(err, -ENOENT, "%s: parent directory %s does not exist", final_dir,
+				     parent);
+	if ((size_t)snprintf(pattern, sizeof(pattern), "%s/.%s" TMP_TAG "%s-XXXXXX", parent, base,
+			     producer) >= sizeof(pattern))
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
+	r = make_locked(t, pattern);
+	if (r < 0)
+		return facet_err_set(err, r, "%s: cannot create temporary directory: %s", pattern,
+				     strerror(-r));
+	return 0;
+}
+
+int facet_tmpdir_commit(struct facet_tmpdir *t, struct facet_err *err)
+{
+	char parent[PATH_MAX];
+	const char *base;
+	int r;
+
+	if (t->fd < 0)
+		return facet_err_set(err, -EINVAL, "%s: not in flight", t->final);
+	r = facet_fsync_tree(t->path);
+	if (r < 0)
+		return facet_err_set(err, r, "%s: cannot sync: %s", t->path, strerror(-r));
+	r = renameat2(AT_FDCWD, t->path, AT_FDCWD, t->final, RENAME_NOREPLACE);
+	if (r < 0 && errno == EINVAL) {
+		/* A file system without RENAME_NOREPLACE: reserve the name with
+		 * mkdir (atomic), then replace that empty directory, which
+		 * fails if anyone else wrote into it. */
+		r = mkdir(t->final, 0700);
+		if (r == 0 && (r = rename(t->path, t->final)) < 0)
+			rmdir(t->final);
+	}
+	if (r < 0) {
+		if (errno == EEXIST || errno == ENOTEMPTY)
+			return facet_err_set(err, -EEXIST, "%s: already exists", t->final);
+		return facet_err_set(err, -errno, "%s: cannot rename into place: %s", t->final,
+				     strerror(errno));
+	}
+	if (split_path(t->final, parent, sizeof(parent), &base) == 0)
+		fsync_dir(parent);
+	close(t->fd);
+	t->fd = -1;
+	return 0;
+}
+
+void facet_tmpdir_discard(struct facet_tmpdir *t)
+{
+	if (t->fd < 0)
+		return;
+	facet_rmtree(t->path);
+	close(t->fd);
+	t->fd = -1;
+}
+
+bool facet_tmpdir_name_is(const char *name, const char *producer)
+{
+	const char *tag = NULL, *p = name;
+	size_t plen = strlen(producer);
+
+	if (name[0] != '.')
+		return false;
+	while ((p = strstr(p, TMP_TAG)))   /* the last ".tmp-" */
+		tag = p++;
+	if (!tag || tag == name + 1)
+		return false;
+	tag += strlen(TMP_TAG);
+	return !strncmp(tag, producer, plen) && tag[plen] == '-' &&
+	       strlen(tag + plen + 1) == TMP_RANDOM;
+}
+
+int facet_tmpdir_remove_stale(const char *path)
+{
+	int fd = open(path, O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
+	int r;
+
+	if (fd < 0)
+		return errno == ENOENT ? 0 : -errno;
+	if (flock(fd, LOCK_EX | LOCK_NB) < 0) {
+		r = errno == EWOULDBLOCK ? 0 : -errno;
+		close(fd);
+		return r;
+	}
+	r = facet_rmtree(path);
+	close(fd);
+	return r < 0 ? r : 1;
+}
+
+static int rm_entry(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
+{
+	(void)sb;
+	(void)ftw;
+	if (flag == FTW_DP)
+		return rmdir(path) < 0 ? -1 : 0;
+	return unlink(path) < 0 ? -1 : 0;
+}
+
+int facet_rmtree(const char *path)
+{
+	struct stat st;
+
+	if (lstat(path, &st) < 0)
+		return errno == ENOENT ? 0 : -errno;
+	if (!S_ISDIR(st.st_mode))
+		return unlink(path) < 0 ? -errno : 0;
+	return nftw(path, rm_entry, 16, FTW_DEPTH | FTW_PHYS) < 0 ? -errno : 0;
+}
+
+static int sync_entry(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
+{
+	int fd;
+
+	(void)ftw;
+	if (flag == FTW_DP)
+		fd = open(path, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+	else if (flag == FTW_F && S_ISREG(sb->st_mode))
+		fd = open(path, O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
+	else
+		return flag == FTW_DNR || flag == FTW_NS ? -1 : 0;
+	if (fd < 0)
+		return -1;
+	if (fsync(fd) < 0) {
+		int e = errno;
+		close(fd);
+		errno = e;
+		return -1;
+	}
+	close(fd);
+	return 0;
+}
+
+int facet_fsync_tree(const char *path)
+{
+	/* Depth first: files, then the directories holding their names. */
+	return nftw(path, sync_entry, 16, FTW_DEPTH | FTW_PHYS) < 0 ? -errno : 0;
+}
+
+int facet_file_sha256(const char *path, char hex[65])
+{
+	unsigned char buf[65536], md[EVP_MAX_MD_SIZE];
+	unsigned int mdlen = 0;
+	EVP_MD_CTX *ctx;
+	ssize_t n;
+	int fd, r = 0;
+
+	fd = open(path, O_RDONLY | O_CLOEXEC);
+	if (fd < 0)
+		return -errno;
+	ctx = EVP_MD_CTX_new();
+	if (!ctx || !EVP_DigestInit_ex(ctx, EVP_sha256(), NULL)) {
+		r = -ENOMEM;
+		goto out;
+	}
+	while ((n = read(fd, buf, sizeof(buf))) > 0)
+		EVP_DigestUpdate(ctx, buf, (size_t)n);
+	if (n < 0) {
+		r = -errno;
+		goto out;
+	}
+	EVP_DigestFinal_ex(ctx, md, &mdlen);
+	for (unsigned int i = 0; i < mdlen && i < 32; i++)
+		snprintf(hex + 2 * i, 3, "%02x", md[i]);
+	hex[64] = 0;
+out:
+	EVP_MD_CTX_free(ctx);
+	close(fd);
+	return r;
+}
+
+int facet_dir_lock(const char *dir, const char *name, int *fd_out, struct facet_err *err)
+{
+	char path[PATH_MAX], pid[32] = "";
+	ssize_t n;
+	int fd, len;
+
+	if ((size_t)snprintf(path, sizeof(path), "%s/%s", dir, name) >= sizeof(path))
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", dir);
+	fd = open(path, O_RDWR | O_CREAT | O_NOFOLLOW | O_CLOEXEC, 0640);
+	if (fd < 0)
+		return facet_err_set(err, -errno, "%s: cannot open lock: %s", path, strerror(errno));
+	if (flock(fd, LOCK_EX | LOCK_NB) < 0) {
+		int e = errno;
+		n = pread(fd, pid, sizeof(pid) - 1, 0);
+		pid[n > 0 ? n : 0] = '\0';
+		pid[strcspn(pid, "\n")] = '\0';
+		close(fd);
+		if (e == EWOULDBLOCK)
+			return facet_err_set(err, -EBUSY, "pid %s holds %s", pid[0] ? pid : "unknown",
+					     path);
+		return facet_err_set(err, -e, "%s: cannot lock: %s", path, strerror(e));
+	}
+	len = snprintf(pid, sizeof(pid), "%ld\n", (long)getpid());
+	if (ftruncate(fd, 0) < 0 || pwrite(fd, pid, (size_t)len, 0) != len) {
+		int e = errno;
+		close(fd);
+		return facet_err_set(err, -e, "%s: cannot write: %s", path, strerror(e));
+	}
+	*fd_out = fd;
+	return 0;
+}
