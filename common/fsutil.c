@@ -8,6 +8,7 @@
 #include <string.h>
 #include <sys/file.h>
 #include <sys/stat.h>
+#include <sys/sysmacros.h>
 #include <unistd.h>
 
 #include <openssl/evp.h>
@@ -263,34 +264,47 @@ out:
 	return r;
 }
 
-int facet_dir_lock(const char *dir, const char *name, int *fd_out, struct facet_err *err)
+/* The pid holding a flock on (dev, ino), from /proc/locks; 0 if unknown. */
+static long lock_holder(dev_t dev, ino_t ino)
 {
-	char path[PATH_MAX], pid[32] = "";
-	ssize_t n;
-	int fd, len;
+	char line[256];
+	long pid = 0;
+	FILE *f = fopen("/proc/locks", "re");
 
-	if ((size_t)snprintf(path, sizeof(path), "%s/%s", dir, name) >= sizeof(path))
-		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", dir);
-	fd = open(path, O_RDWR | O_CREAT | O_NOFOLLOW | O_CLOEXEC, 0640);
+	if (!f)
+		return 0;
+	while (!pid && fgets(line, sizeof(line), f)) {
+		unsigned maj, min;
+		unsigned long long i;
+		long p;
+		if (sscanf(line, "%*d: FLOCK %*s %*s %ld %x:%x:%llu", &p, &maj, &min, &i) == 4 &&
+		    maj == major(dev) && min == minor(dev) && i == (unsigned long long)ino)
+			pid = p;
+	}
+	fclose(f);
+	return pid;
+}
+
+int facet_dir_lock(const char *dir, int *fd_out, struct facet_err *err)
+{
+	struct stat st;
+	long pid;
+	int fd = open(dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+
 	if (fd < 0)
-		return facet_err_set(err, -errno, "%s: cannot open lock: %s", path, strerror(errno));
-	if (flock(fd, LOCK_EX | LOCK_NB) < 0) {
-		int e = errno;
-		n = pread(fd, pid, sizeof(pid) - 1, 0);
-		pid[n > 0 ? n : 0] = '\0';
-		pid[strcspn(pid, "\n")] = '\0';
-		close(fd);
-		if (e == EWOULDBLOCK)
-			return facet_err_set(err, -EBUSY, "pid %s holds %s", pid[0] ? pid : "unknown",
-					     path);
-		return facet_err_set(err, -e, "%s: cannot lock: %s", path, strerror(e));
+		return facet_err_set(err, -errno, "%s: cannot open: %s", dir, strerror(errno));
+	if (flock(fd, LOCK_EX | LOCK_NB) == 0) {
+		*fd_out = fd;
+		return 0;
 	}
-	len = snprintf(pid, sizeof(pid), "%ld\n", (long)getpid());
-	if (ftruncate(fd, 0) < 0 || pwrite(fd, pid, (size_t)len, 0) != len) {
+	if (errno != EWOULDBLOCK) {
 		int e = errno;
 		close(fd);
-		return facet_err_set(err, -e, "%s: cannot write: %s", path, strerror(e));
+		return facet_err_set(err, -e, "%s: cannot lock: %s", dir, strerror(e));
 	}
-	*fd_out = fd;
-	return 0;
+	pid = fstat(fd, &st) == 0 ? lock_holder(st.st_dev, st.st_ino) : 0;
+	close(fd);
+	if (pid > 0)
+		return facet_err_set(err, -EBUSY, "pid %ld holds its lock", pid);
+	return facet_err_set(err, -EBUSY, "another process holds its lock");
 }

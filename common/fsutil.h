@@ -50,10 +50,10 @@ int facet_fsync_tree(const char *path);
 /* Hex SHA-256 of a file's bytes, into hex[65]. */
 int facet_file_sha256(const char *path, char hex[65]);
 
-/* Exclusive advisory lock on directory dir: flock(2) on the file dir/name,
- * which then holds the owner's pid. -EBUSY, with the message "pid N holds
- * PATH", when another process holds it. *fd_out gets the lock's descriptor
- * (close it to release). */
-int facet_dir_lock(const char *dir, const char *name, int *fd_out, struct facet_err *err);
+/* Exclusive advisory lock on directory dir itself (flock(2) on it: nothing
+ * is created inside). -EBUSY, with the message "pid N holds its lock" (the
+ * holder from /proc/locks), when another open file description holds it.
+ * *fd_out gets the lock's descriptor (close it to release). */
+int facet_dir_lock(const char *dir, int *fd_out, struct facet_err *err);
 
 #endif

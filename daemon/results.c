@@ -265,7 +265,7 @@ int facetd_output_lock(const char *outdir, struct facet_err *err)
 	r = facetd_mkdir_p(outdir, 0750);
 	if (r < 0)
 		return facet_err_set(err, r, "%s: cannot create: %s", outdir, strerror(-r));
-	r = facet_dir_lock(outdir, FACETD_LOCK_NAME, &lock_fd, &why);
+	r = facet_dir_lock(outdir, &lock_fd, &why);
 	if (r == -EBUSY)
 		return facet_err_set(err, r, "[output] directory %s is in use by another facetd (%s): "
 					     "give each instance its own directory", outdir, why.msg);

@@ -15,9 +15,8 @@
 #include "common/err.h"
 
 #define FACETD_SAMPLE_MAX 64
-/* Producer name in facetd's temporaries; the lock file in [output] directory. */
+/* Producer name in facetd's temporaries. */
 #define FACETD_TMP_PRODUCER "facetd"
-#define FACETD_LOCK_NAME ".facetd.lock"
 
 /* Sample id as it appears in a directory name: [A-Za-z0-9._-] kept, every
  * other byte becomes '_', at most FACETD_SAMPLE_MAX-1 characters, no

@@ -150,7 +150,7 @@ start small keep.conf && small_pid=$dpid
 
 # --- out of file descriptors: no busy loop, recovers ------------------------
 stop $small_pid
-(ulimit -n 40; FACETD_CLIENT_IDLE_MS=700 exec "$FACETD" -c "$T/small/keep.conf" 2>>"$T/small/facetd.log") &
+(ulimit -n 44; FACETD_CLIENT_IDLE_MS=700 exec "$FACETD" -c "$T/small/keep.conf" 2>>"$T/small/facetd.log") &
 epid=$!
 pids+=("$epid")
 for _ in $(seq 100); do "$FACET" status --socket "$S" >/dev/null 2>&1 && break; sleep 0.05; done
@@ -168,7 +168,7 @@ hpid=$!
 sleep 1.2
 cpu1=$(awk '{print $14 + $15}' /proc/$epid/stat)
 wait $hpid
-check "out of fds (ulimit -n 40, 60 clients): no busy loop ($((cpu1 - cpu0)) ticks in 1.2 s)" [ $((cpu1 - cpu0)) -lt 30 ]
+check "out of fds (ulimit -n 44, 60 clients): no busy loop ($((cpu1 - cpu0)) ticks in 1.2 s)" [ $((cpu1 - cpu0)) -lt 30 ]
 n=$(grep -c "pausing new connections" "$T/small/facetd.log")
 check "  logged once ($n)" [ "$n" -eq 1 ]
 ok_after=0

@@ -40,12 +40,12 @@ check "facet fit still in flight when facetd started (temporary $(basename "${fi
 	[ -n "$fit_tmp" -a "$running" -eq 1 ]
 check "facetd removed its stale temporary" [ ! -e "$D/.20250101T000000Z-X.tmp-facetd-Ab3dEf" ]
 check "  but not facet fit's temporary (stale or in flight)" [ -d "$D/.old.tmp-fit-Ab3dEf" ]
-check "lock file names facetd's pid" [ "$(cat "$D/.facetd.lock")" = "$a_pid" ]
+check "the lock leaves no file in the directory" [ -z "$(ls -A "$D" | grep -v -e fitres -e '^\.old\.tmp-fit-')" ]
 
 "$FACETD" -c "$T/b/facet.conf" 2>"$T/b/facetd.log"; rc=$?
 msg=$(grep -m1 'in use by another facetd' "$T/b/facetd.log")
 check "second facetd on the same output directory refused (rc $rc): ${msg:-$(cat "$T/b/facetd.log")}" \
-	rc_and "$rc" 1 grep -q "\[output\] directory $D is in use by another facetd (pid $a_pid holds" "$T/b/facetd.log"
+	rc_and "$rc" 1 grep -q "\[output\] directory $D is in use by another facetd (pid $a_pid holds its lock)" "$T/b/facetd.log"
 check "  and left no socket behind" [ ! -e "$T/b/facetd.sock" ]
 check "  first one still serving" "$FACET" status --socket "$T/a/facetd.sock" >/dev/null
 

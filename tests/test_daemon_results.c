@@ -208,25 +208,22 @@ static void test_stale_tmp(void **state)
 static void test_output_lock(void **state)
 {
 	struct facet_err err = { "" };
-	char out[FACET_PATH_MAX], lock[FACET_PATH_MAX + 32], pid[32];
-	FILE *f;
+	char out[FACET_PATH_MAX], want[64];
+	struct stat st;
 	int fd = -1;
 
 	(void)state;
 	snprintf(out, sizeof(out), "%s/out/results", dir);
 	assert_int_equal(facetd_output_lock(out, &err), 0);        /* creates it */
+	assert_int_equal(stat(out, &st), 0);
+	assert_true(S_ISDIR(st.st_mode));
 	assert_int_equal(facetd_output_lock(out, &err), 0);        /* already ours */
-	snprintf(lock, sizeof(lock), "%s/%s", out, FACETD_LOCK_NAME);
-	f = fopen(lock, "r");
-	assert_non_null(f);
-	assert_non_null(fgets(pid, sizeof(pid), f));
-	fclose(f);
-	assert_int_equal(atol(pid), (long)getpid());
 	/* Another open file description conflicts, as another process would. */
-	assert_int_equal(facet_dir_lock(out, FACETD_LOCK_NAME, &fd, &err), -EBUSY);
+	assert_int_equal(facet_dir_lock(out, &fd, &err), -EBUSY);
 	assert_int_equal(fd, -1);
-	assert_non_null(strstr(err.msg, "holds"));
-	assert_non_null(strstr(err.msg, pid[0] ? strtok(pid, "\n") : "?"));
+	snprintf(want, sizeof(want), "pid %ld holds its lock", (long)getpid());
+	assert_string_equal(err.msg, want);
+	assert_int_equal(facetd_tree_bytes(out), 0);          /* nothing created inside */
 }
 
 static void test_mkdir_p(void **state)

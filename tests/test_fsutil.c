@@ -191,16 +191,19 @@ static void test_dir_lock(void **state)
 	int a = -1, b = -1;
 
 	(void)state;
-	assert_int_equal(facet_dir_lock(facet_test_tmpdir, ".lock", &a, &err), 0);
+	assert_int_equal(mkdir(at("locked"), 0750), 0);
+	assert_int_equal(facet_dir_lock(at("locked"), &a, &err), 0);
 	assert_true(a >= 0);
-	assert_int_equal(facet_dir_lock(facet_test_tmpdir, ".lock", &b, &err), -EBUSY);
+	assert_int_equal(facet_dir_lock(at("locked"), &b, &err), -EBUSY);
 	assert_int_equal(b, -1);
-	snprintf(want, sizeof(want), "pid %ld holds ", (long)getpid());
-	assert_non_null(strstr(err.msg, want));
-	close(a);                                          /* released */
-	assert_int_equal(facet_dir_lock(facet_test_tmpdir, ".lock", &b, &err), 0);
+	snprintf(want, sizeof(want), "pid %ld holds its lock", (long)getpid());
+	assert_string_equal(err.msg, want);
+	assert_int_equal(rmdir(at("locked")), 0);          /* empty: no lock file inside */
+	close(a);
+	assert_int_equal(mkdir(at("locked"), 0750), 0);
+	assert_int_equal(facet_dir_lock(at("locked"), &b, &err), 0);   /* released */
 	close(b);
-	assert_int_equal(facet_dir_lock(at("nodir"), ".lock", &b, &err), -ENOENT);
+	assert_int_equal(facet_dir_lock(at("nodir"), &b, &err), -ENOENT);
 }
 
 static void test_fsync_tree_and_sha(void **state)
