@@ -1,11 +1,17 @@
 # facet — plain GNU Makefile. Targets: all check bench demo install clean.
 #   make SAN=1 ...   AddressSanitizer + UBSan build in build-san/
-#   make check       builds both and runs every test tier (plain, sanitized)
+#   make TSAN=1 ...  ThreadSanitizer build in build-tsan/
+#   make check       builds them and runs every test tier (plain, sanitized,
+#                    the threaded tests under TSan)
+#   make check-arm64 cross-built aarch64 unit tests under qemu-aarch64
 PREFIX   ?= /usr/local
 DESTDIR  ?=
 SAN      ?= 0
+TSAN     ?= 0
 ifeq ($(SAN),1)
 BUILD    ?= build-san
+else ifeq ($(TSAN),1)
+BUILD    ?= build-tsan
 else
 BUILD    ?= build
 endif
@@ -36,6 +42,12 @@ SANFLAGS := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-r
 CFLAGS   += $(SANFLAGS)
 CXXFLAGS += $(SANFLAGS)
 LDFLAGS  += $(SANFLAGS)
+endif
+ifeq ($(TSAN),1)
+TSANFLAGS := -fsanitize=thread -fno-omit-frame-pointer
+CFLAGS   += $(TSANFLAGS)
+CXXFLAGS += $(TSANFLAGS)
+LDFLAGS  += $(TSANFLAGS)
 endif
 
 # --- required libraries ---------------------------------------------------
@@ -96,7 +108,8 @@ BINS := $(BUILD)/facet $(BUILD)/facetd
 # Keep intermediate objects (test programs' .o files): no rebuild, no "rm" noise.
 .SECONDARY:
 
-.PHONY: all tests check check-plain check-san bench demo install clean deps check-vm check-layers
+.PHONY: all tests check check-plain check-san bench demo install clean deps check-vm check-layers \
+	check-tsan check-arm64
 all: $(BINS)
 
 $(BUILD)/%.o: %.c
@@ -144,6 +157,17 @@ check: deps check-layers
 	$(MAKE) tests
 	$(MAKE) SAN=1 tests
 	scripts/run-tests.sh build build-san
+	$(MAKE) check-tsan
+
+# The tests that run several threads (fit, sequencer, daemon worker), under
+# ThreadSanitizer: any report fails them (the program exits 66).
+TSAN_TESTS := test_fit test_sequencer t_daemon_lifecycle.sh
+check-tsan:
+	$(MAKE) TSAN=1 build-tsan/facet build-tsan/facetd \
+		$(addprefix build-tsan/tests/,$(filter test_%,$(TSAN_TESTS)))
+	$(MAKE) build/facet
+	TSAN_OPTIONS="halt_on_error=1 exitcode=66 second_deadlock_stack=1" \
+		FACET_CLI=$(CURDIR)/build/facet TESTS="$(TSAN_TESTS)" scripts/run-tests.sh build-tsan
 
 check-plain: tests
 	scripts/run-tests.sh $(BUILD)
@@ -151,6 +175,11 @@ check-plain: tests
 check-san:
 	$(MAKE) SAN=1 tests
 	scripts/run-tests.sh build-san
+
+# 64-bit ARM: cross-built unit tests under qemu-aarch64, and the fit's maps
+# against x86-64 on the round-trip set (scripts/check-arm64.sh).
+check-arm64:
+	scripts/check-arm64.sh
 
 # Includes point down the layers only (docs/architecture.md).
 check-layers:
@@ -177,6 +206,6 @@ install: all
 	scripts/install-data.sh "$(DESTDIR)" "$(PREFIX)"
 
 clean:
-	rm -rf build build-san
+	rm -rf build build-san build-tsan build-arm64
 
 -include $(shell find $(BUILD) -name '*.d' 2>/dev/null)

@@ -12,7 +12,8 @@
 #include "config/config.h"
 #include "core/pipeline.h"
 
-static volatile int fit_abort;
+/* Lock-free, so a signal handler may store to it (C11 7.14.1.1). */
+static atomic_int fit_abort;
 
 static void on_signal(int sig)
 {
@@ -44,15 +45,14 @@ void facet_cli_print_summary(const struct facet_pipeline_summary *s, FILE *f)
 
 int facet_cli_progress(const char *stage, size_t done, size_t total, void *user)
 {
-	static int last_pct = -1;
+	static atomic_int last_pct = -1;   /* the fit's threads all report here */
 	(void)user;
 	if (fit_abort)
 		return 1;
 	if (!isatty(STDERR_FILENO) || total == 0)
 		return 0;
 	int pct = (int)(100.0 * (double)done / (double)total);
-	if (pct != last_pct) {
-		last_pct = pct;
+	if (atomic_exchange(&last_pct, pct) != pct) {
 		fprintf(stderr, "\r%-6s %3d%%", stage, pct);
 		if (done >= total)
 			fprintf(stderr, "\r            \r");

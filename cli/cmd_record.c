@@ -16,7 +16,7 @@
  * (record without --fit works, --fit says it is missing). */
 #pragma weak facet_pipeline_fit
 
-static volatile sig_atomic_t stop_requested;
+static atomic_int stop_requested;     /* lock-free: safe in a handler */
 
 static void on_signal(int sig)
 {
@@ -81,7 +81,7 @@ static int fit(const char *dir, const struct facet_config *cfg, const struct fac
 	snprintf(out, sizeof(out), "%s/result", dir);
 	if (facet_acq_counters_json(c, acq, sizeof(acq)) == 0)
 		opts.acquisition_json = acq;
-	opts.abort = (const volatile int *)&stop_requested;
+	opts.abort = &stop_requested;
 	r = facet_pipeline_fit(dir, cfg, out, &opts, &sum, &err);
 	if (r < 0) {
 		fprintf(stderr, "facet record: fit: %s\n", r == -ECANCELED ? "interrupted" : err.msg);
@@ -103,7 +103,7 @@ static int record(const char *conf, const char *dir, int with_fit)
 	struct facet_config *cfg = NULL;
 	struct facet_rig *rig = NULL;
 	struct facet_acq_counters c;
-	struct facet_acq_hooks hooks = { .abort = (const volatile int *)&stop_requested };
+	struct facet_acq_hooks hooks = { .abort = &stop_requested };
 	struct facet_err err = { "" };
 	int r;
 

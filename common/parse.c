@@ -4,18 +4,25 @@
 #include <errno.h>
 #include <locale.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
 
 /* strtod() honours LC_NUMERIC; config files and manifests are always written
  * with '.', so parse in the C locale whatever the process locale is. */
+static locale_t c_loc;
+static pthread_once_t c_loc_once = PTHREAD_ONCE_INIT;
+
+static void make_c_locale(void)
+{
+	c_loc = newlocale(LC_NUMERIC_MASK, "C", (locale_t)0);
+}
+
 static locale_t c_locale(void)
 {
-	static locale_t loc;
-	if (!loc)
-		loc = newlocale(LC_NUMERIC_MASK, "C", (locale_t)0);
-	return loc;
+	pthread_once(&c_loc_once, make_c_locale);
+	return c_loc;
 }
 
 static const char *skip_blank(const char *s)

@@ -30,7 +30,7 @@ struct progress_ctx {
 static int progress_bridge(size_t done, size_t total, void *user)
 {
 	struct progress_ctx *pc = user;
-	if (pc->opts->abort && *pc->opts->abort)
+	if (pc->opts->abort && atomic_load(pc->opts->abort))
 		return 1;
 	if (pc->opts->progress)
 		return pc->opts->progress(pc->stage, done, total, pc->opts->user);

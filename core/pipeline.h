@@ -3,6 +3,7 @@
 #ifndef FACET_CORE_PIPELINE_H
 #define FACET_CORE_PIPELINE_H
 
+#include <stdatomic.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -16,7 +17,7 @@ struct facet_pipeline_opts {
 	/* stage: "merge" or "fit"; done/total within the stage. Non-zero aborts. */
 	int (*progress)(const char *stage, size_t done, size_t total, void *user);
 	void *user;
-	const volatile int *abort;
+	const atomic_int *abort;        /* set from any thread or a signal handler */
 };
 
 /* Summary of a finished fit (for status and the CLI). */

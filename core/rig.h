@@ -10,6 +10,7 @@
 #ifndef FACET_CORE_RIG_H
 #define FACET_CORE_RIG_H
 
+#include <stdatomic.h>
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -36,8 +37,9 @@ struct facet_acq_hooks {
 	/* Called after each kept frame; non-zero return aborts (-ECANCELED). */
 	int (*progress)(size_t done, size_t total, void *user);
 	void *user;
-	/* Polled between frames; set (from any thread) to abort (-ECANCELED). */
-	const volatile int *abort;
+	/* Polled between frames; set (from any thread or a signal handler) to
+	 * abort (-ECANCELED). */
+	const atomic_int *abort;
 };
 
 int facet_rig_open(const struct facet_config *cfg, struct facet_rig **out, struct facet_err *err);

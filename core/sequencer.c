@@ -64,7 +64,7 @@ static const char *step_name(const struct seq *s, const struct step *st)
 
 static bool aborted(const struct seq *s)
 {
-	return s->hooks && s->hooks->abort && *s->hooks->abort;
+	return s->hooks && s->hooks->abort && atomic_load(s->hooks->abort);
 }
 
 static void count_gap(struct seq *s, const struct facet_frame *f)

@@ -42,7 +42,7 @@ struct facetd_worker {
 	/* Owned by the worker thread while running, by whoever holds mtx otherwise. */
 	struct facet_config *cfg;
 	struct facet_rig *rig;
-	volatile int abort_flag;
+	atomic_int abort_flag;
 	int64_t last_wake_ns;
 };
 
@@ -171,7 +171,7 @@ static int measure_into(struct facetd_worker *w, const char *sample, struct face
 	r = facet_pipeline_fit_into(frames, cfg, tmp->path, &opts, &res->summary, err);
 	if (r < 0)
 		return r;
-	if (__atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST))
+	if (atomic_load(&w->abort_flag))
 		return facet_err_set(err, -ECANCELED, "aborted");
 	set_progress(w, FACETD_FITTING, "write", 1, 1, 1.0, 1.0);
 	if (!cfg->output.save_frames && (r = facet_rmtree(frames)) < 0)
@@ -225,7 +225,7 @@ static void run_measure(struct facetd_worker *w)
 	}
 	res.seconds = (double)(facet_mono_ns() - t0) / 1e9;
 	res.ok = r == 0;
-	res.aborted = r == -ECANCELED || (r < 0 && __atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST));
+	res.aborted = r == -ECANCELED || (r < 0 && atomic_load(&w->abort_flag));
 	if (res.ok) {
 		snprintf(res.path, sizeof(res.path), "%s", final);
 		log_info("measurement %llu done: %s, sigma median %.3f deg, %zu of %zu pixels fitted, %.2f s",
@@ -336,7 +336,7 @@ int facetd_worker_stop(struct facetd_worker *w, int *sim_after)
 		*sim_after = -2;
 	if (w->started) {
 		pthread_mutex_lock(&w->mtx);
-		__atomic_store_n(&w->abort_flag, 1, __ATOMIC_SEQ_CST);
+		atomic_store(&w->abort_flag, 1);
 		w->quit = true;
 		pthread_cond_signal(&w->cond);
 		pthread_mutex_unlock(&w->mtx);
@@ -416,7 +416,7 @@ int facetd_worker_measure(struct facetd_worker *w, const char *sample, uint64_t 
 		const char *s = sample && *sample ? sample : w->cfg->sample.id[0] ? w->cfg->sample.id : "unnamed";
 		w->job_id = w->next_id++;
 		snprintf(w->job_sample, sizeof(w->job_sample), "%s", s);
-		__atomic_store_n(&w->abort_flag, 0, __ATOMIC_SEQ_CST);
+		atomic_store(&w->abort_flag, 0);
 		w->job = JOB_MEASURE;
 		w->running = true;
 		w->snap.state = FACETD_MEASURING;
@@ -439,7 +439,7 @@ bool facetd_worker_abort(struct facetd_worker *w)
 	pthread_mutex_lock(&w->mtx);
 	running = w->running && w->job == JOB_MEASURE;
 	if (running)
-		__atomic_store_n(&w->abort_flag, 1, __ATOMIC_SEQ_CST);
+		atomic_store(&w->abort_flag, 1);
 	pthread_mutex_unlock(&w->mtx);
 	return running;
 }

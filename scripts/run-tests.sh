@@ -4,7 +4,9 @@
 #   build/tests/test_*   cmocka programs (their "[  PASSED  ] n test(s)" lines are counted)
 #   tests/t_*.sh         shell tests; they may print "N passed, N failed" last,
 #                        else exit 0 = 1 passed, 77 = 1 skipped, other = 1 failed
-# FACET_BUILD is set to the build tree for each run. Set TESTS=pattern to filter.
+# FACET_TEST_WRAPPER, when set, runs each test program (e.g. under qemu).
+# FACET_BUILD is set to the build tree for each run. Set TESTS="pattern ..."
+# to run only the tests whose name contains one of the patterns.
 set -u
 top=$(cd "$(dirname "$0")/.." && pwd)
 pass=0 fail=0 skip=0
@@ -42,6 +44,13 @@ count() { # name rc logfile
 	fi
 }
 
+selected() { # name: in TESTS (space-separated patterns), or TESTS unset
+	local p
+	[ -z "${TESTS:-}" ] && return 0
+	for p in $TESTS; do [[ "$1" == *"$p"* ]] && return 0; done
+	return 1
+}
+
 for build in "$@"; do
 	export FACET_BUILD="$top/$build"
 	export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=0}
@@ -51,15 +60,15 @@ for build in "$@"; do
 		[ -x "$t" ] || continue
 		case "$t" in *.o|*.d) continue ;; esac
 		name="$build/$(basename "$t")"
-		[ -n "${TESTS:-}" ] && [[ "$name" != *${TESTS}* ]] && continue
+		selected "$name" || continue
 		log="$log_dir/log"
-		(cd "$top" && timeout 600 "$t") >"$log" 2>&1
+		(cd "$top" && timeout 600 ${FACET_TEST_WRAPPER:-} "$t") >"$log" 2>&1
 		count "$name" $? "$log"
 	done
 	for t in "$top"/tests/t_*.sh; do
 		[ -f "$t" ] || continue
 		name="$build/$(basename "$t")"
-		[ -n "${TESTS:-}" ] && [[ "$name" != *${TESTS}* ]] && continue
+		selected "$name" || continue
 		log="$log_dir/log"
 		(cd "$top" && timeout 600 bash "$t") >"$log" 2>&1
 		count "$name" $? "$log"

@@ -2,7 +2,9 @@
 # binaries, makes a temporary directory, starts/stops facetd, counts checks.
 top=$(cd "$(dirname "$0")/.." && pwd)
 B=${FACET_BUILD:-$top/build}
-FACET=$B/facet
+# FACET_CLI: another client build (the TSan tier runs its daemon with the
+# plain client, whose start-up is not slowed down by instrumentation).
+FACET=${FACET_CLI:-$B/facet}
 FACETD=$B/facetd
 PY=${PYTHON:-/usr/bin/python3}
 H="$PY $top/tests/daemon_helper.py"
@@ -68,7 +70,9 @@ stop() { kill -TERM "$1" 2>/dev/null; wait "$1" 2>/dev/null; }
 # Sanitizer reports in any daemon log are failures; then the summary line.
 finish() {
 	local hits
-	hits=$(cat "$T"/*/facetd.log 2>/dev/null | grep -cE 'ERROR: (AddressSanitizer|LeakSanitizer)|runtime error:')
+	local pat='ERROR: (AddressSanitizer|LeakSanitizer)|runtime error:|WARNING: ThreadSanitizer'
+	hits=$(cat "$T"/*/facetd.log 2>/dev/null | grep -cE "$pat")
+	[ "$hits" -eq 0 ] || cat "$T"/*/facetd.log | grep -A40 -m1 -E "$pat"
 	check "no sanitizer reports in the daemon logs ($hits)" [ "$hits" -eq 0 ]
 	echo "$pass passed, $fail failed"
 	[ $fail -eq 0 ]

@@ -15,6 +15,7 @@
 #include <time.h>
 #include <signal.h>
 #include <fcntl.h>
+#include <glob.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -340,7 +341,7 @@ static void test_abort_by_progress(void **state)
 static void test_abort_flag(void **state)
 {
 	struct env *e = *state;
-	static volatile int flag = 1;
+	static atomic_int flag = 1;
 	struct facet_acq_hooks hooks = { .abort = &flag };
 	struct facet_acq_counters c;
 	struct facet_err err = { "" };
@@ -421,8 +422,30 @@ static const char *facet_bin(char *buf, size_t len)
 	return access(buf, X_OK) == 0 ? buf : NULL;
 }
 
-/* Runs facet with args, stdout+stderr into log; SIGINT after sig_ms
- * (0 = never). Returns the exit status, or 128 + signal. */
+/* True once the recording into args' "-o DIR" has begun (its temporary
+ * ".DIR.tmp-record-XXXXXX" exists): facet has its signal handlers by then. */
+static bool recording_started(char *const args[])
+{
+	char pattern[4200];
+	glob_t g;
+	bool found;
+
+	for (int i = 0; args[i] && args[i + 1]; i++) {
+		if (strcmp(args[i], "-o"))
+			continue;
+		const char *slash = strrchr(args[i + 1], '/');
+		snprintf(pattern, sizeof(pattern), "%.*s.%s.tmp-record-*",
+			 slash ? (int)(slash - args[i + 1] + 1) : 0, args[i + 1],
+			 slash ? slash + 1 : args[i + 1]);
+		found = glob(pattern, 0, NULL, &g) == 0;
+		globfree(&g);
+		return found;
+	}
+	return true;
+}
+
+/* Runs facet with args, stdout+stderr into log; SIGINT sig_ms after the
+ * recording began (0 = never). Returns the exit status, or 128 + signal. */
 static int run_facet(const char *bin, char *const args[], const char *log, int sig_ms)
 {
 	pid_t pid = fork();
@@ -438,6 +461,9 @@ static int run_facet(const char *bin, char *const args[], const char *log, int s
 	}
 	if (sig_ms > 0) {
 		struct timespec ts = { .tv_sec = sig_ms / 1000, .tv_nsec = (long)(sig_ms % 1000) * 1000000 };
+		struct timespec poll = { .tv_sec = 0, .tv_nsec = 10000000 };
+		for (int i = 0; i < 1000 && !recording_started(args); i++)
+			nanosleep(&poll, NULL);
 		nanosleep(&ts, NULL);
 		kill(pid, SIGINT);
 	}
@@ -499,7 +525,7 @@ static void test_cli_record_interrupted(void **state)
 		skip();
 	}
 	snprintf(log, sizeof(log), "%s/log", e->tmp);
-	/* 100 ms per frame: the recording takes over 2 s; SIGINT at 0.6 s. */
+	/* 100 ms per frame: the recording takes over 2 s; SIGINT 0.6 s into it. */
 	cfg = load(e, "latency=2&period_ms=100", 2, NULL);
 	facet_config_free(cfg);
 	char *rec[] = { "facet", "record", "-c", e->conf, "-o", e->out, NULL };
