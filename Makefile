@@ -130,6 +130,12 @@ $(BUILD)/%.o: %.cpp
 # must not depend on reassociation, and NaN marks unusable samples.
 $(BUILD)/model/fit.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=fast --param vect-max-version-for-alias-checks=40
 
+# GCC 12's aarch64 vectoriser stops with an internal compiler error
+# (vect_transform_reduction) on one loop of this test.
+ifneq ($(findstring aarch64,$(CC)),)
+$(BUILD)/tests/test_render.o: CFLAGS += -fno-tree-vectorize
+endif
+
 $(BUILD)/libfacet.a: $(LIB_OBJS)
 	@mkdir -p $(dir $@)
 	$(call msg,AR,$@)

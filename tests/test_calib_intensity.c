@@ -311,6 +311,10 @@ static double e2e_fit_median(const char *frames, const struct facet_config *cfg,
 static void test_end_to_end(void **state)
 {
 	(void)state;
+#ifndef FACET_HAVE_OPENCV
+	printf("skip: the pose step needs OpenCV, not in this build\n");
+	skip();
+#endif
 	char dir[] = "/tmp/facet-calib-e2e-XXXXXX", p[4][128];
 	assert_non_null(mkdtemp(dir));
 	struct facet_config *truth = e2e_true_config(dir), *cal = facet_config_dup(truth);

@@ -1,0 +1,64 @@
+#!/bin/bash
+# make check-arm64: cross-builds facet for 64-bit ARM (aarch64-linux-gnu-gcc
+# against Debian's arm64 multiarch -dev packages), runs every unit test
+# program under qemu-aarch64, then fits the round-trip frame sets on both
+# architectures and requires every map to agree to MAX_REL (default 1e-9)
+# relative, with NaN at the same pixels. Prints "N passed, N failed" last.
+# The arm64 build has libgpiod; Aravis, libcamera and OpenCV are left out.
+set -u
+top=$(cd "$(dirname "$0")/.." && pwd)
+cd "$top" || exit 1
+A=build-arm64
+MAX_REL=${MAX_REL:-1e-9}
+QEMU="qemu-aarch64 -L /usr/aarch64-linux-gnu"
+JOBS=${JOBS:-2}
+
+scripts/install-deps-arm64.sh || { echo "check-arm64: cannot install the arm64 toolchain"; exit 1; }
+echo "== cross-build in $A"
+PKG_CONFIG_LIBDIR=/usr/lib/aarch64-linux-gnu/pkgconfig:/usr/share/pkgconfig \
+	make -j"$JOBS" BUILD=$A CC=aarch64-linux-gnu-gcc CXX=aarch64-linux-gnu-gcc \
+	OPENCV_INC=/nonexistent tests || { echo "check-arm64: cross-build failed"; exit 1; }
+file -b "$A/facet" | grep -q 'ARM aarch64' || { echo "check-arm64: $A/facet is not aarch64"; exit 1; }
+make -j"$JOBS" build/facet build/tests/tool_mapdiff >/dev/null || exit 1
+
+# Tests run build/ programs through $FACET_BUILD: give them wrappers that
+# start the arm64 binaries under qemu (no binfmt_misc needed).
+R=$A/qemu
+mkdir -p "$R"
+ln -sfn ../tests "$R/tests"
+for b in facet facetd; do
+	printf '#!/bin/sh\nexec %s "%s" "$@"\n' "$QEMU" "$top/$A/$b" >"$R/$b"
+	chmod +x "$R/$b"
+done
+
+log=$(mktemp)
+T=$(mktemp -d)
+trap 'rm -rf "$log" "$T"' EXIT
+FACET_TEST_WRAPPER=$QEMU TESTS="test_" scripts/run-tests.sh "$R" | tee "$log"
+line=$(tail -n 1 "$log")
+pass=$(echo "$line" | awk '{print $1}')
+fail=$(echo "$line" | awk '{print $3}')
+skip=$(echo "$line" | awk '{print $5}')
+
+echo "== fit on x86-64 and on arm64: maps agree to $MAX_REL relative"
+agree() { # tag conf render-args...
+	local tag=$1 conf=$2
+	shift 2
+	if build/facet render -c "$conf" -o "$T/$tag-frames" "$@" >/dev/null &&
+		build/facet fit -i "$T/$tag-frames" -o "$T/$tag-x86" --quiet &&
+		$QEMU "$A/facet" fit -i "$T/$tag-frames" -o "$T/$tag-arm64" --quiet &&
+		build/tests/tool_mapdiff "$T/$tag-x86" "$T/$tag-arm64" "$MAX_REL" >"$T/out" 2>&1; then
+		pass=$((pass + 1)); echo "ok   $tag"
+	else
+		fail=$((fail + 1)); echo "FAIL $tag"
+	fi
+	sed 's/^/     /' "$T/out" 2>/dev/null
+	rm -f "$T/out"
+}
+K="--kd 400000 --ks 8000000"
+agree noisy tests/data/roundtrip.conf --sigma-regions 3,6,10,16 $K --noise --ambient 40 --seed 11
+agree clean tests/data/roundtrip.conf --sigma-regions 3,6,10,16 $K --ambient 40
+agree sphere0 tests/data/sphere.conf --sigma-deg 6 $K --sphere 4
+agree sphere1 tests/data/sphere.conf --sigma-deg 6 $K --sphere 4 --noise --ambient 40 --seed 5
+echo "$pass passed, $fail failed, ${skip:-0} skipped"
+[ "$fail" -eq 0 ]
