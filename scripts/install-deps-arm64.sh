@@ -3,8 +3,9 @@
 # aarch64 cross compiler, qemu-user, and the arm64 multiarch -dev packages of
 # the required libraries and of libgpiod (the GPIO of a Raspberry Pi class
 # bench computer; the Aravis, libcamera and OpenCV backends are left out of
-# the arm64 build: they need a C++ cross compiler). Only missing packages are installed; uses sudo
-# when not root. Waits for the dpkg lock rather than failing on it.
+# the arm64 build: they need a C++ cross compiler). Does nothing when all
+# are installed; uses sudo when not root. Waits for the dpkg lock rather
+# than failing on it.
 set -eu
 PKGS="gcc-aarch64-linux-gnu qemu-user
 libpng-dev:arm64 libtiff-dev:arm64 libjansson-dev:arm64 libinih-dev:arm64
@@ -19,15 +20,15 @@ if ! dpkg --print-foreign-architectures | grep -qx arm64; then
 	$SUDO dpkg --add-architecture arm64
 	need_update=1
 fi
-missing=""
-for p in $PKGS; do
-	dpkg-query -W -f='${Status}\n' "$p" 2>/dev/null | grep -q '^install ok installed$' || missing="$missing $p"
-done
-[ -z "$missing" ] && exit 0
-echo "install-deps-arm64: installing:$missing"
+# dpkg-query names every installed package of the list: nothing to do when
+# all of them are there.
+# shellcheck disable=SC2086
+n_ok=$(dpkg-query -W -f='${Status}\n' $PKGS 2>/dev/null | grep -c '^install ok installed$')
+[ "$n_ok" -eq "$(echo $PKGS | wc -w)" ] && exit 0
+echo "install-deps-arm64: installing (apt skips what is there): $(echo $PKGS)"
 # The arm64 package lists are fetched only once arm64 is a foreign architecture.
 if [ "$need_update" -eq 1 ] || ! ls /var/lib/apt/lists/*binary-arm64_Packages* >/dev/null 2>&1; then
 	$SUDO apt-get $APT_OPTS update -qq
 fi
 # shellcheck disable=SC2086
-$SUDO apt-get $APT_OPTS install -y -qq --no-install-recommends $missing
+$SUDO apt-get $APT_OPTS install -y -qq --no-install-recommends $PKGS
