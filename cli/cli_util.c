@@ -1,6 +1,8 @@
 #include "cli/cli_util.h"
+#include "common/clock.h"
 
 #include <math.h>
+#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
@@ -104,14 +106,6 @@ static struct {
 	int last_pct;
 } prog;
 
-static double mono_s(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (double)ts.tv_sec + ts.tv_nsec / 1e9;
-}
-
 void facet_progress_start(bool quiet)
 {
 	memset(&prog, 0, sizeof(prog));
@@ -135,7 +129,10 @@ static void progress_json(const char *stage, size_t done, size_t total, double o
 	json_decref(o);
 }
 
-void facet_progress(const char *stage, size_t done, size_t total, double overall)
+/* The fit's threads all report here: one at a time. */
+static pthread_mutex_t prog_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static void progress_locked(const char *stage, size_t done, size_t total, double overall)
 {
 	bool new_stage = strcmp(stage, prog.stage) != 0;
 	double frac = overall >= 0 ? overall : total ? (double)done / (double)total : 0;
@@ -146,7 +143,7 @@ void facet_progress(const char *stage, size_t done, size_t total, double overall
 	if (new_stage)
 		snprintf(prog.stage, sizeof(prog.stage), "%s", stage);
 	if (facet_json()) {
-		double now = mono_s();
+		double now = (double)facet_mono_ns() / 1e9;
 		if (new_stage || now - prog.last_json >= 1.0) {
 			progress_json(stage, done, total, overall);
 			prog.last_json = now;
@@ -164,6 +161,13 @@ void facet_progress(const char *stage, size_t done, size_t total, double overall
 	}
 	prog.last_pct = pct;
 	fflush(stderr);
+}
+
+void facet_progress(const char *stage, size_t done, size_t total, double overall)
+{
+	pthread_mutex_lock(&prog_lock);
+	progress_locked(stage, done, total, overall);
+	pthread_mutex_unlock(&prog_lock);
 }
 
 void facet_progress_end(void)

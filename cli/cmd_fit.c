@@ -12,7 +12,8 @@
 #include "config/config.h"
 #include "core/pipeline.h"
 
-static volatile int fit_abort;
+/* Lock-free, so a signal handler may store to it (C11 7.14.1.1). */
+static atomic_int fit_abort;
 
 static void on_signal(int sig)
 {

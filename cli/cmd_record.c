@@ -14,7 +14,7 @@
 #include "core/pipeline.h"
 #include "core/rig.h"
 
-static volatile sig_atomic_t stop_requested;
+static atomic_int stop_requested;     /* lock-free: safe in a handler */
 
 static void on_signal(int sig)
 {

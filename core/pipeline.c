@@ -5,8 +5,6 @@
 
 #include <errno.h>
 #include <fcntl.h>
-#include <ftw.h>
-#include <libgen.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -15,148 +13,13 @@
 #include <time.h>
 #include <unistd.h>
 
-#include <openssl/evp.h>
-
+#include "common/clock.h"
+#include "common/fsutil.h"
 #include "io/frameset.h"
 #include "io/merge.h"
 #include "core/fit_setup.h"
 #include "model/fit.h"
 #include "model/reflectance.h"
-
-static int64_t now_unix_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_REALTIME, &ts);
-	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-}
-
-static double mono_seconds(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-
-int facet_file_sha256(const char *path, char hex[65])
-{
-	unsigned char buf[65536], md[EVP_MAX_MD_SIZE];
-	unsigned int mdlen = 0;
-	EVP_MD_CTX *ctx;
-	ssize_t n;
-	int fd, r = 0;
-
-	fd = open(path, O_RDONLY | O_CLOEXEC);
-	if (fd < 0)
-		return -errno;
-	ctx = EVP_MD_CTX_new();
-	if (!ctx || !EVP_DigestInit_ex(ctx, EVP_sha256(), NULL)) {
-		r = -ENOMEM;
-		goto out;
-	}
-	while ((n = read(fd, buf, sizeof(buf))) > 0)
-		EVP_DigestUpdate(ctx, buf, (size_t)n);
-	if (n < 0) {
-		r = -errno;
-		goto out;
-	}
-	EVP_DigestFinal_ex(ctx, md, &mdlen);
-	for (unsigned int i = 0; i < mdlen && i < 32; i++)
-		snprintf(hex + 2 * i, 3, "%02x", md[i]);
-	hex[64] = 0;
-out:
-	EVP_MD_CTX_free(ctx);
-	close(fd);
-	return r;
-}
-
-/* ---- atomic result directories ------------------------------------ */
-
-/* Result directories are readable by the service's group (SPEC §6): the
- * process umask applied to 0777, never narrower than 0750. The umask is
- * read from /proc (umask(2) cannot read it without changing it under the
- * other threads); 022 where /proc is absent. */
-static mode_t result_dir_mode(void)
-{
-	char line[128];
-	unsigned mask = 022;
-	FILE *f = fopen("/proc/self/status", "re");
-
-	while (f && fgets(line, sizeof(line), f))
-		if (sscanf(line, "Umask: %o", &mask) == 1)
-			break;
-	if (f)
-		fclose(f);
-	return (mode_t)((0777 & ~mask) | 0750);
-}
-
-int facet_tmpdir_create(const char *final_dir, char *tmp, size_t len, struct facet_err *err)
-{
-	char copy1[FACET_PATH_MAX], copy2[FACET_PATH_MAX];
-	struct stat st;
-
-	if (strlen(final_dir) >= sizeof(copy1))
-		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
-	if (lstat(final_dir, &st) == 0)
-		return facet_err_set(err, -EEXIST, "%s: already exists (results are never overwritten)",
-				     final_dir);
-	strcpy(copy1, final_dir);
-	strcpy(copy2, final_dir);
-	const char *parent = dirname(copy1);
-	const char *base = basename(copy2);
-	if (stat(parent, &st) < 0 || !S_ISDIR(st.st_mode))
-		return facet_err_set(err, -ENOENT, "%s: parent directory %s does not exist", final_dir,
-				     parent);
-	if ((size_t)snprintf(tmp, len, "%s/.%s.tmp-XXXXXX", parent, base) >= len)
-		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
-	if (!mkdtemp(tmp))
-		return facet_err_set(err, -errno, "%s: cannot create temporary directory: %s", tmp,
-				     strerror(errno));
-	if (chmod(tmp, result_dir_mode()) < 0) { /* mkdtemp makes it 0700 */
-		int e = errno;
-		rmdir(tmp);
-		return facet_err_set(err, -e, "%s: chmod: %s", tmp, strerror(e));
-	}
-	return 0;
-}
-
-int facet_tmpdir_commit(const char *tmp, const char *final_dir, struct facet_err *err)
-{
-	char copy[FACET_PATH_MAX];
-	int fd;
-
-	/* rename() would replace an empty final_dir; results never overwrite. */
-	if (access(final_dir, F_OK) == 0)
-		return facet_err_set(err, -EEXIST, "%s: already exists", final_dir);
-	if (rename(tmp, final_dir) < 0)
-		return facet_err_set(err, -errno, "%s: cannot rename into place: %s", final_dir,
-				     strerror(errno));
-	snprintf(copy, sizeof(copy), "%s", final_dir);
-	fd = open(dirname(copy), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-	if (fd >= 0) {
-		fsync(fd);
-		close(fd);
-	}
-	return 0;
-}
-
-static int rm_entry(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
-{
-	(void)sb;
-	(void)ftw;
-	if (flag == FTW_DP)
-		return rmdir(path) < 0 ? -1 : 0;
-	return unlink(path) < 0 ? -1 : 0;
-}
-
-int facet_rmtree(const char *path)
-{
-	struct stat st;
-	if (lstat(path, &st) < 0)
-		return errno == ENOENT ? 0 : -errno;
-	if (!S_ISDIR(st.st_mode))
-		return unlink(path) < 0 ? -errno : 0;
-	return nftw(path, rm_entry, 16, FTW_DEPTH | FTW_PHYS) < 0 ? -errno : 0;
-}
 
 /* ---- the pipeline -------------------------------------------------- */
 
@@ -168,7 +31,7 @@ struct progress_ctx {
 static int progress_bridge(size_t done, size_t total, void *user)
 {
 	struct progress_ctx *pc = user;
-	if (pc->opts->abort && *pc->opts->abort)
+	if (pc->opts->abort && atomic_load(pc->opts->abort))
 		return 1;
 	if (pc->opts->progress)
 		return pc->opts->progress(pc->stage, done, total, pc->opts->user);
@@ -272,7 +135,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	char warn[16][256];
 	const char *warn_ptr[16];
 	struct facet_pipeline_summary local;
-	int64_t started = now_unix_ns();
+	int64_t started = facet_real_ns();
 	double t0, t1, t2;
 	int r;
 
@@ -292,14 +155,14 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	r = facet_frameset_check_config(fs, cfg, err);
 	if (r < 0)
 		goto out;
-	t0 = mono_seconds();
+	t0 = 1e-9 * (double)facet_mono_ns();
 	r = facet_merge_frameset(fs, cfg, &sig, progress_bridge, &pc, err);
 	if (r < 0)
 		goto out;
 	r = facet_pixel_mask_load(cfg, sig->width, sig->height, &mask, err);
 	if (r < 0)
 		goto out;
-	t1 = mono_seconds();
+	t1 = 1e-9 * (double)facet_mono_ns();
 	r = facet_fit_setup_from_config(cfg, &setup);
 	if (r < 0) {
 		facet_err_set(err, r, "%s: [camera]: invalid camera pose or intrinsics", cfg->path);
@@ -318,7 +181,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 		facet_err_set(err, r, "%s: fit failed: %s", frameset_dir, strerror(-r));
 		goto out;
 	}
-	t2 = mono_seconds();
+	t2 = 1e-9 * (double)facet_mono_ns();
 	summarise(maps, summary);
 	summary->merge_seconds = t1 - t0;
 	summary->fit_seconds = t2 - t1;
@@ -334,7 +197,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 		.config_hash = hash,
 		.frameset = frameset_dir,
 		.started_unix_ns = started,
-		.finished_unix_ns = now_unix_ns(),
+		.finished_unix_ns = facet_real_ns(),
 		.fit_seconds = t2 - t1,
 		.acquisition_json = opts->acquisition_json,
 		.camera = opts->camera,
@@ -356,14 +219,13 @@ int facet_pipeline_fit(const char *frameset_dir, const struct facet_config *cfg,
 		       const char *out_dir, const struct facet_pipeline_opts *opts,
 		       struct facet_pipeline_summary *summary, struct facet_err *err)
 {
-	char tmp[FACET_PATH_MAX];
-	int r = facet_tmpdir_create(out_dir, tmp, sizeof(tmp), err);
+	struct facet_tmpdir tmp;
+	int r = facet_tmpdir_create(&tmp, out_dir, "fit", err);
 	if (r < 0)
 		return r;
-	r = facet_pipeline_fit_into(frameset_dir, cfg, tmp, opts, summary, err);
+	r = facet_pipeline_fit_into(frameset_dir, cfg, tmp.path, opts, summary, err);
 	if (r == 0)
-		r = facet_tmpdir_commit(tmp, out_dir, err);
-	if (r < 0)
-		facet_rmtree(tmp);
+		r = facet_tmpdir_commit(&tmp, err);
+	facet_tmpdir_discard(&tmp);
 	return r;
 }

@@ -13,7 +13,7 @@
 #include <sys/statvfs.h>
 #include <unistd.h>
 
-#include "core/pipeline.h"
+#include "common/fsutil.h"
 #include "core/rig.h"
 #include "core/sequencer.h"
 #include "drivers/camera.h"
@@ -239,7 +239,7 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 		     struct facet_acq_counters *counters, struct facet_err *err)
 {
 	struct facet_acq_counters local;
-	char tmp[FACET_PATH_MAX];
+	struct facet_tmpdir tmp;
 	int r;
 
 	if (!counters)
@@ -247,15 +247,14 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 	memset(counters, 0, sizeof(*counters));
 	rig->fault = FACET_ACQ_OK;
 	/* Refuses an existing dir; a missing parent is named. */
-	r = facet_tmpdir_create(dir, tmp, sizeof(tmp), err);
+	r = facet_tmpdir_create(&tmp, dir, "record", err);
 	if (r < 0) {
 		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
 	} else {
-		r = record_into(rig, tmp, hooks, counters, err);
-		if (r == 0 && (r = facet_tmpdir_commit(tmp, dir, err)) < 0)
+		r = record_into(rig, tmp.path, hooks, counters, err);
+		if (r == 0 && (r = facet_tmpdir_commit(&tmp, err)) < 0)
 			rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
-		if (r < 0)
-			facet_rmtree(tmp);
+		facet_tmpdir_discard(&tmp);
 	}
 	if (rig->fault == FACET_ACQ_STORAGE)
 		facet_storage_note(err, dir);

@@ -10,6 +10,7 @@
 #ifndef FACET_CORE_RIG_H
 #define FACET_CORE_RIG_H
 
+#include <stdatomic.h>
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>

@@ -7,6 +7,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/clock.h"
 #include "core/sequencer.h"
 
 /* Assumptions where a driver and the configuration say nothing: both err
@@ -54,13 +55,6 @@ struct step {
 	int discard;               /* frames still to discard (counting mode) */
 };
 
-static int64_t now_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
-
 static void sleep_ms(int ms)
 {
 	struct timespec ts = { .tv_sec = ms / 1000, .tv_nsec = (long)(ms % 1000) * 1000000 };
@@ -87,7 +81,7 @@ static const char *step_name(const struct seq *s, const struct step *st)
 
 static bool aborted(const struct seq *s)
 {
-	return s->hooks && s->hooks->abort && *s->hooks->abort;
+	return s->hooks && s->hooks->abort && atomic_load(s->hooks->abort);
 }
 
 static void count_gap(struct seq *s, const struct facet_frame *f)
@@ -267,7 +261,7 @@ fault:
  * and so may be the next `latency` that begin after it. */
 static void exposure_changed(struct seq *s, struct step *st, double old_us)
 {
-	st->changed_ns = now_ns();
+	st->changed_ns = facet_mono_ns();
 	st->old_exposure_us = old_us;
 	st->have_first = false;
 	if (s->ts == FACET_TS_NONE) {
@@ -319,7 +313,7 @@ static int run_state(struct seq *s, int light, struct facet_err *err)
 		s->fault = FACET_ACQ_LIGHTS;
 		return r;
 	}
-	t_switch = now_ns();
+	t_switch = facet_mono_ns();
 	sleep_ms(s->cfg->acquisition.settle_ms);
 	st.not_before_ns = t_switch + (int64_t)s->cfg->acquisition.settle_ms * 1000000;
 	st.discard = s->ts == FACET_TS_NONE ? s->depth : 0;
@@ -361,7 +355,7 @@ static int run_all(struct seq *s, struct facet_err *err)
 		return r;
 	}
 	timing_model(s);
-	s->t0_ns = now_ns();
+	s->t0_ns = facet_mono_ns();
 	if (s->cfg->acquisition.dark_frames && (r = run_state(s, -1, err)) < 0)
 		return r;
 	for (int i = 0; i < s->cfg->n_lights; i++)

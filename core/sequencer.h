@@ -17,6 +17,7 @@
 #ifndef FACET_CORE_SEQUENCER_H
 #define FACET_CORE_SEQUENCER_H
 
+#include <stdatomic.h>
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -43,8 +44,9 @@ struct facet_acq_hooks {
 	/* Called after each kept frame; non-zero return aborts (-ECANCELED). */
 	int (*progress)(size_t done, size_t total, void *user);
 	void *user;
-	/* Polled between frames; set (from any thread) to abort (-ECANCELED). */
-	const volatile int *abort;
+	/* Polled between frames; set (from any thread or a signal handler) to
+	 * abort (-ECANCELED). */
+	const atomic_int *abort;
 	/* Frames as uncompressed PGM: the set is fitted and removed at once. */
 	bool raw_frames;
 };

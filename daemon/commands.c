@@ -12,6 +12,7 @@
 #include "daemon/commands.h"
 #include "daemon/archive.h"
 #include "common/parse.h"
+#include "common/clock.h"
 #include "daemon/facetd.h"
 #include "daemon/log.h"
 #include "drivers/light.h"   /* FACET_LIGHT_UNKNOWN */

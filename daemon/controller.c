@@ -5,6 +5,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/clock.h"
 #include "daemon/archive.h"
 #include "daemon/log.h"
 #include "daemon/notify.h"
@@ -49,14 +50,6 @@ struct facetd_ctl {
 	int n_counters;
 };
 
-static uint64_t now_usec(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (uint64_t)ts.tv_sec * 1000000ULL + (uint64_t)ts.tv_nsec / 1000;
-}
-
 void facetd_print_config_errors(FILE *f, const struct facet_config_errors *errs, const char *path,
 				int r, bool as_log)
 {
@@ -89,7 +82,7 @@ static void notify_changed(struct facetd_ctl *d)
 /* The alignment light now on (-1: none): adds up the on-time. */
 static void account_light(struct facetd_ctl *d, int index)
 {
-	uint64_t now = now_usec();
+	uint64_t now = facet_mono_us();
 
 	if (d->align_light >= 0)
 		d->align_on_s += (double)(now - d->align_since_usec) / 1e6;
@@ -241,7 +234,7 @@ int facetd_ctl_reload(struct facetd_ctl *d, json_t **errors_out)
 static void update_status(struct facetd_ctl *d, const struct facetd_snapshot *s)
 {
 	char text[256];
-	uint64_t now = now_usec();
+	uint64_t now = facet_mono_us();
 
 	switch (s->state) {
 	case FACETD_MEASURING:
@@ -312,7 +305,7 @@ int facetd_ctl_new(sd_event *ev, const char *config_path, struct facet_config *c
 	}
 	d->ev = sd_event_ref(ev);
 	d->cfg = cfg;
-	d->started_usec = now_usec();
+	d->started_usec = facet_mono_us();
 	d->align_light = -1;
 	snprintf(d->config_path, sizeof(d->config_path), "%s", config_path);
 	if ((r = sd_event_add_time_relative(ev, &d->reopen_timer, CLOCK_MONOTONIC, 1000000, 0,
@@ -433,7 +426,7 @@ const char *facetd_ctl_config_path(const struct facetd_ctl *d)
 
 double facetd_ctl_uptime_s(const struct facetd_ctl *d)
 {
-	return (double)(now_usec() - d->started_usec) / 1e6;
+	return (double)(facet_mono_us() - d->started_usec) / 1e6;
 }
 
 bool facetd_ctl_reload_pending(const struct facetd_ctl *d)
@@ -444,7 +437,7 @@ bool facetd_ctl_reload_pending(const struct facetd_ctl *d)
 double facetd_ctl_alignment_on_s(const struct facetd_ctl *d)
 {
 	return d->align_on_s +
-	       (d->align_light >= 0 ? (double)(now_usec() - d->align_since_usec) / 1e6 : 0);
+	       (d->align_light >= 0 ? (double)(facet_mono_us() - d->align_since_usec) / 1e6 : 0);
 }
 
 bool facetd_ctl_busy(struct facetd_ctl *d)

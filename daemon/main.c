@@ -14,6 +14,7 @@
 
 #include <systemd/sd-daemon.h>
 
+#include "common/clock.h"
 #include "daemon/archive.h"
 #include "daemon/commands.h"
 #include "daemon/controller.h"
@@ -22,6 +23,7 @@
 #include "daemon/log.h"
 #include "daemon/mqtt.h"
 #include "daemon/notify.h"
+#include "daemon/results.h"
 #include "daemon/server.h"
 
 /* What main wires together; each part owns its own state. */
@@ -34,14 +36,6 @@ struct facetd {
 	struct facetd_mqtt *mqtt;          /* NULL without [mqtt] broker */
 	bool quitting;
 };
-
-static uint64_t now_usec(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (uint64_t)ts.tv_sec * 1000000ULL + (uint64_t)ts.tv_nsec / 1000;
-}
 
 static int check_config(const char *path)
 {
@@ -195,6 +189,13 @@ static int run(struct facetd *d, struct facet_config *cfg)
 		log_err("control socket: %s", err.msg);
 		return 1;
 	}
+	/* One facetd per output directory: a second one stops here. */
+	if (facetd_output_lock(facetd_ctl_config(d->ctl)->output.directory, &err) == -EBUSY) {
+		log_err("%s", err.msg);
+		facetd_server_free(d->server);
+		d->server = NULL;
+		return 1;
+	}
 	l.user = d;
 	facetd_ctl_add_listener(d->ctl, &l);
 	facetd_ctl_add_counters(d->ctl, facetd_server_counters_json, d->server);
@@ -210,7 +211,7 @@ static int run(struct facetd *d, struct facet_config *cfg)
 	log_info("facetd %s ready (config %s)", FACETD_VERSION, d->config_path);
 
 	r = sd_event_loop(d->ev);
-	t_stop = now_usec();
+	t_stop = facet_mono_us();
 	facetd_server_fail_waiting(d->server, "facetd is shutting down; measurement aborted");
 	facetd_server_free(d->server);
 	d->server = NULL;
@@ -225,10 +226,10 @@ static int run(struct facetd *d, struct facet_config *cfg)
 	d->mqtt = NULL;
 	if (before != -1 || sim_after >= 0) {
 		log_err("stopped in %.2f s, but a light was still on (state %d, sim %d)",
-			(double)(now_usec() - t_stop) / 1e6, before, sim_after);
+			(double)(facet_mono_us() - t_stop) / 1e6, before, sim_after);
 		return 1;
 	}
-	log_info("stopped in %.2f s; all lights off%s", (double)(now_usec() - t_stop) / 1e6,
+	log_info("stopped in %.2f s; all lights off%s", (double)(facet_mono_us() - t_stop) / 1e6,
 		 sim_after == -1 ? " (sim bench: all off)" : "");
 	return r < 0 ? 1 : 0;
 }

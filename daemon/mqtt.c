@@ -11,6 +11,7 @@
 
 #include <mosquitto.h>
 
+#include "common/clock.h"
 #include "daemon/log.h"
 
 #define KEEPALIVE_S 30
@@ -48,14 +49,6 @@ struct facetd_mqtt {
 	uint64_t state_usec;
 	bool state_dirty;
 };
-
-static uint64_t now_usec(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (uint64_t)ts.tv_sec * 1000000ULL + (uint64_t)ts.tv_nsec / 1000;
-}
 
 static void update_io(struct facetd_mqtt *m);
 
@@ -128,7 +121,7 @@ static void publish_state(struct facetd_mqtt *m)
 	if (mosquitto_publish(m->mosq, NULL, m->topic_state, (int)strlen(m->state), m->state, 1,
 			      true) == MOSQ_ERR_SUCCESS) {
 		m->state_dirty = false;
-		m->state_usec = now_usec();
+		m->state_usec = facet_mono_us();
 	}
 }
 
@@ -178,7 +171,7 @@ void facetd_mqtt_state(struct facetd_mqtt *m, const struct facetd_snapshot *s)
 	free(m->state_key);
 	m->state_key = strdup(key);
 	m->state_dirty = true;
-	if (!progress_only || now_usec() - m->state_usec >= STATE_MIN_INTERVAL_USEC) {
+	if (!progress_only || facet_mono_us() - m->state_usec >= STATE_MIN_INTERVAL_USEC) {
 		publish_state(m);
 		update_io(m);
 	}
@@ -200,7 +193,7 @@ static void lost(struct facetd_mqtt *m, const char *why)
 	m->backoff_s = m->backoff_s ? m->backoff_s * 2 : 1;
 	if (m->backoff_s > BACKOFF_MAX_S)
 		m->backoff_s = BACKOFF_MAX_S;
-	m->retry_at_usec = now_usec() + (uint64_t)m->backoff_s * 1000000ULL;
+	m->retry_at_usec = facet_mono_us() + (uint64_t)m->backoff_s * 1000000ULL;
 }
 
 static void on_connect(struct mosquitto *mosq, void *user, int rc)
@@ -298,7 +291,7 @@ static void try_connect(struct facetd_mqtt *m, bool first)
 		       : mosquitto_reconnect_async(m->mosq);
 
 	m->down = false;
-	m->connect_usec = now_usec();
+	m->connect_usec = facet_mono_us();
 	if (rc != MOSQ_ERR_SUCCESS) {
 		lost(m, rc == MOSQ_ERR_ERRNO ? strerror(errno) : mosquitto_strerror(rc));
 		return;
@@ -312,9 +305,9 @@ static int on_timer(sd_event_source *src, uint64_t usec, void *user)
 	struct facetd_mqtt *m = user;
 
 	if (m->down) {
-		if (now_usec() >= m->retry_at_usec)
+		if (facet_mono_us() >= m->retry_at_usec)
 			try_connect(m, false);
-	} else if (!m->connected && now_usec() - m->connect_usec > 10000000ULL) {
+	} else if (!m->connected && facet_mono_us() - m->connect_usec > 10000000ULL) {
 		lost(m, "no answer to CONNECT within 10 s");
 	} else if (mosquitto_loop_misc(m->mosq) != MOSQ_ERR_SUCCESS || mosquitto_socket(m->mosq) < 0) {
 		lost(m, "connection lost");
@@ -436,7 +429,7 @@ int facetd_mqtt_new(sd_event *ev, const struct facet_config *cfg, struct facetd_
  * retained "offline" state (the last will covers every other exit). */
 static void flush_offline(struct facetd_mqtt *m)
 {
-	uint64_t until = now_usec() + 1000000ULL;
+	uint64_t until = facet_mono_us() + 1000000ULL;
 
 	if (!m->connected)
 		return;
@@ -444,7 +437,7 @@ static void flush_offline(struct facetd_mqtt *m)
 	if (mosquitto_publish(m->mosq, &m->offline_mid, m->topic_state, (int)strlen(OFFLINE), OFFLINE,
 			      1, true) != MOSQ_ERR_SUCCESS)
 		return;
-	while (!m->offline_acked && m->connected && now_usec() < until)
+	while (!m->offline_acked && m->connected && facet_mono_us() < until)
 		if (mosquitto_loop(m->mosq, 100, 1) != MOSQ_ERR_SUCCESS)
 			break;
 	mosquitto_disconnect(m->mosq);

@@ -10,6 +10,8 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "common/clock.h"
+#include "common/fsutil.h"
 #include "core/rig.h"
 #include "daemon/archive.h"
 #include "daemon/log.h"
@@ -41,7 +43,7 @@ struct facetd_worker {
 	/* Owned by the worker thread while running, by whoever holds mtx otherwise. */
 	struct facet_config *cfg;
 	struct facet_rig *rig;
-	volatile int abort_flag;
+	atomic_int abort_flag;
 	int64_t last_wake_ns;
 	struct facet_archive *archive;   /* not owned; may be NULL */
 };
@@ -58,27 +60,16 @@ const char *facetd_state_name(enum facetd_state s)
 	return "unknown";
 }
 
-static int64_t mono_ns(void)
-{
-	struct timespec ts;
-
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-}
-
 static int64_t unix_ms(void)
 {
-	struct timespec ts;
-
-	clock_gettime(CLOCK_REALTIME, &ts);
-	return (int64_t)ts.tv_sec * 1000LL + ts.tv_nsec / 1000000;
+	return facet_real_ns() / 1000000;
 }
 
 static void wake(struct facetd_worker *w)
 {
 	uint64_t one = 1;
 
-	w->last_wake_ns = mono_ns();
+	w->last_wake_ns = facet_mono_ns();
 	/* EAGAIN only when the counter is saturated: the loop wakes anyway. */
 	if (write(w->efd, &one, sizeof(one)) < 0 && errno != EAGAIN)
 		log_warn("worker: eventfd write failed: %s", strerror(errno));
@@ -98,7 +89,7 @@ static void set_progress(struct facetd_worker *w, enum facetd_state st, const ch
 	w->snap.done = done;
 	w->snap.total = total;
 	w->snap.progress = lo + (hi - lo) * (total ? (double)done / (double)total : 0.0);
-	if (changed || mono_ns() - w->last_wake_ns > 50000000LL)
+	if (changed || facet_mono_ns() - w->last_wake_ns > 50000000LL)
 		wake(w);
 	if (changed && w->snap.current_id && strcmp(stage, "record"))
 		facetd_log_meas(LOG_INFO, &(struct facetd_log_meas){ FACETD_MSGID_STAGE,
@@ -218,9 +209,8 @@ static void add_counters(struct facetd_worker *w, const struct facet_acq_counter
 }
 
 /* Record into TMP/frames, fit into TMP, commit TMP as FINAL. */
-static int measure_into(struct facetd_worker *w, const char *sample, const char *tmp,
-			const char *final, struct facetd_result *res, bool *in_record,
-			struct facet_err *err)
+static int measure_into(struct facetd_worker *w, const char *sample, struct facet_tmpdir *tmp,
+			struct facetd_result *res, bool *in_record, struct facet_err *err)
 {
 	const struct facet_config *cfg = w->cfg;
 	/* Frames that are not kept skip the PNG deflate/inflate round trip. */
@@ -235,7 +225,7 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	int r;
 
 	memset(&counters, 0, sizeof(counters));
-	snprintf(frames, sizeof(frames), "%s/frames", tmp);
+	snprintf(frames, sizeof(frames), "%s/frames", tmp->path);
 	r = facet_rig_record(w->rig, frames, &hooks, &counters, err);
 	add_counters(w, &counters);
 	if (r < 0) {
@@ -244,15 +234,15 @@ static int measure_into(struct facetd_worker *w, const char *sample, const char 
 	}
 	if (facet_acq_counters_json(&counters, acq_json, sizeof(acq_json)) == 0)
 		opts.acquisition_json = acq_json;
-	r = facet_pipeline_fit_into(frames, cfg, tmp, &opts, &res->summary, err);
+	r = facet_pipeline_fit_into(frames, cfg, tmp->path, &opts, &res->summary, err);
 	if (r < 0)
 		return r;
-	if (__atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST))
+	if (atomic_load(&w->abort_flag))
 		return facet_err_set(err, -ECANCELED, "aborted");
 	set_progress(w, FACETD_FITTING, "write", 1, 1, 1.0, 1.0);
 	if (!cfg->output.save_frames && (r = facet_rmtree(frames)) < 0)
 		return facet_err_set(err, r, "%s: cannot remove: %s", frames, strerror(-r));
-	return facet_tmpdir_commit(tmp, final, err);
+	return facet_tmpdir_commit(tmp, err);
 }
 
 static void apply_retention(const struct facet_config *cfg, struct facet_archive *archive)
@@ -275,8 +265,9 @@ static void run_measure(struct facetd_worker *w)
 	const struct facet_config *cfg = w->cfg;
 	struct facetd_result res;
 	struct facet_err err = { "" };
-	char tmp[FACET_PATH_MAX + 64] = "", final[FACET_PATH_MAX];
-	int64_t t0 = mono_ns();
+	struct facet_tmpdir tmp = { .fd = -1 };
+	char final[FACET_PATH_MAX];
+	int64_t t0 = facet_mono_ns();
 	bool lost = false, in_record = false, lights_fault = false;
 	int r;
 
@@ -298,16 +289,15 @@ static void run_measure(struct facetd_worker *w)
 		r = facetd_result_path(cfg->output.directory, res.sample, time(NULL), final,
 				       sizeof(final), &err);
 	if (r == 0)
-		r = facet_tmpdir_create(final, tmp, sizeof(tmp), &err);
+		r = facet_tmpdir_create(&tmp, final, FACETD_TMP_PRODUCER, &err);
 	if (r == 0) {
-		r = measure_into(w, res.sample, tmp, final, &res, &in_record, &err);
-		if (r < 0)
-			facet_rmtree(tmp);
+		r = measure_into(w, res.sample, &tmp, &res, &in_record, &err);
+		facet_tmpdir_discard(&tmp);
 	}
-	res.seconds = (double)(mono_ns() - t0) / 1e9;
+	res.seconds = (double)(facet_mono_ns() - t0) / 1e9;
 	res.finished_unix_ms = unix_ms();
 	res.ok = r == 0;
-	res.aborted = r == -ECANCELED || (r < 0 && __atomic_load_n(&w->abort_flag, __ATOMIC_SEQ_CST));
+	res.aborted = r == -ECANCELED || (r < 0 && atomic_load(&w->abort_flag));
 	if (res.ok) {
 		snprintf(res.path, sizeof(res.path), "%s", final);
 		facetd_log_meas(LOG_INFO, &(struct facetd_log_meas){ FACETD_MSGID_FINISH, res.id,
@@ -440,7 +430,7 @@ int facetd_worker_stop(struct facetd_worker *w, int *sim_after)
 		*sim_after = -2;
 	if (w->started) {
 		pthread_mutex_lock(&w->mtx);
-		__atomic_store_n(&w->abort_flag, 1, __ATOMIC_SEQ_CST);
+		atomic_store(&w->abort_flag, 1);
 		w->quit = true;
 		pthread_cond_signal(&w->cond);
 		pthread_mutex_unlock(&w->mtx);
@@ -520,7 +510,7 @@ int facetd_worker_measure(struct facetd_worker *w, const char *sample, uint64_t 
 		const char *s = sample && *sample ? sample : w->cfg->sample.id[0] ? w->cfg->sample.id : "unnamed";
 		w->job_id = w->next_id++;
 		snprintf(w->job_sample, sizeof(w->job_sample), "%s", s);
-		__atomic_store_n(&w->abort_flag, 0, __ATOMIC_SEQ_CST);
+		atomic_store(&w->abort_flag, 0);
 		w->job = JOB_MEASURE;
 		w->running = true;
 		w->snap.state = FACETD_MEASURING;
@@ -543,7 +533,7 @@ bool facetd_worker_abort(struct facetd_worker *w)
 	pthread_mutex_lock(&w->mtx);
 	running = w->running && w->job == JOB_MEASURE;
 	if (running)
-		__atomic_store_n(&w->abort_flag, 1, __ATOMIC_SEQ_CST);
+		atomic_store(&w->abort_flag, 1);
 	pthread_mutex_unlock(&w->mtx);
 	return running;
 }

@@ -35,6 +35,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/clock.h"
 #include "common/parse.h"
 #include "drivers/camera.h"
 
@@ -84,20 +85,6 @@ struct arv_cam {
 	uint64_t st_completed, st_failures, st_underruns, st_missing;  /* of closed streams */
 	char text[512];
 };
-
-static int64_t mono_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
-
-static int64_t real_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_REALTIME, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
 
 /* Moves a GError into err; true if there was one. A control timeout
  * marks the camera dead (it stopped answering). */
@@ -455,7 +442,7 @@ static int arv_trigger(void *priv, struct facet_err *err)
 		return 0;            /* free-running: nothing to do per frame */
 	/* Frames of earlier triggers still queued are not flushed: each
 	 * carries its own trigger's time and the sequencer judges it. */
-	a->trig_ns[a->n_triggers % ARV_TRIG_RING] = mono_ns();
+	a->trig_ns[a->n_triggers % ARV_TRIG_RING] = facet_mono_ns();
 	a->n_triggers++;
 	arv_camera_software_trigger(a->camera, &ge);
 	gerr(a, &ge, err, "TriggerSoftware", &rc);
@@ -544,7 +531,7 @@ static void fill_frame(struct arv_cam *a, ArvBuffer *b, struct facet_frame *f)
 	/* A failed buffer's id says nothing (often 0): no wrap, no gap. */
 	f->sequence = ok ? unwrap_id(a, arv_buffer_get_frame_id(b)) : a->seq_base + a->last_raw_id;
 	/* Host time of arrival, moved from CLOCK_REALTIME to CLOCK_MONOTONIC. */
-	f->ts_end_ns = sys > 0 ? sys - (real_ns() - mono_ns()) : -1;
+	f->ts_end_ns = sys > 0 ? sys - (facet_real_ns() - facet_mono_ns()) : -1;
 	f->ts_start_ns = ok && a->triggered ? trigger_of(a, f->sequence) : -1;
 	f->exposure_us = 0;          /* per-frame value unknown (no chunk data) */
 	f->gain_db = a->gain_db;

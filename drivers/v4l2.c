@@ -36,6 +36,7 @@
  * frame's exposure_us is only the value last set, never inferred from
  * timing. Frames in flight: the buffers granted plus two in the sensor
  * (one exposing, one being read out). */
+#include "common/clock.h"
 #include "drivers/camera.h"
 #include "drivers/v4l2_sys.h"
 
@@ -121,13 +122,6 @@ struct v4l2_cam {
 
 	char desc[512];
 };
-
-static int64_t now_ns(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-}
 
 /* ioctl through the seam, restarted after a signal. */
 static int xioctl(struct v4l2_cam *c, unsigned long req, void *arg)
@@ -840,7 +834,7 @@ static int deliver(struct v4l2_cam *c, const struct v4l2_buffer *b, struct facet
 static int v4l2_get_frame(void *priv, int timeout_ms, struct facet_frame *f, struct facet_err *err)
 {
 	struct v4l2_cam *c = priv;
-	int64_t deadline = now_ns() + (int64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000000;
+	int64_t deadline = facet_mono_ns() + (int64_t)(timeout_ms > 0 ? timeout_ms : 0) * 1000000;
 	bool poll_error = false;
 
 	memset(f, 0, sizeof(*f));
@@ -860,7 +854,7 @@ static int v4l2_get_frame(void *priv, int timeout_ms, struct facet_frame *f, str
 		if (poll_error)
 			return facet_err_set(err, -EIO, "%s: poll reports an error but no buffer "
 					     "is ready (stream stopped by the driver?)", c->path);
-		int64_t left = deadline - now_ns();
+		int64_t left = deadline - facet_mono_ns();
 		if (left <= 0)
 			return 0;   /* FACET_FRAME_TIMEOUT */
 		struct pollfd p = { .fd = c->fd, .events = POLLIN };

@@ -1,4 +1,4 @@
-/* Perceptual colour map for previews (text is drawn with cairo, io/preview.c). Owner: io/. */
+/* Perceptual colour map for previews (text is drawn with cairo, io/preview.c). */
 #ifndef FACET_IO_COLORMAP_H
 #define FACET_IO_COLORMAP_H
 

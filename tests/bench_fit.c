@@ -1,4 +1,4 @@
-/* make bench: fit throughput and peak memory (issue 2, item 8).
+/* make bench: fit throughput and peak memory.
  *
  * usage: bench_fit CONFIG WORKDIR
  *
@@ -23,6 +23,7 @@
 #include <unistd.h>
 
 #include "config/config.h"
+#include "common/fsutil.h"
 #include "core/pipeline.h"
 #include "core/render.h"
 #include "io/frameset.h"

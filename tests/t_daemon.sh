@@ -1,5 +1,5 @@
 #!/bin/bash
-# facetd end to end in replay mode (issue 4), part 1: configuration check,
+# facetd end to end in replay mode, part 1: configuration check,
 # measure and its result directory, lights, hostile clients, retention,
 # stale and live sockets, reload. Part 2 is t_daemon_lifecycle.sh.
 # Frame sets come from tests/daemon_helper.py (the SPEC section 2 model in
@@ -95,12 +95,12 @@ conf small keep.conf '\n'
 sed -i 's/^save_frames = true/save_frames = false\nkeep_last = 3/' "$T/small/keep.conf"
 sed -i 's/^lights_timeout_s = 60/lights_timeout_s = 60\nsocket_mode = 0600/' "$T/small/keep.conf"
 mkdir -p "$T/small/results/notes"   # a user's directory: never touched
-mkdir -p "$T/small/results/.20250101T000000Z-X.tmp-Ab3dEf/frames"   # left by a kill -9
+mkdir -p "$T/small/results/.20250101T000000Z-X.tmp-facetd-Ab3dEf/frames"   # left by a kill -9
 mkdir -p "$T/small/results/.cache"
 FACETD_CLIENT_IDLE_MS=800 start small keep.conf || exit 1
 small_pid=$dpid
 check "socket_mode = 0600 applied" [ "$(stat -c %a "$S")" = 600 ]
-check "startup removes a temporary left by a killed facetd" [ ! -e "$T/small/results/.20250101T000000Z-X.tmp-Ab3dEf" ]
+check "startup removes a temporary left by a killed facetd" [ ! -e "$T/small/results/.20250101T000000Z-X.tmp-facetd-Ab3dEf" ]
 check "  but not other hidden directories" [ -d "$T/small/results/.cache" ]
 for i in 1 2 3 4 5; do "$FACET" measure --sample K$i --socket "$S" >/dev/null || bad "measure K$i"; done
 n=$(ls -d "$T"/small/results/*Z-* | wc -l)
@@ -150,8 +150,8 @@ start small keep.conf && small_pid=$dpid
 
 # --- out of file descriptors: no busy loop, recovers ------------------------
 stop $small_pid
-# 43: the archive holds 3 (database, WAL, shm) of them.
-(ulimit -n 43; FACETD_CLIENT_IDLE_MS=700 exec "$FACETD" -c "$T/small/keep.conf" 2>>"$T/small/facetd.log") &
+# 46: the archive holds 3 (database, WAL, shm), the output-directory lock 1.
+(ulimit -n 46; FACETD_CLIENT_IDLE_MS=700 exec "$FACETD" -c "$T/small/keep.conf" 2>>"$T/small/facetd.log") &
 epid=$!
 pids+=("$epid")
 for _ in $(seq 100); do "$FACET" status --socket "$S" >/dev/null 2>&1 && break; sleep 0.05; done
@@ -169,7 +169,7 @@ hpid=$!
 sleep 1.2
 cpu1=$(awk '{print $14 + $15}' /proc/$epid/stat)
 wait $hpid
-check "out of fds (ulimit -n 43, 60 clients): no busy loop ($((cpu1 - cpu0)) ticks in 1.2 s)" [ $((cpu1 - cpu0)) -lt 30 ]
+check "out of fds (ulimit -n 46, 60 clients): no busy loop ($((cpu1 - cpu0)) ticks in 1.2 s)" [ $((cpu1 - cpu0)) -lt 30 ]
 n=$(grep -c "evicting the longest-idle client" "$T/small/facetd.log")
 check "  logged once ($n)" [ "$n" -eq 1 ]
 ok_after=0

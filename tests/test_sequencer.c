@@ -15,6 +15,7 @@
 #include <time.h>
 #include <signal.h>
 #include <fcntl.h>
+#include <glob.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -347,7 +348,7 @@ static void test_abort_by_progress(void **state)
 static void test_abort_flag(void **state)
 {
 	struct env *e = *state;
-	static volatile int flag = 1;
+	static atomic_int flag = 1;
 	struct facet_acq_hooks hooks = { .abort = &flag };
 	struct facet_acq_counters c;
 	struct facet_err err = { "" };
@@ -526,7 +527,7 @@ static void test_cli_record_interrupted(void **state)
 		skip();
 	}
 	snprintf(log, sizeof(log), "%s/log", e->tmp);
-	/* 100 ms per frame: the recording takes over 2 s; SIGINT at 0.6 s. */
+	/* 100 ms per frame: the recording takes over 2 s; SIGINT 0.6 s into it. */
 	cfg = load(e, "latency=2&period_ms=100", 2, NULL);
 	facet_config_free(cfg);
 	char *rec[] = { "facet", "record", "-c", e->conf, "-o", e->out, NULL };
