@@ -8,12 +8,14 @@
   load PORT SOCK CLIENTS SECONDS   CLIENTS concurrent HTTP clients (keep-alive
                                 status requests), one live stream held open and
                                 measurements back to back, while the socket's status
-                                latency is measured; prints JSON
+                                latency is measured (by a separate process); prints JSON
+  probe SOCK SECONDS            status over the socket every 10 ms; latency percentiles
 """
 import json
 import os
 import socket
 import struct
+import subprocess
 import sys
 import threading
 import time
@@ -219,7 +221,7 @@ def load(port, sock, clients, seconds):
                 while len(body) < n:
                     body += s.recv(65536)
                 ok += head.startswith(b"HTTP/1.1 200")
-                time.sleep(0.02)
+                time.sleep(0.1)   # a polling page: 10 requests per second
             except Exception:
                 err += 1
                 s = None
@@ -252,22 +254,32 @@ def load(port, sock, clients, seconds):
     threads += [threading.Thread(target=viewer), threading.Thread(target=measurer)]
     for t in threads:
         t.start()
+    # The socket's latency is measured by another process: this one's 200
+    # threads would otherwise add their own GIL waits to every sample.
     time.sleep(1.0)   # every client connected
-    lat = []
-    states = {}
-    while time.time() < stop - 0.5:
+    probe = subprocess.run([sys.executable, __file__, "probe", sock, str(seconds - 1.5)],
+                           capture_output=True, text=True)
+    for t in threads:
+        t.join()
+    out = json.loads(probe.stdout)
+    out.update({"http_ok": counts["ok"], "http_err": counts["err"], "live_frames": live["frames"],
+                "measurements": measured["n"]})
+    print(json.dumps(out))
+
+
+def probe(sock, seconds):
+    lat, states = [], {}
+    stop = time.time() + seconds
+    while time.time() < stop:
         t0 = time.perf_counter()
         r = sock_request(sock, {"cmd": "status"})
         lat.append((time.perf_counter() - t0) * 1000)
         states[r.get("state")] = states.get(r.get("state"), 0) + 1
         time.sleep(0.01)
-    for t in threads:
-        t.join()
     lat.sort()
     p = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))]
     print(json.dumps({"samples": len(lat), "p50_ms": round(p(0.5), 2), "p99_ms": round(p(0.99), 2),
-                      "max_ms": round(lat[-1], 2), "http_ok": counts["ok"], "http_err": counts["err"],
-                      "live_frames": live["frames"], "measurements": measured["n"], "states": states}))
+                      "max_ms": round(lat[-1], 2), "states": states}))
 
 
 def main():
@@ -283,6 +295,8 @@ def main():
         return 0 if same else 1
     elif cmd == "sse":
         sse(int(sys.argv[2]), float(sys.argv[3]))
+    elif cmd == "probe":
+        probe(sys.argv[2], float(sys.argv[3]))
     elif cmd == "load":
         load(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), float(sys.argv[5]))
     return 0
