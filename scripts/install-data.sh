@@ -39,6 +39,10 @@ if [ -f "$top/config/examples/replay.conf" ]; then
 	done
 fi
 
+# The web page facetd serves ([http] web_dir defaults to this directory).
+install -d "$destdir$prefix/share/facet/web"
+install -m 0644 "$top"/web/*.html "$top"/web/*.css "$top"/web/*.js "$destdir$prefix/share/facet/web/"
+
 for page in "$top"/docs/man/*.[158]; do
 	[ -f "$page" ] || continue
 	section=${page##*.}

@@ -6,7 +6,8 @@ PKGS="build-essential g++ pkg-config make
 libpng-dev libtiff-dev libjansson-dev libinih-dev libsystemd-dev libcmocka-dev libssl-dev libusb-1.0-0-dev
 libgpiod-dev gpiod libaravis-dev aravis-tools libcamera-dev
 libopencv-core-dev libopencv-imgproc-dev libopencv-calib3d-dev
-python3 python3-numpy valgrind systemd"
+python3 python3-numpy valgrind systemd
+libmicrohttpd-dev libturbojpeg0-dev curl chromium chromium-driver python3-selenium"
 missing=""
 for p in $PKGS; do
 	dpkg-query -W -f='${Status}\n' "$p" 2>/dev/null | grep -q '^install ok installed$' || missing="$missing $p"

@@ -37,6 +37,9 @@ if [ -d "$top/config/examples" ]; then
 	"$top/scripts/install-data.sh" "$D" "$P" >/dev/null 2>&1
 	check "reinstall keeps an edited /etc/facet/facet.conf" grep -q "^# local edit" "$D/etc/facet/facet.conf"
 fi
+for f in index.html app.js app.css; do
+	check "web page file $f installed" cmp -s "$top/web/$f" "$D$P/share/facet/web/$f"
+done
 for page in "$top"/docs/man/*.[158]; do
 	[ -f "$page" ] || continue
 	s=${page##*.}
