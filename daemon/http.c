@@ -43,20 +43,56 @@ void http_headers(struct MHD_Response *r, const char *type, bool api)
 				api ? "default-src 'none'; frame-ancestors 'none'" : page_csp);
 }
 
+enum MHD_Result http_queue(struct MHD_Connection *c, unsigned status, struct MHD_Response *r,
+			   const char *type, bool api)
+{
+	enum MHD_Result ret;
+
+	http_headers(r, type, api);
+	ret = MHD_queue_response(c, status, r);
+	MHD_destroy_response(r);
+	return ret;
+}
+
+enum MHD_Result http_fd(struct MHD_Connection *c, int fd, uint64_t size, const char *type,
+			bool api)
+{
+	struct MHD_Response *r = MHD_create_response_from_fd(size, fd);
+
+	if (!r) {
+		close(fd);
+		return MHD_NO;
+	}
+	return http_queue(c, MHD_HTTP_OK, r, type, api);
+}
+
 enum MHD_Result http_buffer(struct MHD_Connection *c, unsigned status, const char *type,
 			    void *data, size_t len, bool api)
 {
 	struct MHD_Response *r = MHD_create_response_from_buffer_with_free_callback(len, data, free);
-	enum MHD_Result ret;
 
 	if (!r) {
 		free(data);
 		return MHD_NO;
 	}
-	http_headers(r, type, api);
-	ret = MHD_queue_response(c, status, r);
-	MHD_destroy_response(r);
-	return ret;
+	return http_queue(c, status, r, type, api);
+}
+
+const char *http_file_type(const char *name)
+{
+	static const struct { const char *ext, *type; } types[] = {
+		{ ".html", "text/html; charset=utf-8" }, { ".css", "text/css; charset=utf-8" },
+		{ ".js", "text/javascript; charset=utf-8" }, { ".svg", "image/svg+xml" },
+		{ ".png", "image/png" }, { ".ico", "image/x-icon" }, { ".json", "application/json" },
+		{ ".tiff", "image/tiff" }, { ".tif", "image/tiff" },
+		{ ".conf", "text/plain; charset=utf-8" }, { ".txt", "text/plain; charset=utf-8" },
+	};
+	const char *dot = strrchr(name, '.');
+
+	for (size_t i = 0; dot && i < sizeof(types) / sizeof(types[0]); i++)
+		if (!strcmp(dot, types[i].ext))
+			return types[i].type;
+	return NULL;
 }
 
 enum MHD_Result http_json(struct MHD_Connection *c, unsigned status, json_t *o)
@@ -168,44 +204,23 @@ static enum MHD_Result unauthorized(struct facetd_http *h, struct MHD_Connection
 	struct MHD_Response *r;
 	static const char body[] = "{\"ok\":false,\"error\":\"a bearer token is required "
 				   "(Authorization: Bearer TOKEN)\"}\n";
-	enum MHD_Result ret;
 
 	h->unauthorized++;
 	r = MHD_create_response_from_buffer(sizeof(body) - 1, (void *)body, MHD_RESPMEM_PERSISTENT);
 	if (!r)
 		return MHD_NO;
-	http_headers(r, "application/json", true);
 	MHD_add_response_header(r, "WWW-Authenticate", "Bearer realm=\"facet\"");
-	ret = MHD_queue_response(c, MHD_HTTP_UNAUTHORIZED, r);
-	MHD_destroy_response(r);
-	return ret;
+	return http_queue(c, MHD_HTTP_UNAUTHORIZED, r, "application/json", true);
 }
 
 /* --- the page's files ---------------------------------------------------------- */
 
-static const char *file_type(const char *name)
-{
-	static const struct { const char *ext, *type; } types[] = {
-		{ ".html", "text/html; charset=utf-8" }, { ".css", "text/css; charset=utf-8" },
-		{ ".js", "text/javascript; charset=utf-8" }, { ".svg", "image/svg+xml" },
-		{ ".png", "image/png" }, { ".ico", "image/x-icon" },
-	};
-	const char *dot = strrchr(name, '.');
-
-	for (size_t i = 0; dot && i < sizeof(types) / sizeof(types[0]); i++)
-		if (!strcmp(dot, types[i].ext))
-			return types[i].type;
-	return NULL;
-}
-
 /* Only plain names of known types directly in web_dir. */
 static enum MHD_Result static_file(struct facetd_http *h, struct MHD_Connection *c, const char *url)
 {
-	const char *name = strcmp(url, "/") ? url + 1 : "index.html", *type = file_type(name);
+	const char *name = strcmp(url, "/") ? url + 1 : "index.html", *type = http_file_type(name);
 	char path[FACET_PATH_MAX + 256];
-	struct MHD_Response *r;
 	struct stat st;
-	enum MHD_Result ret;
 	int fd;
 
 	if (!type || name[0] == '.' || strspn(name, "abcdefghijklmnopqrstuvwxyz"
@@ -218,15 +233,7 @@ static enum MHD_Result static_file(struct facetd_http *h, struct MHD_Connection 
 			close(fd);
 		return http_error(c, MHD_HTTP_NOT_FOUND, "no such page: %.100s", url);
 	}
-	r = MHD_create_response_from_fd((uint64_t)st.st_size, fd);
-	if (!r) {
-		close(fd);
-		return MHD_NO;
-	}
-	http_headers(r, type, false);
-	ret = MHD_queue_response(c, MHD_HTTP_OK, r);
-	MHD_destroy_response(r);
-	return ret;
+	return http_fd(c, fd, (uint64_t)st.st_size, type, false);
 }
 
 /* --- dispatch ------------------------------------------------------------------ */

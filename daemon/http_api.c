@@ -126,29 +126,13 @@ static enum MHD_Result list(struct facetd_http *h, struct MHD_Connection *c)
 	return http_json(c, MHD_HTTP_OK, o);
 }
 
-static const char *result_type(const char *name)
-{
-	static const struct { const char *ext, *type; } types[] = {
-		{ ".json", "application/json" }, { ".png", "image/png" },
-		{ ".tiff", "image/tiff" }, { ".tif", "image/tiff" },
-		{ ".conf", "text/plain; charset=utf-8" }, { ".txt", "text/plain; charset=utf-8" },
-	};
-	const char *dot = strrchr(name, '.');
-
-	for (size_t i = 0; dot && i < sizeof(types) / sizeof(types[0]); i++)
-		if (!strcmp(dot, types[i].ext))
-			return types[i].type;
-	return "application/octet-stream";
-}
-
 /* /api/v1/measurements/ID[/NAME]: NAME is one plain file of that result. */
 static enum MHD_Result result_file(struct facetd_http *h, struct MHD_Connection *c, const char *rest)
 {
 	const char *slash = strchr(rest, '/'), *name = slash ? slash + 1 : "report.json";
+	const char *type = http_file_type(name);
 	char id[256];
-	struct MHD_Response *r;
 	struct stat st;
-	enum MHD_Result ret;
 	int dfd, fd;
 
 	if ((slash ? (size_t)(slash - rest) : strlen(rest)) >= sizeof(id))
@@ -165,14 +149,11 @@ static enum MHD_Result result_file(struct facetd_http *h, struct MHD_Connection 
 	if (fd < 0)
 		return http_error(c, MHD_HTTP_NOT_FOUND, "measurement %.200s has no file %.200s", id,
 				  name);
-	if (fstat(fd, &st) < 0 || !(r = MHD_create_response_from_fd((uint64_t)st.st_size, fd))) {
+	if (fstat(fd, &st) < 0) {
 		close(fd);
 		return MHD_NO;
 	}
-	http_headers(r, result_type(name), true);
-	ret = MHD_queue_response(c, MHD_HTTP_OK, r);
-	MHD_destroy_response(r);
-	return ret;
+	return http_fd(c, fd, (uint64_t)st.st_size, type ? type : "application/octet-stream", true);
 }
 
 enum MHD_Result http_api(struct facetd_http *h, struct MHD_Connection *c, const char *url,

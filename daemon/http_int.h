@@ -53,6 +53,14 @@ struct http_req {
 /* Sets Content-Type and the headers every answer carries; no-store on the
  * API, the page's Content-Security-Policy otherwise. */
 void http_headers(struct MHD_Response *r, const char *type, bool api);
+/* Adds the headers, queues and drops the caller's reference. */
+enum MHD_Result http_queue(struct MHD_Connection *c, unsigned status, struct MHD_Response *r,
+			   const char *type, bool api);
+/* 200 with the file fd (closed in every case). */
+enum MHD_Result http_fd(struct MHD_Connection *c, int fd, uint64_t size, const char *type,
+			bool api);
+/* Content-Type by file name ending, NULL when unknown. */
+const char *http_file_type(const char *name);
 enum MHD_Result http_json(struct MHD_Connection *c, unsigned status, json_t *o);
 enum MHD_Result http_error(struct MHD_Connection *c, unsigned status, const char *fmt, ...)
 	__attribute__((format(printf, 3, 4)));

@@ -175,10 +175,8 @@ static enum MHD_Result stream_start(struct facetd_http *h, struct MHD_Connection
 		h->n_live++;
 		h->n_live_overlay += s->overlay;
 	}
-	http_headers(r, type, true);
 	MHD_add_response_header(r, "X-Accel-Buffering", "no");
-	ret = MHD_queue_response(c, MHD_HTTP_OK, r);
-	MHD_destroy_response(r);
+	ret = http_queue(c, MHD_HTTP_OK, r, type, true);
 	update_live_timer(h);
 	return ret;
 }

@@ -7,19 +7,20 @@
   sse PORT SECONDS              reads the event stream; prints the event names, one a line
   load PORT SOCK CLIENTS SECONDS   CLIENTS concurrent HTTP clients (keep-alive
                                 status requests), one live stream held open and
-                                measurements back to back, while the socket's status
-                                latency is measured (by a separate process); prints JSON
+                                measurements back to back (over SOCK); prints JSON
   probe SOCK SECONDS            status over the socket every 10 ms; latency percentiles
 """
 import json
 import os
 import socket
 import struct
-import subprocess
 import sys
 import threading
 import time
 import zlib
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from daemon_helper import request  # noqa: E402
 
 
 def http_get_stream(port, path):
@@ -184,21 +185,6 @@ def sse(port, seconds):
     s.close()
 
 
-def sock_request(path, obj):
-    s = socket.socket(socket.AF_UNIX)
-    s.settimeout(10)
-    s.connect(path)
-    s.sendall((json.dumps(obj) + "\n").encode())
-    buf = b""
-    while not buf.endswith(b"\n"):
-        d = s.recv(65536)
-        if not d:
-            break
-        buf += d
-    s.close()
-    return json.loads(buf)
-
-
 def load(port, sock, clients, seconds):
     stop = time.time() + seconds
     counts = {"ok": 0, "err": 0}
@@ -247,24 +233,17 @@ def load(port, sock, clients, seconds):
 
     def measurer():
         while time.time() < stop - 1:
-            r = sock_request(sock, {"cmd": "measure", "sample": "load", "wait": True})
+            r = request(sock, {"cmd": "measure", "sample": "load", "wait": True}, 600)
             measured["n"] += bool(r.get("ok"))
 
     threads = [threading.Thread(target=client) for _ in range(clients)]
     threads += [threading.Thread(target=viewer), threading.Thread(target=measurer)]
     for t in threads:
         t.start()
-    # The socket's latency is measured by another process: this one's 200
-    # threads would otherwise add their own GIL waits to every sample.
-    time.sleep(1.0)   # every client connected
-    probe = subprocess.run([sys.executable, __file__, "probe", sock, str(seconds - 1.5)],
-                           capture_output=True, text=True)
     for t in threads:
         t.join()
-    out = json.loads(probe.stdout)
-    out.update({"http_ok": counts["ok"], "http_err": counts["err"], "live_frames": live["frames"],
-                "measurements": measured["n"]})
-    print(json.dumps(out))
+    print(json.dumps({"http_ok": counts["ok"], "http_err": counts["err"],
+                      "live_frames": live["frames"], "measurements": measured["n"]}))
 
 
 def probe(sock, seconds):
@@ -272,7 +251,7 @@ def probe(sock, seconds):
     stop = time.time() + seconds
     while time.time() < stop:
         t0 = time.perf_counter()
-        r = sock_request(sock, {"cmd": "status"})
+        r = request(sock, {"cmd": "status"})
         lat.append((time.perf_counter() - t0) * 1000)
         states[r.get("state")] = states.get(r.get("state"), 0) + 1
         time.sleep(0.01)

@@ -86,7 +86,7 @@ h=$(timeout 1 curl -s -D - -o /dev/null "$U/api/v1/live.mjpg?overlay=saturation"
 check "  multipart/x-mixed-replace" re "$h" 'Content-Type: multipart/x-mixed-replace; boundary=facetframe'
 
 # measure: 202, 409 while busy, abort
-$HH sse "$port" 25 >"$T/events" &
+$HH sse "$port" 600 >"$T/events" &
 sse_pid=$!
 sleep 0.5
 r=$(code -X POST -d '{"sample":"S1"}' "$U/api/v1/measure"); id=$(jget id <"$T/body")
