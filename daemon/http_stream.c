@@ -52,9 +52,11 @@ static void stream_append(struct http_stream *s, const void *data, size_t n)
 	if (s->len + n > s->cap) {
 		size_t cap = s->cap ? s->cap : 65536;
 		char *p;
-		memmove(s->buf, s->buf + s->off, s->len - s->off);
-		s->len -= s->off;
-		s->off = 0;
+		if (s->off > 0) {
+			memmove(s->buf, s->buf + s->off, s->len - s->off);
+			s->len -= s->off;
+			s->off = 0;
+		}
 		while (cap < s->len + n)
 			cap *= 2;
 		if (cap != s->cap) {

@@ -178,6 +178,22 @@ r=$(code "$U/metrics"); check "  /metrics without it: 401 ($r)" re "$r" '^401'
 r=$(code "$U/api/v1/live.mjpg"); check "  live.mjpg without it: 401 ($r)" re "$r" '^401'
 r=$(code "$U/"); check "  the page itself needs none (it asks): 200 ($r)" re "$r" '^200'
 stop "$dpid"
+
+# --- TLS -----------------------------------------------------------------------------
+if command -v openssl >/dev/null; then
+	openssl req -x509 -newkey rsa:2048 -nodes -keyout "$T/b/key.pem" -out "$T/b/cert.pem" -days 2 \
+		-subj /CN=127.0.0.1 >/dev/null 2>&1
+	port=$(free_port)
+	http_conf b s.conf "$port" "tls_cert = $T/b/cert.pem\ntls_key = $T/b/key.pem\n"
+	start b s.conf || exit 1
+	r=$(curl -s --cacert "$T/b/cert.pem" -o "$T/body" -w '%{http_code}' "https://127.0.0.1:$port/api/v1/status")
+	check "TLS: status over https with the certificate: 200 ($r)" [ "$r" = 200 ]
+	r=$(curl -s -o /dev/null -w '%{http_code}' "http://127.0.0.1:$port/api/v1/status")
+	check "  plain http to it gets no answer ($r)" [ "$r" != 200 ]
+	stop "$dpid"
+else
+	echo "SKIP: no openssl for the TLS check"
+fi
 printf 'short\n' >"$T/b/token"
 "$FACETD" -c "$T/b/g.conf" 2>"$T/b/short.log"; rc=$?
 check "a token shorter than 16 characters: refuses to start (rc $rc)" rc_and $rc 1 grep -q 'at least 16 characters' "$T/b/short.log"
