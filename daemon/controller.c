@@ -186,11 +186,22 @@ static void handle_open_result(struct facetd_ctl *d, const struct facetd_snapsho
 
 /* --- reload ------------------------------------------------------------ */
 
+static bool http_changed(const struct facet_http_cfg *a, const struct facet_http_cfg *b)
+{
+	return strcmp(a->listen, b->listen) || strcmp(a->token_file, b->token_file) ||
+	       strcmp(a->tls_cert, b->tls_cert) || strcmp(a->tls_key, b->tls_key) ||
+	       strcmp(a->web_dir, b->web_dir) || a->live_fps != b->live_fps ||
+	       a->max_connections != b->max_connections;
+}
+
 static void apply_config(struct facetd_ctl *d, struct facet_config *cfg)
 {
 	if (strcmp(cfg->daemon.socket, d->cfg->daemon.socket))
 		log_warn("[daemon] socket changed to %s: takes effect at the next restart",
 			 cfg->daemon.socket);
+	if (http_changed(&cfg->http, &d->cfg->http) || strcmp(cfg->camera.device, d->cfg->camera.device))
+		log_warn("[http] or the replay frame set changed: the HTTP server and live view "
+			 "take it at the next restart");
 	facet_config_free(d->cfg);
 	d->cfg = cfg;
 	account_light(d, -1);   /* the rig is reopened with every LED off */
