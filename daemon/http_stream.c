@@ -218,13 +218,17 @@ static void broadcast(struct facetd_http *h, const char *name, json_t *data)
 enum MHD_Result http_events(struct facetd_http *h, struct MHD_Connection *c)
 {
 	struct http_stream *s = calloc(1, sizeof(*s));
+	json_t *st;
 	char *text;
 
 	if (!s)
 		return MHD_NO;
 	s->kind = STREAM_EVENTS;
 	stream_append(s, "retry: 2000\n\n", 13);
-	if ((text = json_dumps(facetd_status_json(h->ctl), JSON_COMPACT | JSON_ENSURE_ASCII))) {
+	st = facetd_status_json(h->ctl);
+	text = json_dumps(st, JSON_COMPACT | JSON_ENSURE_ASCII);
+	json_decref(st);
+	if (text) {
 		event_to(s, "state", text);
 		free(text);
 	}
