@@ -72,7 +72,7 @@ cpid=$!
 for _ in $(seq 100); do
 	grep -qE '"state":"(measuring|fitting)"' <("$FACET" status --json --socket "$BS") && break; sleep 0.01
 done
-sleep 0.2
+# At once: on an idle machine the 400x300 measurement ends within 0.2 s.
 t0=$(date +%s%N)
 kill -TERM $big_pid
 wait $big_pid; rc=$?
