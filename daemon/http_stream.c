@@ -52,9 +52,11 @@ static void stream_append(struct http_stream *s, const void *data, size_t n)
 	if (s->len + n > s->cap) {
 		size_t cap = s->cap ? s->cap : 65536;
 		char *p;
-		memmove(s->buf, s->buf + s->off, s->len - s->off);
-		s->len -= s->off;
-		s->off = 0;
+		if (s->off > 0) {
+			memmove(s->buf, s->buf + s->off, s->len - s->off);
+			s->len -= s->off;
+			s->off = 0;
+		}
 		while (cap < s->len + n)
 			cap *= 2;
 		if (cap != s->cap) {
@@ -175,10 +177,8 @@ static enum MHD_Result stream_start(struct facetd_http *h, struct MHD_Connection
 		h->n_live++;
 		h->n_live_overlay += s->overlay;
 	}
-	http_headers(r, type, true);
 	MHD_add_response_header(r, "X-Accel-Buffering", "no");
-	ret = MHD_queue_response(c, MHD_HTTP_OK, r);
-	MHD_destroy_response(r);
+	ret = http_queue(c, MHD_HTTP_OK, r, type, true);
 	update_live_timer(h);
 	return ret;
 }
@@ -218,13 +218,17 @@ static void broadcast(struct facetd_http *h, const char *name, json_t *data)
 enum MHD_Result http_events(struct facetd_http *h, struct MHD_Connection *c)
 {
 	struct http_stream *s = calloc(1, sizeof(*s));
+	json_t *st;
 	char *text;
 
 	if (!s)
 		return MHD_NO;
 	s->kind = STREAM_EVENTS;
 	stream_append(s, "retry: 2000\n\n", 13);
-	if ((text = json_dumps(facetd_status_json(h->ctl), JSON_COMPACT | JSON_ENSURE_ASCII))) {
+	st = facetd_status_json(h->ctl);
+	text = json_dumps(st, JSON_COMPACT | JSON_ENSURE_ASCII);
+	json_decref(st);
+	if (text) {
 		event_to(s, "state", text);
 		free(text);
 	}

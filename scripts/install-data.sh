@@ -31,6 +31,7 @@ tmpfilesdir="$destdir$prefix/lib/tmpfiles.d"
 udevdir="$destdir$prefix/lib/udev/rules.d"
 mandir="$destdir$prefix/share/man"
 docdir="$destdir$prefix/share/doc/facet"
+webdir="$destdir$prefix/share/facet/web"
 exdir_final="$prefix/share/doc/facet/examples"   # as the installed system sees it
 confdir="$destdir/etc/facet"
 docs="README.md docs/bench-setup.md docs/protocol.md docs/config.md docs/formats.md
@@ -79,6 +80,10 @@ do_install() {
 		mv "$confdir/facet.conf.tmp" "$confdir/facet.conf"
 	fi
 
+	# The web page facetd serves ([http] web_dir defaults to this directory).
+	install -d "$webdir"
+	install -m 0644 "$top"/web/*.html "$top"/web/*.css "$top"/web/*.js "$webdir/"
+
 	for page in "$top"/docs/man/*.[158]; do
 		[ -f "$page" ] || continue
 		section=${page##*.}
@@ -106,7 +111,8 @@ do_uninstall() {
 		rm -f "$mandir/man${page##*.}/$(basename "$page")"
 		prune "$mandir/man${page##*.}"
 	done
-	rm -rf "$docdir"
+	rm -rf "$docdir" "$webdir"
+	prune "$destdir$prefix/share/facet"
 	if [ -f "$confdir/facet.conf" ]; then
 		if etc_conf | cmp -s - "$confdir/facet.conf"; then
 			rm -f "$confdir/facet.conf"

@@ -9,7 +9,8 @@ libgpiod-dev gpiod libaravis-dev aravis-tools libcamera-dev
 libopencv-core-dev libopencv-imgproc-dev libopencv-calib3d-dev
 python3 python3-numpy valgrind systemd
 clang libclang-rt-14-dev
-libsqlite3-dev sqlite3 libmosquitto-dev mosquitto mosquitto-clients python3-tifffile"
+libsqlite3-dev sqlite3 libmosquitto-dev mosquitto mosquitto-clients python3-tifffile
+libmicrohttpd-dev libturbojpeg0-dev curl chromium chromium-driver python3-selenium"
 missing=""
 for p in $PKGS; do
 	dpkg-query -W -f='${Status}\n' "$p" 2>/dev/null | grep -q '^install ok installed$' || missing="$missing $p"

@@ -7,8 +7,8 @@
   sse PORT SECONDS              reads the event stream; prints the event names, one a line
   load PORT SOCK CLIENTS SECONDS   CLIENTS concurrent HTTP clients (keep-alive
                                 status requests), one live stream held open and
-                                measurements back to back, while the socket's status
-                                latency is measured; prints JSON
+                                measurements back to back (over SOCK); prints JSON
+  probe SOCK SECONDS            status over the socket every 10 ms; latency percentiles
 """
 import json
 import os
@@ -18,6 +18,9 @@ import sys
 import threading
 import time
 import zlib
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from daemon_helper import request  # noqa: E402
 
 
 def http_get_stream(port, path):
@@ -182,21 +185,6 @@ def sse(port, seconds):
     s.close()
 
 
-def sock_request(path, obj):
-    s = socket.socket(socket.AF_UNIX)
-    s.settimeout(10)
-    s.connect(path)
-    s.sendall((json.dumps(obj) + "\n").encode())
-    buf = b""
-    while not buf.endswith(b"\n"):
-        d = s.recv(65536)
-        if not d:
-            break
-        buf += d
-    s.close()
-    return json.loads(buf)
-
-
 def load(port, sock, clients, seconds):
     stop = time.time() + seconds
     counts = {"ok": 0, "err": 0}
@@ -219,7 +207,7 @@ def load(port, sock, clients, seconds):
                 while len(body) < n:
                     body += s.recv(65536)
                 ok += head.startswith(b"HTTP/1.1 200")
-                time.sleep(0.02)
+                time.sleep(0.1)   # a polling page: 10 requests per second
             except Exception:
                 err += 1
                 s = None
@@ -245,29 +233,32 @@ def load(port, sock, clients, seconds):
 
     def measurer():
         while time.time() < stop - 1:
-            r = sock_request(sock, {"cmd": "measure", "sample": "load", "wait": True})
+            r = request(sock, {"cmd": "measure", "sample": "load", "wait": True}, 600)
             measured["n"] += bool(r.get("ok"))
 
     threads = [threading.Thread(target=client) for _ in range(clients)]
     threads += [threading.Thread(target=viewer), threading.Thread(target=measurer)]
     for t in threads:
         t.start()
-    time.sleep(1.0)   # every client connected
-    lat = []
-    states = {}
-    while time.time() < stop - 0.5:
+    for t in threads:
+        t.join()
+    print(json.dumps({"http_ok": counts["ok"], "http_err": counts["err"],
+                      "live_frames": live["frames"], "measurements": measured["n"]}))
+
+
+def probe(sock, seconds):
+    lat, states = [], {}
+    stop = time.time() + seconds
+    while time.time() < stop:
         t0 = time.perf_counter()
-        r = sock_request(sock, {"cmd": "status"})
+        r = request(sock, {"cmd": "status"})
         lat.append((time.perf_counter() - t0) * 1000)
         states[r.get("state")] = states.get(r.get("state"), 0) + 1
         time.sleep(0.01)
-    for t in threads:
-        t.join()
     lat.sort()
     p = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))]
     print(json.dumps({"samples": len(lat), "p50_ms": round(p(0.5), 2), "p99_ms": round(p(0.99), 2),
-                      "max_ms": round(lat[-1], 2), "http_ok": counts["ok"], "http_err": counts["err"],
-                      "live_frames": live["frames"], "measurements": measured["n"], "states": states}))
+                      "max_ms": round(lat[-1], 2), "states": states}))
 
 
 def main():
@@ -283,6 +274,8 @@ def main():
         return 0 if same else 1
     elif cmd == "sse":
         sse(int(sys.argv[2]), float(sys.argv[3]))
+    elif cmd == "probe":
+        probe(sys.argv[2], float(sys.argv[3]))
     elif cmd == "load":
         load(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), float(sys.argv[5]))
     return 0
