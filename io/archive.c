@@ -168,7 +168,10 @@ static int open_readwrite(struct facet_archive *a, struct facet_err *err)
 				     a->db ? sqlite3_errmsg(a->db) : sqlite3_errstr(rc));
 	sqlite3_busy_timeout(a->db, BUSY_TIMEOUT_MS);
 	if ((r = exec(a, "PRAGMA journal_mode = WAL", "WAL mode", err)) < 0 ||
-	    (r = exec(a, "PRAGMA synchronous = FULL", "synchronous", err)) < 0)
+	    (r = exec(a, "PRAGMA synchronous = FULL", "synchronous", err)) < 0 ||
+	    /* Small and rarely read: a 256 KiB page cache keeps a daemon that
+	     * runs for months flat in memory (the default is 2 MiB). */
+	    (r = exec(a, "PRAGMA cache_size = -256", "cache size", err)) < 0)
 		return r;
 	return migrate(a, err);
 }

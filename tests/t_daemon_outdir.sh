@@ -40,7 +40,9 @@ check "facet fit still in flight when facetd started (temporary $(basename "${fi
 	[ -n "$fit_tmp" -a "$running" -eq 1 ]
 check "facetd removed its stale temporary" [ ! -e "$D/.20250101T000000Z-X.tmp-facetd-Ab3dEf" ]
 check "  but not facet fit's temporary (stale or in flight)" [ -d "$D/.old.tmp-fit-Ab3dEf" ]
-check "the lock leaves no file in the directory" [ -z "$(ls -A "$D" | grep -v -e fitres -e '^\.old\.tmp-fit-')" ]
+# (the archive, facet.db with its WAL files, is the only file facetd adds)
+check "the lock leaves no file in the directory" \
+	[ -z "$(ls -A "$D" | grep -v -e fitres -e '^\.old\.tmp-fit-' -e '^facet\.db\(-wal\|-shm\)\?$')" ]
 
 "$FACETD" -c "$T/b/facet.conf" 2>"$T/b/facetd.log"; rc=$?
 msg=$(grep -m1 'in use by another facetd' "$T/b/facetd.log")
