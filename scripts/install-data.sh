@@ -35,7 +35,8 @@ webdir="$destdir$prefix/share/facet/web"
 exdir_final="$prefix/share/doc/facet/examples"   # as the installed system sees it
 confdir="$destdir/etc/facet"
 docs="README.md docs/bench-setup.md docs/protocol.md docs/config.md docs/formats.md
-docs/calibration.md docs/daemon.md docs/physics.md docs/fit.md docs/acquisition.md"
+docs/calibration.md docs/daemon.md docs/physics.md docs/fit.md docs/acquisition.md
+docs/http.md docs/fleet.md docs/contract.md docs/architecture.md docs/bench-test.md"
 
 # The /etc/facet/facet.conf this installation writes: the replay example
 # reading the frame set from the examples directory.

@@ -18,7 +18,7 @@ wait_state "$S" idle
 
 # --- D1: replies that used to be unbuildable --------------------------------
 br=$($HH badreply "$S")
-want='bad request: unknown cmd "a'$($PY -c 'print("\u00e9" * 31, end="")')'" (status, measure, abort, lights, reload)'
+want='bad request: unknown cmd "a'$($PY -c 'print("\u00e9" * 31, end="")')'" (status, measure, abort, lights, reload, history, show)'
 check "D1 unknown cmd with a cut UTF-8 character: the exact error, cut on a character boundary" \
 	[ "$(echo "$br" | jget unknown_cmd.0.error)" = "$want" ]
 for k in unknown_cmd light_name light_name_odd measure_sample; do
@@ -66,7 +66,22 @@ out=$(timeout 10 "$FACET" measure --sample F1 --json --socket "$S" 2>&1); rc=$?
 dt=$(( $(ms) - t0 ))
 fifo_failed() { [ "$dt" -lt 5000 ] && [ "$rc" -eq 1 ] && grep -q "$victim: a FIFO, not a regular file" <<<"$out"; }
 check "D5 FIFO frame: measurement fails within 5 s naming the file ($dt ms, rc $rc)" fifo_failed
-check "D5   daemon idle and answering after it" wait_state "$S" idle 40
+# The replay "camera" failed while recording: facetd drops it and reopens
+# it, which fails naming the file until the set is repaired (a fault, as
+# for any camera that stops working); either way it keeps answering.
+idle_or_fault_naming() {
+	local st
+	for _ in $(seq 40); do
+		st=$("$FACET" status --json --socket "$S" 2>/dev/null) || return 1
+		case "$(jget state <<<"$st")" in
+		idle) return 0 ;;
+		fault) jget fault <<<"$st" | grep -q "$victim" && return 0 ;;
+		esac
+		sleep 0.1
+	done
+	return 1
+}
+check "D5   daemon answering after it: idle, or a fault naming the file" idle_or_fault_naming
 t0=$(ms); stop $pid; dt=$(( $(ms) - t0 ))
 check "D5   SIGTERM: exit within 2 s ($dt ms)" [ $dt -lt 2000 ]
 # (b) there at start: the rig does not open; status says why, naming it

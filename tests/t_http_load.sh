@@ -4,6 +4,11 @@
 # measurements back to back, while the control socket's status latency is
 # measured from another process: p99 must stay <= 50 ms.
 . "$(dirname "$0")/daemon_lib.sh"
+# A latency figure is facetd's own: sanitizers slow its loop several times.
+if nm "$FACETD" 2>/dev/null | grep -q __asan_init || nm -D "$FACETD" 2>/dev/null | grep -q __asan_init; then
+	echo "SKIP: latency under load is measured on the plain build, not on $FACETD (sanitized)"
+	exit 77
+fi
 HH="$PY $top/tests/http_helper.py"
 gen b 320 240 8
 port=$(free_port)

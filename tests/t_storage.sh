@@ -17,7 +17,9 @@ trap 'umount -l "$M" 2>/dev/null; cleanup' EXIT
 gen small 64 48 6 || { echo "generator failed"; exit 1; }
 S=$T/small/facetd.sock
 conf small facet.conf '\n'
-sed -i "s#^directory = .*#directory = $M/results#" "$T/small/facet.conf"
+# The archive lives off the small filesystem: a database open for writing
+# would keep the kernel from remounting it read-only below.
+sed -i "s#^directory = .*#directory = $M/results\ndatabase = $T/facet.db#" "$T/small/facet.conf"
 start small facet.conf || exit 1
 pid=$dpid
 wait_state "$S" idle
