@@ -142,6 +142,18 @@ int facet_arg_double(const struct facet_opt *o, const char *arg, double *out)
 	return 0;
 }
 
+int facet_arg_text(const struct facet_opt *o, const char *arg)
+{
+	size_t bad = 0;
+
+	if (!facet_utf8_valid(arg, strlen(arg), &bad))
+		return facet_usage_error("--%s: not valid UTF-8 (byte 0x%02x at offset %zu)", o->name,
+					 (unsigned char)arg[bad], bad);
+	if (facet_has_ctrl(arg))
+		return facet_usage_error("--%s: contains a control character", o->name);
+	return 0;
+}
+
 int facet_arg_double_range(const struct facet_opt *o, const char *arg, double lo, double hi,
 			   double *out)
 {

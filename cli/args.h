@@ -138,6 +138,8 @@ void facet_json_print(const json_t *obj);
 /* Checked option values; on a bad value print "facet NAME: --OPT: ..." and
  * return 2, else 0. */
 int facet_arg_double(const struct facet_opt *o, const char *arg, double *out);
+/* Text that ends up in JSON (a sample id): valid UTF-8, no control characters. */
+int facet_arg_text(const struct facet_opt *o, const char *arg);
 int facet_arg_double_range(const struct facet_opt *o, const char *arg, double lo, double hi,
 			   double *out);
 int facet_arg_long(const struct facet_opt *o, const char *arg, long lo, long hi, long *out);

@@ -55,7 +55,7 @@ static int on_opt(void *ctx, const struct facet_opt *o, const char *arg)
 	switch (o->key) {
 	case OPT_SOCKET: c->socket = arg; return 0;
 	case 'c': c->config = arg; return 0;
-	case OPT_SAMPLE: c->sample = arg; return 0;
+	case OPT_SAMPLE: c->sample = arg; return facet_arg_text(o, arg);
 	case OPT_NO_WAIT: c->no_wait = true; return 0;
 	case 'q': c->quiet = true; return 0;
 	}

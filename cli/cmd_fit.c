@@ -57,7 +57,7 @@ static int on_opt(void *ctx, const struct facet_opt *o, const char *arg)
 	case 'i': a->in = arg; return 0;
 	case 'o': a->out = arg; return 0;
 	case 'c': a->conf = arg; return 0;
-	case OPT_SAMPLE: a->sample = arg; return 0;
+	case OPT_SAMPLE: a->sample = arg; return facet_arg_text(o, arg);
 	case 'q': a->quiet = true; return 0;
 	}
 	return facet_args_bad_option(o);
@@ -96,6 +96,8 @@ int facet_cmd_fit(int argc, char **argv)
 		return facet_usage_error("unexpected argument '%s'", argv[next]);
 	if (!a.in || !a.out)
 		return facet_usage_error("%s is required", !a.in ? "-i FRAMESET" : "-o OUTDIR");
+	if (!a.in[0] || !a.out[0])   /* refused before any work, not after the fit */
+		return facet_usage_error("%s: empty path", !a.in[0] ? "-i" : "-o");
 	if (a.conf && facet_cli_load_config(a.conf, &cfg) < 0)
 		return FACET_EXIT_FAILURE;
 

@@ -1,6 +1,8 @@
 #include "common/fsutil.h"
 
+#include <dirent.h>
 #include <errno.h>
+#include <limits.h>
 #include <fcntl.h>
 #include <ftw.h>
 #include <stdio.h>
@@ -25,7 +27,7 @@ static int split_path(const char *path, char *parent, size_t plen, const char **
 	if (!slash) {
 		snprintf(parent, plen, ".");
 		*base = path;
-		return 0;
+		return *path ? 0 : -EINVAL;
 	}
 	if ((size_t)(slash - path) >= plen)
 		return -ENAMETOOLONG;
@@ -97,6 +99,26 @@ static int make_locked(struct facet_tmpdir *t, const char *pattern)
 	return -EAGAIN;
 }
 
+/* Removes the temporaries of final name base by this producer that a
+ * killed process left in parent (unlocked ones: a live writer holds its
+ * lock). Best effort: what cannot be removed stays. */
+static void remove_own_stale(const char *parent, const char *base, const char *producer)
+{
+	char prefix[NAME_MAX + 64], path[PATH_MAX];
+	size_t n;
+	struct dirent *e;
+	DIR *dir;
+
+	n = (size_t)snprintf(prefix, sizeof(prefix), ".%s" TMP_TAG "%s-", base, producer);
+	if (n >= sizeof(prefix) || !(dir = opendir(parent)))
+		return;
+	while ((e = readdir(dir)))
+		if (strlen(e->d_name) == n + TMP_RANDOM && !strncmp(e->d_name, prefix, n) &&
+		    (size_t)snprintf(path, sizeof(path), "%s/%s", parent, e->d_name) < sizeof(path))
+			facet_tmpdir_remove_stale(path);
+	closedir(dir);
+}
+
 int facet_tmpdir_create(struct facet_tmpdir *t, const char *final_dir, const char *producer,
 			struct facet_err *err)
 {
@@ -107,9 +129,14 @@ int facet_tmpdir_create(struct facet_tmpdir *t, const char *final_dir, const cha
 
 	t->fd = -1;
 	t->path[0] = '\0';
-	if ((size_t)snprintf(t->final, sizeof(t->final), "%s", final_dir) >= sizeof(t->final) ||
-	    split_path(final_dir, parent, sizeof(parent), &base) < 0)
+	if ((size_t)snprintf(t->final, sizeof(t->final), "%s", final_dir) >= sizeof(t->final))
 		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
+	r = split_path(final_dir, parent, sizeof(parent), &base);
+	if (r == -EINVAL || (r == 0 && (!strcmp(base, ".") || !strcmp(base, ".."))))
+		return facet_err_set(err, -EINVAL, "\"%s\": not the name of a directory to create",
+				     final_dir);
+	if (r < 0)
+		return facet_err_set(err, r, "%s: path too long", final_dir);
 	if (lstat(final_dir, &st) == 0)
 		return facet_err_set(err, -EEXIST, "%s: already exists (results are never overwritten)",
 				     final_dir);
@@ -119,6 +146,7 @@ int facet_tmpdir_create(struct facet_tmpdir *t, const char *final_dir, const cha
 	if ((size_t)snprintf(pattern, sizeof(pattern), "%s/.%s" TMP_TAG "%s-XXXXXX", parent, base,
 			     producer) >= sizeof(pattern))
 		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", final_dir);
+	remove_own_stale(parent, base, producer);
 	r = make_locked(t, pattern);
 	if (r < 0)
 		return facet_err_set(err, r, "%s: cannot create temporary directory: %s", pattern,

@@ -78,6 +78,32 @@ fi
 # Usage errors exit 2.
 "$B/facet" fit -i "$T/good" 2>/dev/null
 if [ $? -eq 2 ]; then pass=$((pass + 1)); echo "ok   usage"; else fail=$((fail + 1)); echo "FAIL usage"; fi
+# An empty -o is refused before any work (it used to fail after the fit),
+# leaving nothing in the working directory.
+(cd "$T" && "$B/facet" fit -i "$T/good" -o "" --quiet >"$T/stdout" 2>"$T/stderr"); rc=$?
+if [ $rc -eq 2 ] && grep -q '^facet fit: -o: empty path' "$T/stderr" && ! grep -q . "$T/stdout" &&
+	[ -z "$(find "$T" -maxdepth 1 -name '..tmp-*')" ]; then
+	pass=$((pass + 1)); echo "ok   empty -o: $(head -1 "$T/stderr")"
+else
+	fail=$((fail + 1)); echo "FAIL empty -o: exit $rc: $(head -1 "$T/stderr")"
+fi
+
+# A sample id that is not UTF-8 would end in report.json: refused up front.
+"$B/facet" fit -i "$T/good" -o "$T/latin1" --sample "$(printf 'caf\xe9')" >/dev/null 2>"$T/stderr"; rc=$?
+if [ $rc -eq 2 ] && grep -q -- '--sample: not valid UTF-8 (byte 0xe9 at offset 3)' "$T/stderr" && [ ! -e "$T/latin1" ]; then
+	pass=$((pass + 1)); echo "ok   non-UTF-8 --sample: $(head -1 "$T/stderr")"
+else
+	fail=$((fail + 1)); echo "FAIL non-UTF-8 --sample: exit $rc: $(head -1 "$T/stderr")"
+fi
+# A killed facet fit leaves its temporary; the next fit into the same
+# name removes it (its lock is free), a live one's is never touched.
+mkdir -p "$T/.again.tmp-fit-AbCdEf/maps"
+"$B/facet" fit -i "$T/good" -o "$T/again" --quiet >/dev/null 2>"$T/stderr"; rc=$?
+if [ $rc -eq 0 ] && [ -f "$T/again/report.json" ] && [ ! -e "$T/.again.tmp-fit-AbCdEf" ]; then
+	pass=$((pass + 1)); echo "ok   a killed fit's temporary is removed by the next fit of that name"
+else
+	fail=$((fail + 1)); echo "FAIL stale temporary: exit $rc, $(ls -A "$T" | grep -c tmp-fit) left"
+fi
 
 echo "$pass passed, $fail failed"
 [ "$fail" -eq 0 ]
