@@ -7,9 +7,11 @@
 #include <errno.h>
 #include <pthread.h>
 #include <stdatomic.h>
+#include <stdbool.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 #include <time.h>
 
 #include "drivers/light.h"
@@ -19,6 +21,13 @@
 static atomic_int sim_state = -1;          /* -1 all off, else the index on */
 static atomic_ulong sim_switches;
 static atomic_ulong sim_overlaps;          /* moments with more than one on */
+
+/* Faults a test asks for through FACET_SIM_LIGHTS_FAULT (read at open):
+ * "unreadable" (reading the state fails, as a gpiochip that went away) or
+ * "off-fails=N" (the Nth switch to all-off after open fails, once). */
+static atomic_bool sim_unreadable;
+static atomic_int sim_off_fails_in;        /* 0: no fault armed */
+static atomic_bool sim_off_armed;          /* armed once per process */
 
 /* Ring of (time, state from then on), CLOCK_MONOTONIC. */
 static pthread_mutex_t hist_mtx = PTHREAD_MUTEX_INITIALIZER;
@@ -85,6 +94,16 @@ unsigned long facet_sim_lights_overlaps(void)
 	return atomic_load(&sim_overlaps);
 }
 
+static void arm_faults(void)
+{
+	const char *f = getenv("FACET_SIM_LIGHTS_FAULT");
+	int n = 0;
+
+	atomic_store(&sim_unreadable, f && !strcmp(f, "unreadable"));
+	if (f && sscanf(f, "off-fails=%d", &n) == 1 && n > 0 && !atomic_exchange(&sim_off_armed, true))
+		atomic_store(&sim_off_fails_in, n);
+}
+
 static int sim_open(const struct facet_config *cfg, void **priv, struct facet_err *err)
 {
 	struct sim_lights *s = calloc(1, sizeof(*s));
@@ -95,6 +114,7 @@ static int sim_open(const struct facet_config *cfg, void **priv, struct facet_er
 	snprintf(s->text, sizeof(s->text), "sim (%d LEDs)", s->n_lights);
 	atomic_store(&sim_state, -1);
 	hist_add(-1);
+	arm_faults();
 	*priv = s;
 	return 0;
 }
@@ -110,6 +130,9 @@ static int sim_set(void *priv, int index, struct facet_err *err)
 	if (index < -1 || index >= s->n_lights)
 		return facet_err_set(err, -EINVAL, "sim lights: index %d out of range (%d LEDs)", index,
 				     s->n_lights);
+	if (index == -1 && atomic_load(&sim_off_fails_in) > 0 &&
+	    atomic_fetch_sub(&sim_off_fails_in, 1) == 1)
+		return facet_err_set(err, -EIO, "sim lights: switching all off failed (injected fault)");
 	old = atomic_exchange(&sim_state, -1);
 	if (index >= 0) {
 		int expected = -1;
@@ -126,6 +149,8 @@ static int sim_set(void *priv, int index, struct facet_err *err)
 static int sim_get(void *priv, int *index)
 {
 	(void)priv;
+	if (atomic_load(&sim_unreadable))
+		return -EIO;
 	*index = atomic_load(&sim_state);
 	return 0;
 }
