@@ -25,10 +25,12 @@ import json, sys
 d = json.loads(sys.argv[1])
 r, f = d["rss_kb"], d["fds"]
 w = len(r) // 10          # after a warm-up tenth
-print(d["failed"], "%.1f" % d["seconds"], r[w], r[-1], max(r[w:]), f[w], f[-1], max(f[w:]))' "$out")
-echo "     $N measurements in $secs s; RSS $rss0 -> $rss1 kB (max $rssmax); fds $fd0 -> $fd1 (max $fdmax)"
+h = (len(r) + w) // 2     # RSS dips when malloc hands a block back: compare peaks,
+                          # the first half after warm-up against the second
+print(d["failed"], "%.1f" % d["seconds"], max(r[w:h]), r[-1], max(r[h:]), f[w], f[-1], max(f[w:]))' "$out")
+echo "     $N measurements in $secs s; RSS peak $rss0 kB (first half) -> $rssmax kB (second half), last $rss1; fds $fd0 -> $fd1 (max $fdmax)"
 check "soak: $N measurements, none failed ($failed)" [ "$failed" -eq 0 ]
-check "soak: RSS growth after warm-up $((rss1 - rss0)) kB < 1024 kB" [ $((rssmax - rss0)) -lt 1024 ]
+check "soak: RSS peak growth after warm-up $((rssmax - rss0)) kB < 1024 kB" [ $((rssmax - rss0)) -lt 1024 ]
 check "soak: fd count flat ($fd0 -> $fd1, max $fdmax)" [ "$fd1" -eq "$fd0" -a "$fdmax" -eq "$fd0" ]
 n=$(ls -d "$T"/tiny/results/*Z-soak* | wc -l)
 check "soak: retention kept exactly 5 results ($n)" [ "$n" -eq 5 ]
