@@ -25,6 +25,7 @@
 #include "daemon/notify.h"
 #include "daemon/results.h"
 #include "daemon/server.h"
+#include "drivers/light.h"   /* FACET_LIGHT_UNKNOWN */
 
 /* What main wires together; each part owns its own state. */
 struct facetd {
@@ -224,6 +225,11 @@ static int run(struct facetd *d, struct facet_config *cfg)
 	d->ctl = NULL;
 	facetd_mqtt_free(d->mqtt);   /* retained "offline", then disconnect */
 	d->mqtt = NULL;
+	if (before == FACET_LIGHT_UNKNOWN && sim_after < 0) {
+		log_err("stopped in %.2f s, but the LED state could not be read back: check that "
+			"every LED is off", (double)(facet_mono_us() - t_stop) / 1e6);
+		return 1;
+	}
 	if (before != -1 || sim_after >= 0) {
 		log_err("stopped in %.2f s, but a light was still on (state %d, sim %d)",
 			(double)(facet_mono_us() - t_stop) / 1e6, before, sim_after);

@@ -21,6 +21,8 @@ check "unreadable LED state: status says unknown, not off ($lights)" [ "$lights"
 "$FACET" status --socket "$S" >"$T/status.txt" 2>&1
 check "  and so does the plain status" grep -qi 'unknown' "$T/status.txt"
 stop $pid
+check "  at shutdown facetd says it cannot confirm the LEDs off" \
+	grep -q 'LED state could not be read back' "$T/small/facetd.log"
 
 # --- an all-off that fails ---------------------------------------------------
 # The 1st all-off is the rig's at open; the 2nd starts the measurement.
@@ -35,7 +37,8 @@ echo "     state $state, fault: $fault"
 check "  facetd is in fault" [ "$state" = fault ]
 check "  the reason names the lights" grep -q '^lights: .*switching all off failed' <<<"$fault"
 check "  retried: idle again after the re-open" wait_state "$S" idle 100
-"$FACET" measure --sample G --socket "$S" >/dev/null 2>&1; rc=$?
+"$FACET" measure --sample G --socket "$S" >"$T/g.txt" 2>&1; rc=$?
+[ $rc -eq 0 ] || { sed 's/^/     /' "$T/g.txt"; tail -n 20 "$T/small/facetd.log" | sed 's/^/     log: /'; }
 check "  and the next measurement succeeds (rc $rc)" [ "$rc" -eq 0 ]
 check "  the fault was logged" grep -q 'lights: .*switching all off failed' "$T/small/facetd.log"
 stop $pid
