@@ -313,14 +313,17 @@ static void test_16_led_measurement_free_running(void **state)
 }
 
 /* Triggered frames that arrive after their wait timed out (every 4th is
- * 150 ms late against a 60 ms timeout): each is matched to its own
+ * 150 ms late against a 100 ms timeout): each is matched to its own
  * trigger by frame id, so one that lands after the next LED switch is
  * rejected by its trigger time instead of passing for the new LED's. The
- * recording must still equal the source bit for bit. */
+ * recording must still equal the source bit for bit. The timeout allows
+ * one re-trigger while the fake camera is still busy with a late frame:
+ * two would merge into one frame there (a camera ignores triggers while
+ * it is busy), and the ids would then no longer count triggers. */
 static void test_late_triggered_frames(void **state)
 {
 	struct env *e = need_camera(state);
-	struct facet_config *cfg = load(e, "127.0.0.1", 60);
+	struct facet_config *cfg = load(e, "127.0.0.1", 100);
 	struct facet_rig *rig = NULL;
 	struct facet_acq_counters c;
 	struct facet_err err = { "" };
