@@ -41,7 +41,8 @@ static char **result_names(const char *outdir, size_t *n_out)
 		n++;
 	}
 	closedir(d);
-	qsort(names, n, sizeof(*names), cmp_desc);
+	if (n > 1)   /* names is NULL for an empty directory */
+		qsort(names, n, sizeof(*names), cmp_desc);
 	*n_out = n;
 	return names;
 }

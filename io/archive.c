@@ -398,7 +398,8 @@ static json_t *dir_files(const char *dir)
 		names[n++] = json_string(e->d_name);
 	}
 	closedir(d);
-	qsort(names, n, sizeof(*names), cmp_names);
+	if (n > 1)   /* names is NULL for an empty directory */
+		qsort(names, n, sizeof(*names), cmp_names);
 	a = json_array();
 	for (size_t i = 0; i < n; i++)
 		json_array_append_new(a, names[i]);
