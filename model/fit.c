@@ -272,11 +272,7 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 		     residual_rel(n, s, pr.kd, pr.q), v.dof > 0 ? pr.chi2 / v.dof : NAN);
 }
 
-/* x86-64 only; not under TSan, whose instrumented ifunc resolver would run
- * before its runtime is up. */
-#if defined(__x86_64__) && !defined(__SANITIZE_THREAD__)
-__attribute__((target_clones("arch=x86-64-v3", "default")))
-#endif
+FACET_FIT_CLONES
 static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t row1,
 		     int *usable_acc, size_t *counts)
 {

@@ -7,6 +7,17 @@
 #ifndef FACET_MODEL_FIT_INTERNAL_H
 #define FACET_MODEL_FIT_INTERNAL_H
 
+/* The hot loops are built twice on x86-64 (AVX2/FMA and baseline), picked
+ * at load time. Only with gcc (clang's clones do not link across the two
+ * files) and not under ThreadSanitizer (its ifunc resolver would run before
+ * the TSan runtime is up). The results of the two agree to rounding only:
+ * the fit objects are built with -ffp-contract=off (docs/fit.md). */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && !defined(__SANITIZE_THREAD__)
+#define FACET_FIT_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define FACET_FIT_CLONES
+#endif
+
 #include <math.h>
 #include <stdatomic.h>
 #include <pthread.h>

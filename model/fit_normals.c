@@ -339,9 +339,7 @@ FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], doubl
  * facet); k_s is held below ks_cap(). */
 #define NV_MIN 0.02
 
-#if defined(__x86_64__)
-__attribute__((target_clones("arch=x86-64-v3", "default")))
-#endif
+FACET_FIT_CLONES
 void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
 			    int n_usable, struct pixel_out *o)
 {
