@@ -21,7 +21,9 @@
  * arrives late (after its wait timed out, or in the next step) thus
  * carries its own, earlier trigger time and the sequencer rejects it. A
  * trigger the camera missed makes later frames map to earlier triggers,
- * which only discards more. Free-running, host timestamps only say when
+ * which only discards more; so that a busy camera does not miss them, a
+ * trigger whose frame is late is repeated only after ARV_TRIG_PATIENCE
+ * timed-out waits. Free-running, host timestamps only say when
  * the first packet arrived, which bounds the exposure start from above,
  * not below: caps say FACET_TS_ARRIVAL and the sequencer counts
  * pipeline_depth = buffers + camera_frames + 2 frames (queued, held in the
@@ -45,6 +47,7 @@
 enum trig_mode { TRIG_AUTO, TRIG_ON, TRIG_OFF };
 
 #define ARV_TRIG_RING 256            /* trigger times kept for matching */
+#define ARV_TRIG_PATIENCE 3          /* waits for an outstanding trigger's frame */
 
 struct arv_opts {
 	char id[256];
@@ -80,6 +83,8 @@ struct arv_cam {
 	 * frame that answered trigger 0. */
 	int64_t trig_ns[ARV_TRIG_RING];
 	uint64_t n_triggers, base_id;
+	uint64_t answered;           /* triggers 0..answered-1 have had their frame */
+	int unanswered_waits;        /* frame waits that timed out since the last frame */
 	bool have_base;
 	uint64_t st_completed, st_failures, st_underruns, st_missing;  /* of closed streams */
 	char text[512];
@@ -418,7 +423,8 @@ static int arv_start(void *priv, struct facet_err *err)
 		arv_stream_push_buffer(a->stream, arv_buffer_new_allocate(payload));
 	a->have_id = false;
 	a->have_base = false;
-	a->n_triggers = 0;
+	a->n_triggers = a->answered = 0;
+	a->unanswered_waits = 0;
 	arv_camera_start_acquisition(a->camera, &ge);
 	if (gerr(a, &ge, err, "AcquisitionStart", &rc)) {
 		g_clear_object(&a->stream);
@@ -453,8 +459,14 @@ static int arv_trigger(void *priv, struct facet_err *err)
 
 	if (!a->triggered)
 		return 0;            /* free-running: nothing to do per frame */
-	/* Frames of earlier triggers still queued are not flushed: each
-	 * carries its own trigger's time and the sequencer judges it. */
+	/* A trigger whose frame is late is not repeated at once: a busy
+	 * camera would ignore the new one (frame ids would then lag the
+	 * triggers). After ARV_TRIG_PATIENCE waits it counts as lost. Frames
+	 * of earlier triggers are not flushed either: each carries its own
+	 * trigger's time and the sequencer judges it. */
+	if (a->answered < a->n_triggers && a->unanswered_waits < ARV_TRIG_PATIENCE)
+		return 0;
+	a->unanswered_waits = 0;
 	a->trig_ns[a->n_triggers % ARV_TRIG_RING] = mono_ns();
 	a->n_triggers++;
 	arv_camera_software_trigger(a->camera, &ge);
@@ -530,6 +542,8 @@ static int64_t trigger_of(struct arv_cam *a, uint64_t u)
 	k = u - a->base_id;
 	if (k >= a->n_triggers || a->n_triggers - k > ARV_TRIG_RING)
 		return -1;
+	if (k + 1 > a->answered)
+		a->answered = k + 1;
 	return a->trig_ns[k % ARV_TRIG_RING];
 }
 
@@ -569,6 +583,7 @@ static int arv_get_frame(void *priv, int timeout_ms, struct facet_frame *f, stru
 		return facet_err_set(err, -ENODEV, "aravis: lost control of camera %s (heartbeat)", a->opt.id);
 	b = arv_stream_timeout_pop_buffer(a->stream, (guint64)timeout_ms * 1000);
 	a->last_timed_out = !b;
+	a->unanswered_waits = b ? 0 : a->unanswered_waits + 1;
 	if (!b) {
 		f->status = FACET_FRAME_TIMEOUT;
 		return 0;

@@ -312,40 +312,53 @@ static void test_16_led_measurement_free_running(void **state)
 	assert_int_equal(c.stale_rejected, 17 * 8);
 }
 
-/* Triggered frames that arrive after their wait timed out (every 4th is
- * 150 ms late against a 60 ms timeout): each is matched to its own
- * trigger by frame id, so one that lands after the next LED switch is
- * rejected by its trigger time instead of passing for the new LED's. The
- * recording must still equal the source bit for bit. */
-static void test_late_triggered_frames(void **state)
+/* Triggered frames that arrive after their wait timed out. Every frame
+ * 150 ms late against a 60 ms timeout: taking frames in arrival order
+ * (the old rule) kept each step's frame from the previous trigger, i.e.
+ * the previous LED or exposure; matched by frame id, each is its own.
+ * Every 3rd frame 250 ms late: the frame of the trigger repeated after 3
+ * waits arrives in the next step and is rejected by its trigger time. The
+ * recording must equal the source bit for bit either way. */
+static void late_run(struct env *e, int every, int late_ms, struct facet_acq_counters *c)
 {
-	struct env *e = need_camera(state);
 	struct facet_config *cfg = load(e, "127.0.0.1", 60);
 	struct facet_rig *rig = NULL;
-	struct facet_acq_counters c;
 	struct facet_err err = { "" };
 	char why[512] = "";
 
 	cfg->acquisition.max_retries = 20;
-	e->late_every = 4;
-	e->late_ms = 150;
-	if (acq_fixture_write_set(e->src, &e->fx, &err) < 0)
-		fail_msg("fixture: %s", err.msg);
+	e->late_every = every;
+	e->late_ms = late_ms;
+	e->fills = 0;
+	acq_fixture_rmtree(e->out);
 	if (facet_rig_open(cfg, &rig, &err) < 0)
 		fail_msg("open: %s", err.msg);
-	if (facet_rig_record(rig, e->out, NULL, &c, &err) < 0)
+	if (facet_rig_record(rig, e->out, NULL, c, &err) < 0)
 		fail_msg("record: %s", err.msg);
 	e->late_every = 0;
-	print_message("late triggered frames, 17 states x 2 exposures: kept %llu captured %llu stale %llu "
-		      "timeouts %llu\n", (unsigned long long)c.kept, (unsigned long long)c.captured,
-		      (unsigned long long)c.stale_rejected, (unsigned long long)c.timeouts);
+	print_message("every %d. frame %d ms late, 17 states x 2 exposures: kept %llu captured %llu "
+		      "stale %llu timeouts %llu\n", every, late_ms, (unsigned long long)c->kept,
+		      (unsigned long long)c->captured, (unsigned long long)c->stale_rejected,
+		      (unsigned long long)c->timeouts);
 	facet_rig_close(rig);
 	facet_config_free(cfg);
 	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
 		fail_msg("recorded set differs: %s", why);
-	assert_int_equal(c.kept, 17 * 2);
-	assert_true(c.timeouts > 0);          /* frames were late indeed */
-	assert_true(c.stale_rejected > 0);    /* and some of them came after a switch */
+	assert_int_equal(c->kept, 17 * 2);
+	assert_true(c->timeouts > 0);         /* frames were late indeed */
+}
+
+static void test_late_triggered_frames(void **state)
+{
+	struct env *e = need_camera(state);
+	struct facet_acq_counters c;
+	struct facet_err err = { "" };
+
+	if (acq_fixture_write_set(e->src, &e->fx, &err) < 0)
+		fail_msg("fixture: %s", err.msg);
+	late_run(e, 1, 150, &c);
+	late_run(e, 3, 250, &c);
+	assert_true(c.stale_rejected > 0);    /* a late one came after a switch */
 }
 
 /* The rig checks [camera] against the camera's capabilities at open. */
