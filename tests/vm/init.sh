@@ -194,6 +194,50 @@ for v in 1 2; do
 	VM_HOLD_MS=40 run_gpio "gpiod$v-seq-label" $prog 1 seq facet-leds "$SPEC_NAMES"
 	VM_HOLD_MS=30 run_gpio "gpiod$v-sigterm" $prog 0 term "$CHIP" "$SPEC_OFFSETS"
 done
+# ---- closed loop: facet's v4l2 driver on v4l2loopback, gpiod on gpio-sim --
+# vm_loop's simulated sensor paints each frame by the LED gpio-sim says was
+# lit during its exposure; every frame facet keeps must show its own label.
+# Lines 1, 4, 6, 7 (unused above). One line "closed loop: N frames kept, M
+# mislabelled, R rejected as stale" on the console; with the freshness rule
+# off the same loop must mislabel.
+closed_loop() {
+	if [ ! -x /vm/vm_loop ]; then skip closed-loop "vm_loop not built"; return; fi
+	if [ $HAVE_GPIO = 0 ]; then skip closed-loop "no gpio-sim"; return; fi
+	if ! grep -qx v4l2loopback.ko /modules/loop.list 2>/dev/null; then
+		skip closed-loop "v4l2loopback not built"; return
+	fi
+	while read -r ko; do
+		case "$ko" in
+		v4l2loopback.ko) insmod /modules/$ko video_nr=9 max_buffers=2 card_label=facet-loop 2>&1 | indent ;;
+		*) grep -q "^$(basename "$ko" .ko | tr - _) " /proc/modules || insmod "/modules/$ko" 2>&1 | indent ;;
+		esac
+	done < /modules/loop.list
+	i=0
+	while [ ! -e /dev/video9 ] && [ $i -lt 50 ]; do usleep 100000; i=$((i + 1)); done
+	if [ ! -e /dev/video9 ]; then fail closed-loop "no /dev/video9 after loading v4l2loopback"; return; fi
+	t0=$(date +%s)
+	timeout 240 vm_loop /dev/video9 "$CHIP" "$SIM" 1,4,6,7 41 > /tmp/loop 2>&1; r=$?
+	grep -v '^closed loop:' /tmp/loop | indent
+	line=$(grep '^closed loop:' /tmp/loop)
+	echo "$line"
+	echo "$(grep '^switches' /tmp/loop), $(($(date +%s) - t0)) s" | indent
+	set -- $line
+	n=$3 m=$6 sw=$(awk '/^switches/ { print $2 + 0 }' /tmp/loop) ch=$(awk '/^switches/ { print $5 + 0 }' /tmp/loop)
+	if [ $r != 0 ]; then fail closed-loop "vm_loop exit $r"
+	elif [ "${n:-0}" -lt 2000 ] || [ "${sw:-0}" -lt 200 ] || [ "${ch:-0}" -lt 50 ]; then
+		fail closed-loop "too little: $n frames, $sw switches, $ch exposure changes"
+	elif [ "$m" != 0 ]; then fail closed-loop "$m frames mislabelled"
+	else pass "closed-loop $n frames, 0 mislabelled"; fi
+	timeout 60 vm_loop /dev/video9 "$CHIP" "$SIM" 1,4,6,7 3 off > /tmp/loop 2>&1; r=$?
+	sed 's/^closed loop:/rule off:/' /tmp/loop | indent
+	m=$(awk '/^closed loop:/ { print $6 + 0 }' /tmp/loop)
+	if [ $r != 0 ]; then fail closed-loop-rule-off "vm_loop exit $r"
+	elif [ "${m:-0}" -gt 0 ]; then pass "closed-loop-rule-off $m mislabelled"
+	else fail closed-loop-rule-off "the freshness rule off mislabelled nothing: the loop cannot fail"; fi
+}
+if [ -n "${FACET_VM_BREAK:-}" ]; then skip closed-loop "broken-driver run: GPIO checks only"
+else closed_loop; fi
+
 # Whole measurements with facet's binaries (tests/vm/measure.sh).
 if [ -n "${FACET_VM_BREAK:-}" ]; then skip measure "broken-driver run: GPIO checks only"
 elif [ -f /vm/measure.sh ]; then . /vm/measure.sh; fi

@@ -4,7 +4,7 @@
 #   tests/vm/run.sh [BUILD]      (make check-vm runs it with BUILD=build)
 # Environment:
 #   FACET_VM_CACHE    downloads and built modules (default ~/.cache/facet-vm)
-#   FACET_VM_TIMEOUT  seconds the guest may run (default 240)
+#   FACET_VM_TIMEOUT  seconds the guest may run (default 420)
 #   FACET_VM_BREAK    reverse | leave-on: run a deliberately broken light
 #                     sequence; the GPIO checks must then fail
 #   FACET_VM_REQUIRE  1: a skipped tier (no QEMU, no kernel) exits 1
@@ -15,7 +15,7 @@ ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 BUILD=${1:-build}
 case "$BUILD" in /*) ;; *) BUILD="$ROOT/$BUILD" ;; esac
 CACHE=${FACET_VM_CACHE:-$HOME/.cache/facet-vm}
-TIMEOUT=${FACET_VM_TIMEOUT:-240}
+TIMEOUT=${FACET_VM_TIMEOUT:-420}
 OUT="$BUILD/vm"
 T0=$(date +%s)
 HOST_PASS=0 HOST_FAIL=0 HOST_SKIP=0
@@ -115,15 +115,54 @@ build_gpio_sim() {
 	# packages stay in the cache.
 	rm -rf "$x"
 }
-HAVE_GPIOSIM=1
-if [ ! -f "$MODDIR/gpio-sim.ko" ]; then
-	build_gpio_sim
+# build_once NAME KO FUNC: runs FUNC unless KO is cached; 1 when NAME is
+# usable (built or cached), 0 after a failed build (counted) or download.
+build_once() {
+	[ -f "$2" ] && return 1
+	"$3"
 	case $? in
-	0) say "built gpio-sim for $K" ;;
-	2) HAVE_GPIOSIM=0; host_skip gpio-sim "cannot download $K headers/source (network?)" ;;
-	*) HAVE_GPIOSIM=0; host_fail gpio-sim "out-of-tree build failed" ;;
+	0) say "built $1 for $K"; return 1 ;;
+	2) host_skip "$1" "cannot download its source or the $K headers (network?)" ;;
+	*) host_fail "$1" "out-of-tree build failed" ;;
 	esac
-fi
+	return 0
+}
+build_once gpio-sim "$MODDIR/gpio-sim.ko" build_gpio_sim
+HAVE_GPIOSIM=$?
+
+# ---- v4l2loopback, out of tree, from Debian's v4l2loopback-dkms source -----
+# Built like gpio-sim, against the same kernel headers, with one control
+# added: V4L2_CID_EXPOSURE_ABSOLUTE, which facet's v4l2 driver sets on the
+# capture side and the closed loop's simulated sensor (vm_loop) reads on
+# the output side.
+LOOPKO="$CACHE/loopback-$K/v4l2loopback.ko"
+build_loopback() {
+	local debs="$CACHE/debs-$K" x="$WORK/loophdr" m="$WORK/loop" hdr src d
+	mkdir -p "$debs" "$x" "$m"
+	if ! ls "$debs"/v4l2loopback-dkms_*.deb >/dev/null 2>&1; then
+		say "downloading v4l2loopback-dkms (source)"
+		(cd "$debs" && apt-get download v4l2loopback-dkms) >"$WORK/dl2.log" 2>&1 ||
+			{ tail -3 "$WORK/dl2.log"; return 2; }
+	fi
+	ls "$debs"/linux-headers-"$K"_*.deb >/dev/null 2>&1 || return 2   # fetched for gpio-sim
+	for d in "$debs"/linux-headers-*.deb "$debs"/linux-kbuild-*.deb; do
+		dpkg-deb -x "$d" "$x" || return 1
+	done
+	hdr="$x/usr/src/linux-headers-$K"
+	sed -i "s#^include /usr/src/#include $x/usr/src/#" "$hdr/Makefile"
+	dpkg-deb -x "$(ls "$debs"/v4l2loopback-dkms_*.deb | head -1)" "$WORK/loopsrc" || return 1
+	src=$(ls -d "$WORK"/loopsrc/usr/src/v4l2loopback-* | head -1)
+	cp "$src"/*.c "$src"/*.h "$m/" || return 1
+	sed -i 's#^\([[:space:]]*\)v4l2_ctrl_new_custom(hdl, &v4l2loopback_ctrl_timeoutimageio, NULL);#&\n\1v4l2_ctrl_new_std(hdl, NULL, V4L2_CID_EXPOSURE_ABSOLUTE, 1, 10000, 1, 100);#' \
+		"$m/v4l2loopback.c"
+	grep -q 'V4L2_CID_EXPOSURE_ABSOLUTE, 1, 10000' "$m/v4l2loopback.c" || { echo "    cannot add the exposure control"; return 1; }
+	echo 'obj-m := v4l2loopback.o' >"$m/Kbuild"
+	make -C "$hdr" M="$m" -j2 modules >"$WORK/kbuild2.log" 2>&1 || { tail -5 "$WORK/kbuild2.log"; return 1; }
+	mkdir -p "$(dirname "$LOOPKO")" && cp "$m/v4l2loopback.ko" "$LOOPKO.tmp" && mv "$LOOPKO.tmp" "$LOOPKO" || return 1
+	rm -rf "$x"
+}
+build_once v4l2loopback "$LOOPKO" build_loopback
+HAVE_LOOP=$?
 
 # ---- libgpiod 2.x from trixie, downloaded only (nothing installed) ---------
 GPIOD2="$CACHE/libgpiod2"
@@ -182,6 +221,11 @@ build_guest() {
 	elif ! cc_log gcc $CF -c -o "$WORK/vm_cam.o" "$ROOT/tests/vm/vm_cam.c" ||
 		! cc_log $LINK -o "$OUT/vm_cam" "$WORK/vm_cam.o" "$LIB" $LIBS; then
 		host_fail vm-build "vm_cam does not build against $LIB"
+	fi
+	if has_sym facet_camera_v4l2_ops && has_sym facet_light_gpiod_ops &&
+		{ ! cc_log gcc $CF -c -o "$WORK/vm_loop.o" "$ROOT/tests/vm/vm_loop.c" ||
+		  ! cc_log $LINK -o "$OUT/vm_loop" "$WORK/vm_loop.o" "$LIB" $LIBS; }; then
+		host_fail vm-build "vm_loop does not build against $LIB"
 	fi
 	cc_log gcc $CF -c -o "$WORK/vm_lights.o" "$ROOT/tests/vm/vm_lights.c" ||
 		{ host_fail vm-build "vm_lights does not compile"; return; }
@@ -248,6 +292,10 @@ mod_list() { # list-file modules...
 }
 mod_list vivid.list vivid
 mod_list gpio.list configfs
+mod_list loop.list videodev
+if [ "$HAVE_LOOP" = 1 ]; then
+	cp "$LOOPKO" "$R/modules/" && echo v4l2loopback.ko >>"$R/modules/loop.list"
+fi
 if [ "$HAVE_GPIOSIM" = 1 ]; then
 	cp "$MODDIR/irq_sim_mod.ko" "$MODDIR/gpio-sim.ko" "$R/modules/"
 	printf 'irq_sim_mod.ko\ngpio-sim.ko\n' >>"$R/modules/gpio.list"
@@ -268,7 +316,7 @@ QRC=$?
 # The console carries the firmware's terminal escapes and CRs: strip them.
 tr -d '\r' <"$LOG" | sed -E 's/\x1b(\[[0-9;?]*[a-zA-Z]|c)//g' >"$OUT/console.txt"
 LOG="$OUT/console.txt"
-grep -E '^(VMTEST|    )' "$LOG" | grep -v '^VMTEST END'
+grep -E '^(VMTEST|    |closed loop:)' "$LOG" | grep -v '^VMTEST END'
 if [ $QRC = 124 ] || [ $QRC = 137 ]; then
 	host_fail vm-boot "guest did not finish within ${TIMEOUT} s (console: $LOG)"
 elif ! grep -q '^VMTEST END' "$LOG"; then
