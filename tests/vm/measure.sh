@@ -124,7 +124,8 @@ measure_daemon() {
 	indent < /tmp/out
 	tail -5 /tmp/facetd.log | indent
 	# Exactly one result, under its final name: no temporaries left.
-	n=$(ls -A $M/out | wc -l)
+	# (facet.db* is the archive facetd keeps beside its results)
+	n=$(ls -A $M/out | grep -v '^facet\.db' | wc -l)
 	res=$(ls -d $M/out/*-vmtest 2>/dev/null | head -1)
 	if [ $r != 0 ]; then fail measure-facetd "facet measure exit $r: $(tail -1 /tmp/out)"; return; fi
 	if [ "$n" != 1 ] || [ -z "$res" ]; then
@@ -166,7 +167,7 @@ measure_daemon_sigterm() {
 	watch_end
 	indent < /tmp/out
 	tail -4 /tmp/facetd.log | indent
-	n=$(ls -A $M/out | wc -l)
+	n=$(ls -A $M/out | grep -v '^facet\.db' | wc -l)
 	if [ $i -ge 300 ]; then fail measure-facetd-sigterm "the measurement never switched a second LED on"
 	elif [ $dr != 0 ]; then fail measure-facetd-sigterm "facetd exit $dr after SIGTERM, expected 0"
 	elif [ $cr = 0 ]; then fail measure-facetd-sigterm "facet measure exit 0 for an interrupted measurement"
