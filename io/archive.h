@@ -4,7 +4,7 @@
  * survives a crash or power loss), schema version in PRAGMA user_version
  * with forward migrations. facetd writes; `facet history|show` read it
  * through facetd or, read-only, directly when facetd is down.
- * Owner: io/. No logging: every failure comes back in struct facet_err. */
+ * No logging: every failure comes back in struct facet_err. */
 #ifndef FACET_IO_ARCHIVE_H
 #define FACET_IO_ARCHIVE_H
 

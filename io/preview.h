@@ -1,7 +1,7 @@
 /* preview.png (SPEC §6): the sigma_alpha map in viridis with a title
  * (sample, date, bench), a colour bar in degrees, the "not fitted" and
  * "undefined" swatches, key statistics and a scale bar from the pixel size,
- * drawn with cairo (anti-aliased text). Owner: io/. */
+ * drawn with cairo (anti-aliased text). */
 #ifndef FACET_IO_PREVIEW_H
 #define FACET_IO_PREVIEW_H
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Hostile clients for tests/t_hostile_daemon.sh (issue 14). Each prints one
+"""Hostile clients for tests/t_hostile_daemon.sh. Each prints one
 JSON object with what it measured.
 
   badreply SOCK       replies that used to be unbuildable (a UTF-8 character

@@ -1,5 +1,5 @@
 #!/bin/bash
-# The command-line convention of issue 15 (SPEC section 7), command by
+# The command-line convention (docs/contract.md section 7), command by
 # command: --help on stdout with every option described and nothing on
 # stderr, --version, one-line errors naming the option, exit status 3 with
 # facetd down, 4 when busy, 5 when aborted, 1 for abort when idle, --json

@@ -1,5 +1,5 @@
 #!/bin/bash
-# facetd against hostile clients and frame sets (issue 14): error replies
+# facetd against hostile clients and frame sets: error replies
 # that cannot fail (D1), idle timeout on complete requests and eviction of
 # the stalest client (D4, 2,000 dribbling connections), a FIFO in the replay
 # frame set (D5) with abort and SIGTERM, non-UTF-8 configuration (D2), the

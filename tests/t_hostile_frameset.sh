@@ -1,5 +1,5 @@
 #!/bin/bash
-# `facet fit` on hostile frame sets and configurations (issue 14): FIFOs,
+# `facet fit` on hostile frame sets and configurations: FIFOs,
 # symbolic links, directories and missing files anywhere in the set (D5,
 # D11, D12, D13), an oversized manifest (D9), a decompression-bomb mask
 # (D10), leniently decodable images, control characters and non-UTF-8 (D2,

@@ -1,5 +1,5 @@
 #!/bin/bash
-# Installation and documentation (issue 15): `make install DESTDIR=...`
+# Installation and documentation: `make install DESTDIR=...`
 # puts the binaries, units, man pages, documents and examples in place
 # (examples under PREFIX/share/doc/facet/examples, the demo frame set not
 # under /etc), the installed /etc/facet/facet.conf passes --check-config

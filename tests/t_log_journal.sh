@@ -1,5 +1,5 @@
 #!/bin/bash
-# facetd's journald-native logging (issue 15): with JOURNAL_STREAM naming
+# facetd's journald-native logging: with JOURNAL_STREAM naming
 # its stderr (as systemd sets it), facetd sends native journal entries with
 # sd_journal_send() to /run/systemd/journal/socket. The test runs in a
 # private mount namespace with a tmpfs over /run, listens on that socket

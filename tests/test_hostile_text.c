@@ -1,4 +1,4 @@
-/* common/parse.c text and number helpers behind issue 14's fixes: UTF-8
+/* common/parse.c text and number helpers that guard against hostile input: UTF-8
  * validation, cutting on a character boundary, escaping for terminals and
  * JSON, decimal-only numbers that accept subnormals. */
 #include <errno.h>
