@@ -131,7 +131,6 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	struct facet_fit_setup setup;
 	uint8_t *mask = NULL;
 	struct progress_ctx pc = { opts, "merge" };
-	char hash[65] = "";
 	char warn[16][256];
 	const char *warn_ptr[16];
 	struct facet_pipeline_summary local;
@@ -186,15 +185,12 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	summary->merge_seconds = t1 - t0;
 	summary->fit_seconds = t2 - t1;
 
-	if (cfg->path[0])
-		facet_file_sha256(cfg->path, hash);
 	size_t nw = collect_warnings(cfg, maps, warn, 16);
 	for (size_t i = 0; i < nw; i++)
 		warn_ptr[i] = warn[i];
 	struct facet_report_info info = {
 		.sample_id = opts->sample_id ? opts->sample_id
 			     : cfg->sample.id[0] ? cfg->sample.id : "unnamed",
-		.config_hash = hash,
 		.frameset = frameset_dir,
 		.started_unix_ns = started,
 		.finished_unix_ns = facet_real_ns(),

@@ -16,7 +16,6 @@ struct facet_stat {
 
 struct facet_report_info {
 	const char *sample_id;
-	const char *config_hash;       /* unused: the report hashes the dump it writes (facet.conf) */
 	const char *frameset;          /* source frame set path, may be NULL */
 	const char *camera;            /* the open camera's description (facetd), may be NULL */
 	int64_t started_unix_ns, finished_unix_ns;

@@ -211,7 +211,7 @@ static void test_report(void **state)
 	struct fixture f;
 	const char *warn[] = { "light L1 was dim" };
 	struct facet_report_info info = {
-		.sample_id = "S-17", .config_hash = "abc123", .frameset = "/data/fs1",
+		.sample_id = "S-17", .frameset = "/data/fs1",
 		.started_unix_ns = 1700000000123456789LL, .finished_unix_ns = 1700000005000000000LL,
 		.fit_seconds = 1.25, .acquisition_json = "{\"frames\": 82, \"retries\": 0}",
 		.warnings = warn, .n_warnings = 1,
