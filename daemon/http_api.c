@@ -109,21 +109,31 @@ static int query_int(struct MHD_Connection *c, const char *key, int def, int lo,
 	return (int)n;
 }
 
+/* The archive's history (the command `facet history` runs), newest first. */
 static enum MHD_Result list(struct facetd_http *h, struct MHD_Connection *c)
 {
 	const char *sample = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "sample");
-	struct facet_err err = { "" };
 	bool bad = false;
-	int limit = query_int(c, "limit", FACETD_LIST_DEFAULT, 1, FACETD_LIST_MAX, &bad);
-	json_t *o;
+	int limit = query_int(c, "limit", FACETD_LIST_DEFAULT, 1, FACETD_LIST_MAX, &bad), rc;
+	uint64_t wait_id = 0;
+	json_t *req, *reply;
+	enum MHD_Result ret;
 
 	if (bad)
 		return http_error(c, MHD_HTTP_BAD_REQUEST, "limit must be 1 to %d", FACETD_LIST_MAX);
-	o = facetd_measurements_list(facetd_ctl_config(h->ctl)->output.directory,
-				     sample && *sample ? sample : NULL, limit, &err);
-	if (!o)
-		return http_error(c, MHD_HTTP_INTERNAL_SERVER_ERROR, "%s", err.msg);
-	return http_json(c, MHD_HTTP_OK, o);
+	req = json_pack("{s:s, s:i}", "cmd", "history", "limit", limit);
+	if (sample && *sample)
+		json_object_set_new(req, "sample", json_string(sample));
+	reply = facetd_command(h->ctl, req, "HTTP", &wait_id, &rc);
+	json_decref(req);
+	if (!reply)
+		return http_error(c, MHD_HTTP_INTERNAL_SERVER_ERROR, "no reply");
+	if (json_is_true(json_object_get(reply, "ok")))
+		return http_json(c, MHD_HTTP_OK, reply);
+	ret = http_error(c, MHD_HTTP_SERVICE_UNAVAILABLE, "%s",
+			 json_string_value(json_object_get(reply, "error")) ?: "history failed");
+	json_decref(reply);
+	return ret;
 }
 
 /* /api/v1/measurements/ID[/NAME]: NAME is one plain file of that result. */
@@ -131,6 +141,7 @@ static enum MHD_Result result_file(struct facetd_http *h, struct MHD_Connection 
 {
 	const char *slash = strchr(rest, '/'), *name = slash ? slash + 1 : "report.json";
 	const char *type = http_file_type(name);
+	struct facet_err err = { "" };
 	char id[256];
 	struct stat st;
 	int dfd, fd;
@@ -141,9 +152,10 @@ static enum MHD_Result result_file(struct facetd_http *h, struct MHD_Connection 
 	if (strstr(name, "..") || strchr(name, '/') || name[0] == '.' || !name[0])
 		return http_error(c, MHD_HTTP_BAD_REQUEST, "a file of a measurement is a plain name "
 				  "(no \"/\", no \"..\")");
-	dfd = facetd_measurement_open(facetd_ctl_config(h->ctl)->output.directory, id);
+	dfd = facetd_measurement_open(facetd_ctl_archive(h->ctl),
+				      facetd_ctl_config(h->ctl)->output.directory, id, &err);
 	if (dfd < 0)
-		return http_error(c, MHD_HTTP_NOT_FOUND, "no measurement %.200s", id);
+		return http_error(c, MHD_HTTP_NOT_FOUND, "%s", err.msg);
 	fd = facetd_measurement_file(dfd, name);
 	close(dfd);
 	if (fd < 0)

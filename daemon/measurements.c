@@ -1,108 +1,89 @@
 #include "daemon/measurements.h"
 
-#include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
+#include <stdbool.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "config/config.h"
 #include "daemon/results.h"
+#include "io/archive.h"
 
-static int cmp_desc(const void *a, const void *b)
-{
-	return strcmp(*(char *const *)b, *(char *const *)a);
-}
-
-/* Result names, newest first (the name starts with its UTC time). */
-static char **result_names(const char *outdir, size_t *n_out)
-{
-	DIR *d = opendir(outdir);
-	struct dirent *e;
-	char **names = NULL;
-	size_t n = 0, cap = 0;
-
-	*n_out = 0;
-	if (!d)
-		return NULL;
-	while ((e = readdir(d))) {
-		if (!facetd_result_name_is_ours(e->d_name))
-			continue;
-		if (n == cap) {
-			char **p = realloc(names, (cap = cap ? cap * 2 : 64) * sizeof(*names));
-			if (!p)
-				break;
-			names = p;
-		}
-		if (!(names[n] = strdup(e->d_name)))
-			break;
-		n++;
-	}
-	closedir(d);
-	if (n > 1)   /* names is NULL for an empty directory */
-		qsort(names, n, sizeof(*names), cmp_desc);
-	*n_out = n;
-	return names;
-}
-
-static json_t *row(const char *outdir, const char *name, json_t *report)
-{
-	json_t *stats = json_object_get(json_object_get(report, "stats"), "sigma_alpha_deg");
-	json_t *o = json_pack("{s:s, s:O, s:s, s:O, s:O, s:O, s:O, s:I}", "id", name, "sample",
-			      json_object_get(report, "sample_id") ?: json_null(), "state", "done",
-			      "started", json_object_get(report, "started") ?: json_null(),
-			      "finished", json_object_get(report, "finished") ?: json_null(),
-			      "sigma_alpha_deg_median",
-			      json_object_get(stats, "median") ?: json_null(), "fitted",
-			      json_object_get(json_object_get(report, "counts"), "fitted") ?:
-				      json_null(),
-			      "warnings",
-			      (json_int_t)json_array_size(json_object_get(report, "warnings")));
-
-	if (o)
-		json_object_set_new(o, "path", json_sprintf("%s/%s", outdir, name));
-	return o;
-}
-
-json_t *facetd_measurements_list(const char *outdir, const char *sample, int limit,
-				 struct facet_err *err)
-{
-	size_t n = 0;
-	char **names = result_names(outdir, &n);
-	json_t *arr = json_array();
-
-	(void)err;
-	for (size_t i = 0; i < n; i++) {
-		char path[FACET_PATH_MAX + 300];
-		json_t *report, *sid;
-		if ((int)json_array_size(arr) < limit) {
-			snprintf(path, sizeof(path), "%s/%s/report.json", outdir, names[i]);
-			report = json_load_file(path, 0, NULL);
-			sid = json_object_get(report, "sample_id");
-			if (report && (!sample || (json_is_string(sid) &&
-						   !strcmp(json_string_value(sid), sample))))
-				json_array_append_new(arr, row(outdir, names[i], report));
-			json_decref(report);
-		}
-		free(names[i]);
-	}
-	free(names);
-	return json_pack("{s:b, s:o}", "ok", 1, "measurements", arr);
-}
-
-int facetd_measurement_open(const char *outdir, const char *id)
+/* The directory name of a result, without its output directory. */
+static int open_name(const char *outdir, const char *name)
 {
 	int dfd, fd;
 
-	if (!facetd_result_name_is_ours(id))
+	if (!facetd_result_name_is_ours(name))
 		return -ENOENT;
 	if ((dfd = open(outdir, O_RDONLY | O_DIRECTORY | O_CLOEXEC)) < 0)
 		return -ENOENT;
-	fd = openat(dfd, id, O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
+	fd = openat(dfd, name, O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
 	close(dfd);
 	return fd < 0 ? -ENOENT : fd;
+}
+
+static bool is_number(const char *s)
+{
+	size_t n = strspn(s, "0123456789");
+
+	return n > 0 && n <= 18 && !s[n] && s[0] != '0';
+}
+
+/* Measurement number id of the archive: its result directory, which must
+ * still be under outdir (a reload may have moved the output directory). */
+static int open_number(struct facet_archive *a, const char *outdir, const char *ref,
+		       struct facet_err *err)
+{
+	unsigned long long id = strtoull(ref, NULL, 10);
+	json_t *m = NULL;
+	const char *state, *path, *base;
+	int fd;
+
+	if (!a)
+		return facet_err_set(err, -ENOENT, "no archive: measurements are named by their "
+				     "result directory");
+	int r = facet_archive_show(a, id, &m, err);
+
+	if (r == -ENOENT)
+		return facet_err_set(err, -ENOENT, "no measurement %llu", id);
+	if (r < 0)
+		return -ENOENT;
+	state = json_string_value(json_object_get(m, "state"));
+	path = json_string_value(json_object_get(m, "path"));
+	if (!path || strcmp(state ? state : "", "done")) {
+		facet_err_set(err, -ENOENT, "measurement %llu %s: it has no result files", id,
+			      state ? state : "has no state");
+		json_decref(m);
+		return -ENOENT;
+	}
+	if (json_is_true(json_object_get(m, "pruned"))) {
+		json_decref(m);
+		return facet_err_set(err, -ENOENT, "measurement %llu: retention removed its files",
+				     id);
+	}
+	base = strrchr(path, '/');
+	fd = open_name(outdir, base ? base + 1 : path);
+	if (fd < 0)
+		facet_err_set(err, -ENOENT, "measurement %llu: %s is not in the output directory "
+			      "%s", id, path, outdir);
+	json_decref(m);
+	return fd;
+}
+
+int facetd_measurement_open(struct facet_archive *archive, const char *outdir, const char *ref,
+			    struct facet_err *err)
+{
+	int fd;
+
+	if (is_number(ref))
+		return open_number(archive, outdir, ref, err);
+	fd = open_name(outdir, ref);
+	if (fd < 0)
+		facet_err_set(err, -ENOENT, "no measurement %.200s", ref);
+	return fd;
 }
 
 int facetd_measurement_file(int dirfd, const char *name)

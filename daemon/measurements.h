@@ -1,27 +1,25 @@
-/* The measurements the HTTP API lists and serves. This is the one place
- * that knows where they come from: today the result directories under
- * [output] directory (each "YYYYmmddTHHMMSSZ-SAMPLE" with its report.json,
- * the directory name being the measurement's id); an archive replaces
- * facetd_measurements_list() and keeps the same answer. */
+/* The measurements the HTTP API serves. A measurement is named by its
+ * number in the archive (SPEC §9; what `facet history` lists) or by the
+ * name of its result directory under [output] directory
+ * ("YYYYmmddTHHMMSSZ-SAMPLE", what the result event carries); nothing
+ * else under the output directory can be named. The list itself is the
+ * archive's history command (daemon/commands.c). */
 #ifndef FACETD_MEASUREMENTS_H
 #define FACETD_MEASUREMENTS_H
 
-#include <jansson.h>
-
 #include "common/err.h"
+
+struct facet_archive;
 
 #define FACETD_LIST_DEFAULT 50
 #define FACETD_LIST_MAX 1000
 
-/* {"measurements": [{"id", "sample", "state", "started", "finished",
- * "sigma_alpha_deg_median", "fitted", "warnings", "path"}, ...]}, newest
- * first; sample (NULL: all) filters by sample id, at most limit rows. */
-json_t *facetd_measurements_list(const char *outdir, const char *sample, int limit,
-				 struct facet_err *err);
-
-/* An O_DIRECTORY fd of result id, or -ENOENT when id is not the name of a
- * finished result (nothing else under outdir can be named). */
-int facetd_measurement_open(const char *outdir, const char *id);
+/* An O_DIRECTORY fd of the result directory of measurement ref, or
+ * -ENOENT with err saying why (no such measurement, it failed or was
+ * aborted and has no files, retention removed them). archive may be NULL
+ * (then only directory names resolve). */
+int facetd_measurement_open(struct facet_archive *archive, const char *outdir, const char *ref,
+			    struct facet_err *err);
 
 /* An fd of file name directly inside that result (regular files only, no
  * "/", no leading "."), or -ENOENT. */

@@ -317,6 +317,20 @@ static json_t *text_or_null(sqlite3_stmt *st, int col)
 	return s ? json_string((const char *)s) : json_null();
 }
 
+/* The pixel counts of the stored summary, for lists that show them. */
+static void add_counts(json_t *o, sqlite3_stmt *st)
+{
+	static const char *const keys[] = { "fitted", "sigma_defined" };
+	const char *text = (const char *)sqlite3_column_text(st, 9);
+	json_t *summary = text ? json_loads(text, 0, NULL) : NULL, *v;
+
+	for (size_t i = 0; i < sizeof(keys) / sizeof(keys[0]); i++) {
+		v = json_object_get(summary, keys[i]);
+		json_object_set(o, keys[i], json_is_integer(v) ? v : json_null());
+	}
+	json_decref(summary);
+}
+
 static json_t *row_json(sqlite3_stmt *st)
 {
 	int64_t t0 = sqlite3_column_int64(st, 3), t1 = sqlite3_column_int64(st, 4);
@@ -337,6 +351,7 @@ static json_t *row_json(sqlite3_stmt *st)
 	json_object_set_new(o, "path", text_or_null(st, 5));
 	json_object_set_new(o, "pruned", json_boolean(sqlite3_column_int(st, 8)));
 	json_object_set_new(o, "error", text_or_null(st, 6));
+	add_counts(o, st);
 	return o;
 }
 

@@ -70,7 +70,8 @@ struct facet_archive_query {
 
 /* {"measurements": [row, ...]}, newest first. Each row: id, sample, state,
  * started, finished (ISO 8601 UTC), seconds, sigma_alpha_deg_median, path,
- * pruned, error. */
+ * pruned, error, and the summary's pixel counts fitted and sigma_defined
+ * (null when the measurement has none). */
 int facet_archive_history(struct facet_archive *a, const struct facet_archive_query *q,
 			  json_t **out, struct facet_err *err);
 

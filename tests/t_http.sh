@@ -117,8 +117,8 @@ check "  two results (done, aborted)" [ "$(grep -c '^result$' "$T/events")" -eq 
 
 # measurements
 r=$(code "$U/api/v1/measurements"); list=$(cat "$T/body")
-mid=$(jget measurements.0.id <<<"$list")
-check "GET measurements: 200, newest first ($r, $mid)" rc_and 0 0 re "$r $mid" '^200 application/json [0-9T]+Z-S1$'
+mid=$(jget measurements.1.id <<<"$list"); mdir=$(basename "$(jget measurements.1.path <<<"$list")")
+check "GET measurements: 200, from the archive, newest first ($r: $(jget measurements.0.id <<<"$list") $(jget measurements.0.state <<<"$list"), $mid $(jget measurements.1.state <<<"$list"))" rc_and 0 0 re "$r $(jget measurements.0.id <<<"$list") $(jget measurements.0.state <<<"$list") $mid" "^200 application/json $id2 aborted $id\$"
 check "  with sample, state, sigma median" re "$list" '"sample":"S1","state":"done".*"sigma_alpha_deg_median":7\.9|"sample":"S1","state":"done".*"sigma_alpha_deg_median":8\.0'
 r=$(code "$U/api/v1/measurements?sample=S1&limit=1"); check "  ?sample=S1&limit=1: one row" [ "$($PY -c 'import json,sys; print(len(json.load(sys.stdin)["measurements"]))' <"$T/body")" = 1 ]
 r=$(code "$U/api/v1/measurements?sample=nobody"); check "  ?sample=nobody: none" re "$(cat "$T/body")" '"measurements":\[\]'
@@ -126,16 +126,19 @@ r=$(code "$U/api/v1/measurements?limit=0"); check "  ?limit=0: 400 ($r)" re "$r"
 r=$(code "$U/api/v1/measurements?limit=abc"); check "  ?limit=abc: 400 ($r)" re "$r" '^400'
 r=$(code "$U/api/v1/measurements/$mid"); check "GET measurements/ID: its report.json ($r)" rc_and 0 0 re "$r $(jget format <"$T/body")" '^200 application/json facet-report/1$'
 r=$(code "$U/api/v1/measurements/$mid/preview.png"); check "GET measurements/ID/preview.png ($r)" [ "$r" = "200 image/png" ]
-cmp -s "$T/body" "$T/b/results/$mid/preview.png"; check "  the file itself" [ $? -eq 0 ]
+cmp -s "$T/body" "$T/b/results/$mdir/preview.png"; check "  the file itself" [ $? -eq 0 ]
 r=$(code "$U/api/v1/measurements/$mid/sigma_alpha.tiff"); check "GET measurements/ID/sigma_alpha.tiff ($r)" [ "$r" = "200 image/tiff" ]
+r=$(code "$U/api/v1/measurements/$mdir/k_d.tiff"); check "  also by its directory name ($r)" [ "$r" = "200 image/tiff" ]
+r=$(code "$U/api/v1/measurements/$id2"); check "the aborted one: 404, no files ($r: $(jget error <"$T/body"))" re "$r $(jget error <"$T/body")" "^404 application/json measurement $id2 aborted: it has no result files\$"
 r=$(code "$U/api/v1/measurements/20991231T000000Z-none"); check "unknown id: 404 ($r)" re "$r" '^404'
+r=$(code "$U/api/v1/measurements/999999"); check "unknown number: 404 ($r: $(jget error <"$T/body"))" re "$r $(jget error <"$T/body")" '^404 application/json no measurement 999999$'
 r=$(code "$U/api/v1/measurements/$mid/nofile.txt"); check "unknown file: 404 ($r)" re "$r" '^404'
 r=$(code "$U/api/v1/measurements/$mid/frames"); check "a directory of it: 404 ($r)" re "$r" '^404'
 r=$(code --path-as-is "$U/api/v1/measurements/$mid/../../../../etc/passwd"); check "ID/../../etc/passwd: 4xx ($r)" re "$r" '^4[0-9][0-9] application/json'
 r=$(code "$U/api/v1/measurements/$mid/..%2f..%2fetc%2fpasswd"); check "ID/..%2f..%2fetc%2fpasswd: 400 ($r)" re "$r" '^400'
 r=$(code "$U/api/v1/measurements/$mid/%2e%2e"); check "ID/%2e%2e: 400 ($r)" re "$r" '^400'
 r=$(code "$U/api/v1/measurements/..%2f..%2fetc"); check "ID ..%2f..%2fetc: 4xx ($r)" re "$r" "^4[0-9][0-9] application/json"
-ln -s /etc/passwd "$T/b/results/$mid/link.txt"
+ln -s /etc/passwd "$T/b/results/$mdir/link.txt"
 r=$(code "$U/api/v1/measurements/$mid/link.txt"); check "a symlink inside a result: 404 ($r)" re "$r" '^404'
 
 # reload, metrics

@@ -305,8 +305,8 @@ async function loadHistory() {
     tr.insertCell().textContent = r.sample || '';
     tr.insertCell().textContent = fmt(r.sigma_alpha_deg_median, 3);
     tr.insertCell().textContent = r.fitted == null ? '' : r.fitted;
-    tr.insertCell().textContent = r.warnings;
-    tr.addEventListener('click', () => showResult(r.id));
+    tr.insertCell().textContent = r.state === 'done' ? 'done' : r.state + (r.error ? ': ' + r.error : '');
+    if (r.state === 'done') tr.addEventListener('click', () => showResult(r.id));
   }
   if (!sample) {
     const sel = $('history-sample');
@@ -330,7 +330,7 @@ function onEvent(name, data) {
   else if (name === 'live') showLive(d);
   else if (name === 'result') {
     message(d.ok ? 'measurement ' + d.id + ' done' : 'measurement ' + d.id + ': ' + d.error, !d.ok);
-    if (d.ok) { $('progress').value = 1; showResult(d.measurement); }
+    if (d.ok) { $('progress').value = 1; showResult(String(d.id)); }
     loadHistory();
   }
 }
@@ -366,7 +366,8 @@ async function start() {
   if (body.ok) showState(body);
   await loadLights();
   const rows = await loadHistory();
-  if (rows && rows.length) showResult(rows[0].id);
+  const done = (rows || []).find((r) => r.state === 'done');
+  if (done) showResult(done.id);
   runEvents();
   runLive();
 }

@@ -118,7 +118,7 @@ def main_page(d, url, shots, sample):
     check("progress bar moves (%d values between 0 and 1: %s)" % (len(moving), moving[:6]), len(moving) >= 2)
     check("live view labelled paused during the measurement", paused)
     rid = wait_for(lambda: d.find_element(By.ID, "result-map").get_attribute("data-id"), timeout=60)
-    check("latest result shown (%s)" % rid, bool(rid) and sample in rid)
+    check("latest result shown (measurement %s)" % rid, bool(rid) and rid.isdigit())
     loaded = wait_for(lambda: d.execute_script(
         "const i=document.getElementById('result-map'); return i.complete && i.naturalWidth > 0"), timeout=10)
     check("sigma map image loaded", bool(loaded))
