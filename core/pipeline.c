@@ -117,6 +117,92 @@ static size_t collect_warnings(const struct facet_config *cfg, const struct face
 	return n;
 }
 
+/* The fit of merged signals and the outputs, with stage "fit" then
+ * "write" (0 of 1 before the outputs, 1 of 1 once they are written). */
+static int fit_and_write(const struct facet_signals *sig, const uint8_t *mask,
+			 const struct facet_config *cfg, const char *frameset, const char *out_dir,
+			 struct progress_ctx *pc, int64_t started, double merge_s,
+			 struct facet_pipeline_summary *summary, struct facet_err *err)
+{
+	const struct facet_pipeline_opts *opts = pc->opts;
+	struct facet_fit_maps *maps = NULL;
+	struct facet_fit_setup setup;
+	char warn[16][256];
+	const char *warn_ptr[16];
+	double t1 = 1e-9 * (double)facet_mono_ns(), t2;
+	int r;
+
+	memset(&setup, 0, sizeof(setup));
+	r = facet_fit_setup_from_config(cfg, &setup);
+	if (r < 0) {
+		facet_err_set(err, r, "%s: [camera]: invalid camera pose or intrinsics", cfg->path);
+		goto out;
+	}
+	setup.pixel_mask = mask;
+	pc->stage = "fit";
+	setup.progress = progress_bridge;
+	setup.user = pc;
+	r = facet_fit_run(&setup, sig, &maps);
+	if (r == -ECANCELED) {
+		facet_err_set(err, r, "%s: fit aborted", frameset ? frameset : "measurement");
+		goto out;
+	}
+	if (r < 0) {
+		facet_err_set(err, r, "%s: fit failed: %s", frameset ? frameset : "measurement",
+			      strerror(-r));
+		goto out;
+	}
+	t2 = 1e-9 * (double)facet_mono_ns();
+	summarise(maps, summary);
+	summary->merge_seconds = merge_s;
+	summary->fit_seconds = t2 - t1;
+
+	size_t nw = collect_warnings(cfg, maps, warn, 16);
+	for (size_t i = 0; i < nw; i++)
+		warn_ptr[i] = warn[i];
+	struct facet_report_info info = {
+		.sample_id = opts->sample_id ? opts->sample_id
+			     : cfg->sample.id[0] ? cfg->sample.id : "unnamed",
+		.frameset = frameset,
+		.started_unix_ns = started,
+		.finished_unix_ns = facet_real_ns(),
+		.fit_seconds = t2 - t1,
+		.acquisition_json = opts->acquisition_json,
+		.camera = opts->camera,
+		.warnings = warn_ptr,
+		.n_warnings = nw,
+	};
+	pc->stage = "write";
+	if (progress_bridge(0, 1, pc)) {
+		r = facet_err_set(err, -ECANCELED, "%s: aborted", out_dir);
+		goto out;
+	}
+	r = facet_output_write(out_dir, cfg, maps, &info, err);
+	if (r == 0)
+		progress_bridge(1, 1, pc);
+out:
+	free((void *)setup.lights);
+	facet_fit_maps_free(maps);
+	return r;
+}
+
+int facet_pipeline_fit_signals(const struct facet_signals *sig, const uint8_t *mask,
+			       const struct facet_config *cfg, const char *frameset,
+			       const char *out_dir, const struct facet_pipeline_opts *opts_in,
+			       int64_t started_unix_ns, double merge_seconds,
+			       struct facet_pipeline_summary *summary, struct facet_err *err)
+{
+	static const struct facet_pipeline_opts no_opts;
+	struct progress_ctx pc = { opts_in ? opts_in : &no_opts, "fit" };
+	struct facet_pipeline_summary local;
+
+	if (!summary)
+		summary = &local;
+	memset(summary, 0, sizeof(*summary));
+	return fit_and_write(sig, mask, cfg, frameset, out_dir, &pc, started_unix_ns,
+			     merge_seconds, summary, err);
+}
+
 int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config *cfg_in,
 			    const char *out_dir, const struct facet_pipeline_opts *opts_in,
 			    struct facet_pipeline_summary *summary, struct facet_err *err)
@@ -127,18 +213,13 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	const struct facet_config *cfg = cfg_in;
 	struct facet_frameset *fs = NULL;
 	struct facet_signals *sig = NULL;
-	struct facet_fit_maps *maps = NULL;
-	struct facet_fit_setup setup;
 	uint8_t *mask = NULL;
 	struct progress_ctx pc = { opts, "merge" };
-	char warn[16][256];
-	const char *warn_ptr[16];
 	struct facet_pipeline_summary local;
 	int64_t started = facet_real_ns();
-	double t0, t1, t2;
+	double t0;
 	int r;
 
-	memset(&setup, 0, sizeof(setup));
 	if (!summary)
 		summary = &local;
 	memset(summary, 0, sizeof(*summary));
@@ -155,56 +236,17 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	if (r < 0)
 		goto out;
 	t0 = 1e-9 * (double)facet_mono_ns();
-	r = facet_merge_frameset(fs, cfg, &sig, progress_bridge, &pc, err);
+	/* Only the pixels to fit are merged and kept. */
+	r = facet_pixel_mask_load(cfg, fs->width, fs->height, &mask, err);
 	if (r < 0)
 		goto out;
-	r = facet_pixel_mask_load(cfg, sig->width, sig->height, &mask, err);
+	r = facet_merge_frameset_masked(fs, cfg, mask, &sig, progress_bridge, &pc, err);
 	if (r < 0)
 		goto out;
-	t1 = 1e-9 * (double)facet_mono_ns();
-	r = facet_fit_setup_from_config(cfg, &setup);
-	if (r < 0) {
-		facet_err_set(err, r, "%s: [camera]: invalid camera pose or intrinsics", cfg->path);
-		goto out;
-	}
-	setup.pixel_mask = mask;
-	pc.stage = "fit";
-	setup.progress = progress_bridge;
-	setup.user = &pc;
-	r = facet_fit_run(&setup, sig, &maps);
-	if (r == -ECANCELED) {
-		facet_err_set(err, r, "%s: fit aborted", frameset_dir);
-		goto out;
-	}
-	if (r < 0) {
-		facet_err_set(err, r, "%s: fit failed: %s", frameset_dir, strerror(-r));
-		goto out;
-	}
-	t2 = 1e-9 * (double)facet_mono_ns();
-	summarise(maps, summary);
-	summary->merge_seconds = t1 - t0;
-	summary->fit_seconds = t2 - t1;
-
-	size_t nw = collect_warnings(cfg, maps, warn, 16);
-	for (size_t i = 0; i < nw; i++)
-		warn_ptr[i] = warn[i];
-	struct facet_report_info info = {
-		.sample_id = opts->sample_id ? opts->sample_id
-			     : cfg->sample.id[0] ? cfg->sample.id : "unnamed",
-		.frameset = frameset_dir,
-		.started_unix_ns = started,
-		.finished_unix_ns = facet_real_ns(),
-		.fit_seconds = t2 - t1,
-		.acquisition_json = opts->acquisition_json,
-		.camera = opts->camera,
-		.warnings = warn_ptr,
-		.n_warnings = nw,
-	};
-	r = facet_output_write(out_dir, cfg, maps, &info, err);
+	r = fit_and_write(sig, mask, cfg, frameset_dir, out_dir, &pc, started,
+			  1e-9 * (double)facet_mono_ns() - t0, summary, err);
 out:
-	free((void *)setup.lights);
 	free(mask);
-	facet_fit_maps_free(maps);
 	facet_signals_free(sig);
 	facet_frameset_free(fs);
 	facet_config_free(own_cfg);

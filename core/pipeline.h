@@ -15,7 +15,9 @@ struct facet_pipeline_opts {
 	const char *sample_id;          /* NULL: [sample] id, else "unnamed" */
 	const char *acquisition_json;   /* counters of the recording, or NULL */
 	const char *camera;             /* the open camera's description for report.json, or NULL */
-	/* stage: "merge" or "fit"; done/total within the stage. Non-zero aborts. */
+	/* stage: "merge", "fit" or "write" (0 of 1 while the outputs are
+	 * written, 1 of 1 when they are); done/total within the stage.
+	 * Non-zero aborts. */
 	int (*progress)(const char *stage, size_t done, size_t total, void *user);
 	void *user;
 	const atomic_int *abort;        /* set from any thread or a signal handler */
@@ -35,6 +37,16 @@ struct facet_pipeline_summary {
 int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config *cfg,
 			    const char *out_dir, const struct facet_pipeline_opts *opts,
 			    struct facet_pipeline_summary *summary, struct facet_err *err);
+
+struct facet_signals;
+/* The fit and outputs of signals already merged (facet_merger_finish),
+ * for the daemon's measurement path: mask as facet_pixel_mask_load gives
+ * it; frameset = the kept frame set for report.json, or NULL. */
+int facet_pipeline_fit_signals(const struct facet_signals *sig, const uint8_t *mask,
+			       const struct facet_config *cfg, const char *frameset,
+			       const char *out_dir, const struct facet_pipeline_opts *opts,
+			       int64_t started_unix_ns, double merge_seconds,
+			       struct facet_pipeline_summary *summary, struct facet_err *err);
 
 /* Same, but creates out_dir atomically (common/fsutil.h): written as a
  * hidden sibling ".NAME.tmp-fit-XXXXXX" and renamed to out_dir when complete; on any failure

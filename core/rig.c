@@ -5,6 +5,7 @@
 #include <fcntl.h>
 #include <inttypes.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -19,6 +20,7 @@
 #include "drivers/camera.h"
 #include "drivers/light.h"
 #include "io/frameset.h"
+#include "io/merge.h"
 
 struct facet_rig {
 	struct facet_config *cfg;          /* own copy: the caller may free theirs */
@@ -258,6 +260,234 @@ int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_
 	}
 	if (rig->fault == FACET_ACQ_STORAGE)
 		facet_storage_note(err, dir);
+	return r;
+}
+
+/* ---- recording straight into the merge ---- */
+
+/* Frames kept in the frame set are PNG-encoded by a writer thread beside
+ * the acquisition; the sequencer's thread only copies each frame into a
+ * slot of this bounded queue (and waits when all are taken). */
+#define RIG_QUEUE_SLOTS 4
+
+struct queued_frame {
+	char light[FACET_ID_MAX];
+	bool dark;
+	double exposure_us, gain_db;
+	int64_t timestamp_ns;
+	uint16_t *px;
+};
+
+struct frame_queue {
+	struct facet_frameset_writer *w;
+	pthread_t thread;
+	bool running;
+	pthread_mutex_t lock;
+	pthread_cond_t cv;
+	struct queued_frame slot[RIG_QUEUE_SLOTS];
+	size_t head, count;            /* oldest queued, number queued */
+	bool closed;                   /* no more frames: the writer drains and ends */
+	int r;                         /* the writer's first error */
+	struct facet_err err;
+};
+
+static void *queue_writer(void *arg)
+{
+	struct frame_queue *q = arg;
+
+	pthread_mutex_lock(&q->lock);
+	for (;;) {
+		while (q->count == 0 && !q->closed)
+			pthread_cond_wait(&q->cv, &q->lock);
+		if (q->count == 0)
+			break;
+		struct queued_frame *f = &q->slot[q->head];
+		pthread_mutex_unlock(&q->lock);
+		int r = q->r < 0 ? 0 : facet_frameset_writer_add(q->w, f->dark ? NULL : f->light,
+								 f->exposure_us, f->gain_db,
+								 f->timestamp_ns, f->px, &q->err);
+		pthread_mutex_lock(&q->lock);
+		if (r < 0 && q->r == 0)
+			q->r = r;
+		q->head = (q->head + 1) % RIG_QUEUE_SLOTS;
+		q->count--;
+		pthread_cond_broadcast(&q->cv);
+	}
+	pthread_mutex_unlock(&q->lock);
+	return NULL;
+}
+
+static int queue_start(struct frame_queue *q, struct facet_frameset_writer *w, size_t npix,
+		       struct facet_err *err)
+{
+	memset(q, 0, sizeof(*q));
+	q->w = w;
+	for (int i = 0; i < RIG_QUEUE_SLOTS; i++)
+		if (!(q->slot[i].px = malloc(npix * sizeof(uint16_t))))
+			return facet_err_set(err, -ENOMEM, "out of memory for the frame queue");
+	pthread_mutex_init(&q->lock, NULL);
+	pthread_cond_init(&q->cv, NULL);
+	if (pthread_create(&q->thread, NULL, queue_writer, q) != 0) {
+		pthread_cond_destroy(&q->cv);
+		pthread_mutex_destroy(&q->lock);
+		return facet_err_set(err, -EAGAIN, "cannot start the frame writer thread");
+	}
+	q->running = true;
+	return 0;
+}
+
+/* Copies a frame into a free slot; a writer error comes back here. */
+static int queue_put(struct frame_queue *q, const char *light_id, double exposure_us,
+		     double gain_db, int64_t timestamp_ns, const uint16_t *px, size_t npix,
+		     struct facet_err *err)
+{
+	int r;
+
+	pthread_mutex_lock(&q->lock);
+	while (q->count == RIG_QUEUE_SLOTS && q->r == 0)
+		pthread_cond_wait(&q->cv, &q->lock);
+	if ((r = q->r) == 0) {
+		struct queued_frame *f = &q->slot[(q->head + q->count) % RIG_QUEUE_SLOTS];
+		snprintf(f->light, sizeof(f->light), "%s", light_id ? light_id : "");
+		f->dark = !light_id;
+		f->exposure_us = exposure_us;
+		f->gain_db = gain_db;
+		f->timestamp_ns = timestamp_ns;
+		memcpy(f->px, px, npix * sizeof(uint16_t));
+		q->count++;
+		pthread_cond_broadcast(&q->cv);
+	} else {
+		*err = q->err;
+	}
+	pthread_mutex_unlock(&q->lock);
+	return r;
+}
+
+/* Waits for the writer to drain the queue; its first error, if any. */
+static int queue_stop(struct frame_queue *q, struct facet_err *err)
+{
+	int r = 0;
+
+	if (q->running) {
+		pthread_mutex_lock(&q->lock);
+		q->closed = true;
+		pthread_cond_broadcast(&q->cv);
+		pthread_mutex_unlock(&q->lock);
+		pthread_join(q->thread, NULL);
+		pthread_cond_destroy(&q->cv);
+		pthread_mutex_destroy(&q->lock);
+		q->running = false;
+		if ((r = q->r) < 0 && err)
+			*err = q->err;
+	}
+	for (int i = 0; i < RIG_QUEUE_SLOTS; i++)
+		free(q->slot[i].px);
+	memset(q->slot, 0, sizeof(q->slot));
+	return r;
+}
+
+struct merge_sink {
+	const struct facet_config *cfg;
+	struct facet_merger *merger;
+	struct frame_queue *queue;     /* NULL: frames not kept */
+	size_t npix;
+};
+
+static int light_index(const struct facet_config *cfg, const char *id)
+{
+	for (int j = 0; id && j < cfg->n_lights; j++)
+		if (!strcmp(cfg->lights[j].id, id))
+			return j;
+	return -1;
+}
+
+/* The sequencer's label (light_id, exposure) decides where the frame goes. */
+static int frame_to_merger(void *user, const char *light_id, double exposure_us, double gain_db,
+			   int64_t timestamp_ns, const struct facet_frame *f, struct facet_err *err)
+{
+	struct merge_sink *ms = user;
+	int j = light_index(ms->cfg, light_id), e = facet_exposure_index(ms->cfg, exposure_us), r;
+	char what[FACET_ID_MAX + 64];
+
+	if ((light_id && j < 0) || e < 0)
+		return facet_err_set(err, -EINVAL, "frame of %s at %g us: not in the configuration",
+				     light_id ? light_id : "dark", exposure_us);
+	if (f->width != ms->cfg->camera.width || f->height != ms->cfg->camera.height)
+		return facet_err_set(err, -EINVAL, "%s at %g us: frame %dx%d, configured %dx%d",
+				     light_id ? light_id : "dark", exposure_us, f->width, f->height,
+				     ms->cfg->camera.width, ms->cfg->camera.height);
+	if (ms->queue && (r = queue_put(ms->queue, light_id, exposure_us, gain_db, timestamp_ns,
+					f->pixels, ms->npix, err)) < 0)
+		return r;
+	snprintf(what, sizeof(what), "%s at %g us", light_id ? light_id : "dark", exposure_us);
+	return facet_merger_add_u16(ms->merger, j, e, f->pixels, what, err);
+}
+
+static int storage_fault(struct facet_rig *rig, int r)
+{
+	rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+	return r;
+}
+
+/* The sequence into the merger and, with tmp, into a frame set there. */
+static int record_merged_into(struct facet_rig *rig, struct facet_merger *merger, const char *tmp,
+			      const struct facet_acq_hooks *hooks, struct facet_acq_counters *c,
+			      struct facet_err *err)
+{
+	const struct facet_camera_cfg *cc = &rig->cfg->camera;
+	struct facet_frameset_writer *w = NULL;
+	struct frame_queue q = { 0 };
+	struct merge_sink ms = { rig->cfg, merger, NULL, (size_t)cc->width * (size_t)cc->height };
+	struct facet_seq_sink sink = { .frame = frame_to_merger, .user = &ms };
+	struct facet_err qerr = { "" };
+	int r = 0, rq;
+
+	if (tmp && (r = facet_frameset_writer_new(tmp, cc->width, cc->height, cc->bit_depth, &w, err)) < 0)
+		return storage_fault(rig, r);
+	if (w && (r = queue_start(&q, w, ms.npix, err)) < 0) {
+		queue_stop(&q, NULL);
+		facet_frameset_writer_free(w);
+		return storage_fault(rig, r);
+	}
+	ms.queue = w ? &q : NULL;
+	r = facet_sequence_run(rig->cam, rig->lights, rig->cfg, &rig->seq, &sink, hooks, c, &rig->fault, err);
+	rq = queue_stop(&q, &qerr);
+	if (r == 0 && rq < 0) {
+		*err = qerr;
+		r = storage_fault(rig, rq);
+	}
+	if (r == 0 && w && (r = facet_frameset_writer_finish(w, err)) < 0)
+		storage_fault(rig, r);
+	facet_frameset_writer_free(w);
+	if (r == 0 && tmp && (r = write_config(rig->cfg, tmp, err)) < 0)
+		storage_fault(rig, r);
+	return r;
+}
+
+int facet_rig_record_merged(struct facet_rig *rig, struct facet_merger *merger, const char *dir,
+			    const struct facet_acq_hooks *hooks, struct facet_acq_counters *counters,
+			    struct facet_err *err)
+{
+	struct facet_acq_counters local;
+	struct facet_tmpdir tmp;
+	int r;
+
+	if (!counters)
+		counters = &local;
+	memset(counters, 0, sizeof(*counters));
+	rig->fault = FACET_ACQ_OK;
+	if (!dir) {
+		r = record_merged_into(rig, merger, NULL, hooks, counters, err);
+	} else if ((r = facet_tmpdir_create(&tmp, dir, "record", err)) < 0) {
+		storage_fault(rig, r);
+	} else {
+		r = record_merged_into(rig, merger, tmp.path, hooks, counters, err);
+		if (r == 0 && (r = facet_tmpdir_commit(&tmp, err)) < 0)
+			storage_fault(rig, r);
+		facet_tmpdir_discard(&tmp);
+	}
+	if (rig->fault == FACET_ACQ_STORAGE)
+		facet_storage_note(err, dir ? dir : rig->cfg->output.directory);
 	return r;
 }
 

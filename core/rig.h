@@ -29,6 +29,17 @@ int facet_rig_open(const struct facet_config *cfg, struct facet_rig **out, struc
 int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_acq_hooks *hooks,
 		     struct facet_acq_counters *counters, struct facet_err *err);
 
+/* Records one sequence straight into merger (io/merge.h, made for this
+ * configuration's frame size): no frame is encoded or decoded for the
+ * fit. With dir != NULL the frames are also kept there as a frame set
+ * (as facet_rig_record writes it, atomically), PNG-encoded by a writer
+ * thread during the acquisition through a bounded queue; dir NULL keeps
+ * none. The frames reach the merger with the sequencer's labels. */
+struct facet_merger;
+int facet_rig_record_merged(struct facet_rig *rig, struct facet_merger *merger, const char *dir,
+			    const struct facet_acq_hooks *hooks, struct facet_acq_counters *counters,
+			    struct facet_err *err);
+
 /* Alignment: switch exactly one light on (index into cfg lights), or all off
  * with index -1. */
 int facet_rig_light(struct facet_rig *rig, int index, struct facet_err *err);

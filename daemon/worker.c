@@ -13,6 +13,7 @@
 #include "common/clock.h"
 #include "common/fsutil.h"
 #include "core/rig.h"
+#include "io/merge.h"
 #include "daemon/archive.h"
 #include "daemon/log.h"
 #include "drivers/light.h"
@@ -106,11 +107,11 @@ static int acq_progress(size_t done, size_t total, void *user)
 
 static int fit_progress(const char *stage, size_t done, size_t total, void *user)
 {
-	bool merge = !strcmp(stage, "merge");
+	bool merge = !strcmp(stage, "merge"), write = !strcmp(stage, "write");
 
 	/* The fit's last row done: the outputs are written next. */
-	if (!merge && total && done >= total) {
-		set_progress(user, FACETD_FITTING, "write", 0, 1, 1.0, 1.0);
+	if (write || (!merge && total && done >= total)) {
+		set_progress(user, FACETD_FITTING, "write", write ? done : 0, 1, 1.0, 1.0);
 		return 0;
 	}
 	set_progress(user, FACETD_FITTING, merge ? "merge" : "fit", done, total, merge ? 0.5 : 0.6,
@@ -208,41 +209,59 @@ static void add_counters(struct facetd_worker *w, const struct facet_acq_counter
 	pthread_mutex_unlock(&w->mtx);
 }
 
-/* Record into TMP/frames, fit into TMP, commit TMP as FINAL. */
+/* Record straight into the merge (and, with save_frames, into TMP/frames),
+ * fit into TMP, commit TMP as FINAL. */
 static int measure_into(struct facetd_worker *w, const char *sample, struct facet_tmpdir *tmp,
 			struct facetd_result *res, bool *in_record, struct facet_err *err)
 {
 	const struct facet_config *cfg = w->cfg;
-	/* Frames that are not kept skip the PNG deflate/inflate round trip. */
-	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag,
-					 .raw_frames = !cfg->output.save_frames };
+	const struct facet_camera_cfg *cc = &cfg->camera;
+	struct facet_acq_hooks hooks = { .progress = acq_progress, .user = w, .abort = &w->abort_flag };
 	struct facet_pipeline_opts opts = {
 		.sample_id = sample, .progress = fit_progress, .user = w, .abort = &w->abort_flag,
 		.camera = facet_rig_describe(w->rig),
 	};
 	struct facet_acq_counters counters;
+	struct facet_merger *merger = NULL;
+	struct facet_signals *sig = NULL;
+	uint8_t *mask = NULL;
 	char frames[FACET_PATH_MAX + 16], acq_json[2048];
+	const char *kept = cfg->output.save_frames ? frames : NULL;
+	int64_t started = facet_real_ns();
 	int r;
 
 	memset(&counters, 0, sizeof(counters));
 	snprintf(frames, sizeof(frames), "%s/frames", tmp->path);
-	r = facet_rig_record(w->rig, frames, &hooks, &counters, err);
+	/* Only the pixels to fit are merged and kept. */
+	r = facet_pixel_mask_load(cfg, cc->width, cc->height, &mask, err);
+	if (r == 0)
+		r = facet_merger_new(cfg, "recording", cc->width, cc->height, cc->bit_depth, mask,
+				     &merger, err);
+	if (r < 0)
+		goto out;
+	r = facet_rig_record_merged(w->rig, merger, kept, &hooks, &counters, err);
 	add_counters(w, &counters);
 	if (r < 0) {
 		*in_record = true;     /* facet_rig_fault() says which part */
-		return r;
+		goto out;
 	}
+	if ((r = facet_merger_finish(merger, &sig, err)) < 0)
+		goto out;
 	if (facet_acq_counters_json(&counters, acq_json, sizeof(acq_json)) == 0)
 		opts.acquisition_json = acq_json;
-	r = facet_pipeline_fit_into(frames, cfg, tmp->path, &opts, &res->summary, err);
-	if (r < 0)
-		return r;
-	if (atomic_load(&w->abort_flag))
-		return facet_err_set(err, -ECANCELED, "aborted");
-	set_progress(w, FACETD_FITTING, "write", 1, 1, 1.0, 1.0);
-	if (!cfg->output.save_frames && (r = facet_rmtree(frames)) < 0)
-		return facet_err_set(err, r, "%s: cannot remove: %s", frames, strerror(-r));
-	return facet_tmpdir_commit(tmp, err);
+	r = facet_pipeline_fit_signals(sig, mask, cfg, kept, tmp->path, &opts, started, 0.0,
+				       &res->summary, err);
+	if (r == 0 && atomic_load(&w->abort_flag))
+		r = facet_err_set(err, -ECANCELED, "aborted");
+	if (r == 0) {
+		set_progress(w, FACETD_FITTING, "write", 1, 1, 1.0, 1.0);
+		r = facet_tmpdir_commit(tmp, err);
+	}
+out:
+	facet_signals_free(sig);
+	facet_merger_free(merger);
+	free(mask);
+	return r;
 }
 
 static void apply_retention(const struct facet_config *cfg, struct facet_archive *archive)

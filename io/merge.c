@@ -1,161 +1,52 @@
 /* HDR merge of a frame set into one signal per light and pixel (io/merge.h).
  *
- * Peak memory: S (float) + used (1 byte) for every light, the dark means
- * (one float image per exposure), and per light in flight one frame plus
- * three accumulators; frames are decoded straight into float. */
+ * Peak memory: S (float) + used (1 byte) per light for the stored (masked)
+ * pixels, the dark means and, for the light in progress, one sum and one
+ * saturation flag per exposure and a double per stored pixel; plus the
+ * pixel index (4 bytes a pixel) and one decoded frame per decoding thread.
+ * Arithmetic is the full-frame merge's, pixel by pixel in the same order,
+ * so storing fewer pixels changes no stored bit. */
 #include "io/merge.h"
 
 #include <errno.h>
 #include <math.h>
+#include <pthread.h>
+#include <stdatomic.h>
 #include <stdbool.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #include "io/image.h"
 
-struct merge_run {
-	const struct facet_frameset *fs;
+struct facet_merger {
 	const struct facet_config *cfg;
-	struct facet_err *err;
-	size_t npix;
+	char name[FACET_PATH_MAX];
+	int width;
+	size_t npix, n;                         /* pixels, stored pixels */
+	uint32_t *pix;                          /* [n] stored -> frame pixel; NULL = identity */
+	uint32_t *index;                        /* [npix] frame pixel -> stored; NULL = identity */
 	double maxdn, saturation;
-	int fpe;                                /* frames_per_exposure */
+	int fpe, n_exp, bit_depth;
 	float *dark[FACET_MAX_EXPOSURES];       /* mean dark DN, NULL = black_level */
 	size_t n_dark[FACET_MAX_EXPOSURES];
-	float *frame;                           /* the frame being read */
-	float *esum;                            /* sum over one exposure's frames of DN - dark */
-	uint8_t *esat;                          /* any of them saturated */
+	bool lit;                               /* a lit frame came: darks are closed */
+	int cur;                                /* light in progress, -1 none */
+	int k[FACET_MAX_EXPOSURES];             /* its frames so far per exposure */
+	float *esum[FACET_MAX_EXPOSURES];       /* sum over one exposure's frames of DN - dark */
+	uint8_t *esat[FACET_MAX_EXPOSURES];     /* any of them saturated */
 	double *num;                            /* sum over the usable exposures */
+	uint8_t *done;                          /* [n_lights] */
+	int n_done;
+	struct facet_signals *s;
 	double T[256];                          /* sum of t over the frames of a used mask, s */
 };
 
-static int frame_path(const struct merge_run *m, size_t i, char *path, size_t size)
-{
-	if (facet_frameset_path(m->fs->dir, m->fs->frames[i].file, path, size) < 0)
-		return facet_err_set(m->err, -ENAMETOOLONG, "%s: path too long", m->fs->dir);
-	return 0;
-}
-
-/* Reads frame i into m->frame and checks every DN against the bit depth. */
-static int load_frame(struct merge_run *m, size_t i)
-{
-	char path[FACET_PATH_MAX + 300];
-	int r = frame_path(m, i, path, sizeof(path));
-
-	if (r < 0)
-		return r;
-	r = facet_frameset_read_frame_f32(m->fs, i, m->frame, m->err);   /* openat, no symlinks */
-	if (r < 0)
-		return r;
-	for (size_t p = 0; p < m->npix; p++) {
-		float v = m->frame[p];
-		if (v < 0 || v > m->maxdn)
-			return facet_err_set(m->err, -ERANGE,
-					     "%s: DN %g at (%zu, %zu) outside 0..%.0f (bit_depth %d)",
-					     path, v, p % (size_t)m->fs->width, p / (size_t)m->fs->width,
-					     m->maxdn, m->fs->bit_depth);
-	}
-	return 0;
-}
-
-static int load_darks(struct merge_run *m)
-{
-	const struct facet_camera_cfg *c = &m->cfg->camera;
-
-	for (size_t i = 0; i < m->fs->n_frames; i++) {
-		const struct facet_frame_info *f = &m->fs->frames[i];
-		int e = facet_exposure_index(m->cfg, f->exposure_us), r;
-		if (f->light[0] || e < 0)
-			continue;
-		if (!m->dark[e] && !(m->dark[e] = calloc(m->npix, sizeof(float))))
-			return facet_err_set(m->err, -ENOMEM, "out of memory for dark frames");
-		if ((r = load_frame(m, i)) < 0)
-			return r;
-		for (size_t p = 0; p < m->npix; p++)
-			m->dark[e][p] += m->frame[p];
-		m->n_dark[e]++;
-	}
-	for (int e = 0; e < c->n_exposures; e++)
-		for (size_t p = 0; m->dark[e] && p < m->npix; p++)
-			m->dark[e][p] /= (float)m->n_dark[e];
-	return 0;
-}
-
-/* Adds frame k (0-based) of one exposure to the exposure accumulators. */
-static void accumulate_frame(struct merge_run *m, int e, int k)
-{
-	const float *dark = m->dark[e];
-	float black = (float)m->cfg->camera.black_level, sat = (float)m->saturation;
-
-	for (size_t p = 0; p < m->npix; p++) {
-		float v = m->frame[p];
-		float d = v - (dark ? dark[p] : black);
-		m->esum[p] = k ? m->esum[p] + d : d;
-		m->esat[p] = (uint8_t)((k ? m->esat[p] : 0) | (v >= sat));
-	}
-}
-
-/* The first frames_per_exposure frames of (light, exposure e), manifest order. */
-static int merge_exposure(struct merge_run *m, const char *light, int e, uint8_t *used)
-{
-	double t_us = m->cfg->camera.exposures_us[e];
-	int k = 0, r;
-
-	for (size_t i = 0; i < m->fs->n_frames && k < m->fpe; i++) {
-		const struct facet_frame_info *f = &m->fs->frames[i];
-		if (strcmp(f->light, light) != 0 || !facet_exposure_equal(f->exposure_us, t_us))
-			continue;
-		if ((r = load_frame(m, i)) < 0)
-			return r;
-		accumulate_frame(m, e, k++);
-	}
-	if (k < m->fpe)
-		return facet_err_set(m->err, -EINVAL, "%s: light %s: %d frame(s) at exposure %g us, "
-				     "frames_per_exposure is %d", m->fs->dir, light, k, t_us, m->fpe);
-	/* An exposure with any saturated frame at a pixel is dropped whole there. */
-	for (size_t p = 0; p < m->npix; p++) {
-		if (m->esat[p])
-			continue;
-		m->num[p] += m->esum[p];
-		used[p] |= (uint8_t)(1u << e);
-	}
-	return 0;
-}
-
-static int merge_light(struct merge_run *m, int j, float *S, uint8_t *used)
-{
-	const char *id = m->cfg->lights[j].id;
-	int r;
-
-	memset(m->num, 0, m->npix * sizeof(*m->num));
-	memset(used, 0, m->npix);
-	for (int e = 0; e < m->cfg->camera.n_exposures; e++)
-		if ((r = merge_exposure(m, id, e, used)) < 0)
-			return r;
-	for (size_t p = 0; p < m->npix; p++)
-		S[p] = used[p] ? (float)(m->num[p] / m->T[used[p]]) : NAN;
-	return 0;
-}
-
-static void run_free(struct merge_run *m)
-{
-	for (int e = 0; e < FACET_MAX_EXPOSURES; e++)
-		free(m->dark[e]);
-	free(m->frame);
-	free(m->esum);
-	free(m->esat);
-	free(m->num);
-}
-
-static void signals_init(struct merge_run *m, struct facet_signals *s)
+static void signals_init(struct facet_merger *m, struct facet_signals *s)
 {
 	const struct facet_camera_cfg *c = &m->cfg->camera;
 	size_t min_dark = 0;
 
-	s->width = m->fs->width;
-	s->height = m->fs->height;
-	s->n_lights = m->cfg->n_lights;
-	s->npix = m->npix;
 	s->n_exposures = c->n_exposures;
 	s->frames_per_exposure = m->fpe;
 	for (int e = 0; e < c->n_exposures; e++) {
@@ -170,77 +61,532 @@ static void signals_init(struct merge_run *m, struct facet_signals *s)
 	s->read_var_dn2 = c->read_noise_dn * c->read_noise_dn *
 			  (min_dark ? 1.0 + 1.0 / (double)min_dark : 1.0);
 	s->electrons_per_dn = c->electrons_per_dn;
+}
+
+static void exposure_table(struct facet_merger *m)
+{
+	const struct facet_camera_cfg *c = &m->cfg->camera;
+
 	for (unsigned mask = 0; mask < 256; mask++) {
 		m->T[mask] = 0;
 		for (int e = 0; e < c->n_exposures; e++)
 			if (mask & (1u << e))
-				m->T[mask] += m->fpe * s->exposure_s[e];
+				m->T[mask] += m->fpe * (c->exposures_us[e] * 1e-6);
 	}
 }
 
-static int run_alloc(struct merge_run *m, struct facet_signals *s)
+static int build_index(struct facet_merger *m, const uint8_t *mask)
 {
-	size_t total = (size_t)m->cfg->n_lights * m->npix;
+	size_t n = 0;
 
-	m->frame = malloc(m->npix * sizeof(float));
-	m->esum = malloc(m->npix * sizeof(float));
-	m->esat = malloc(m->npix);
-	m->num = malloc(m->npix * sizeof(double));
+	for (size_t p = 0; mask && p < m->npix; p++)
+		n += mask[p] != 0;
+	if (!mask || n == m->npix) {
+		m->n = m->npix;
+		return 0;
+	}
+	m->pix = malloc((n ? n : 1) * sizeof(*m->pix));
+	m->index = malloc(m->npix * sizeof(*m->index));
+	if (!m->pix || !m->index)
+		return -ENOMEM;
+	m->n = 0;
+	for (size_t p = 0; p < m->npix; p++) {
+		m->index[p] = mask[p] ? (uint32_t)m->n : UINT32_MAX;
+		if (mask[p])
+			m->pix[m->n++] = (uint32_t)p;
+	}
+	return 0;
+}
+
+static int merger_alloc(struct facet_merger *m)
+{
+	size_t n = m->n ? m->n : 1, total = (size_t)m->cfg->n_lights * n;
+	struct facet_signals *s = m->s;
+
+	for (int e = 0; e < m->n_exp; e++) {
+		m->esum[e] = malloc(n * sizeof(float));
+		m->esat[e] = malloc(n);
+		if (!m->esum[e] || !m->esat[e])
+			return -ENOMEM;
+	}
+	m->num = malloc(n * sizeof(double));
+	m->done = calloc((size_t)m->cfg->n_lights, 1);
 	s->S = malloc(total * sizeof(float));
 	s->used = malloc(total);
-	if (!m->frame || !m->esum || !m->esat || !m->num || !s->S || !s->used)
-		return facet_err_set(m->err, -ENOMEM, "out of memory merging %d lights of %zu pixels",
-				     m->cfg->n_lights, m->npix);
+	return m->num && m->done && s->S && s->used ? 0 : -ENOMEM;
+}
+
+int facet_merger_new(const struct facet_config *cfg, const char *name, int width, int height,
+		     int bit_depth, const uint8_t *mask, struct facet_merger **out,
+		     struct facet_err *err)
+{
+	const struct facet_camera_cfg *c = &cfg->camera;
+	struct facet_merger *m;
+	int r;
+
+	*out = NULL;
+	if (c->n_exposures > FACET_MAX_EXPOSURES)
+		return facet_err_set(err, -EINVAL, "[camera] exposures_us: more than %d values",
+				     FACET_MAX_EXPOSURES);
+	if (width <= 0 || height <= 0 || bit_depth < 1 || bit_depth > 16 || cfg->n_lights < 1 ||
+	    (size_t)width * (size_t)height >= UINT32_MAX)
+		return facet_err_set(err, -EINVAL, "%s: bad frame geometry %dx%d, %d bits, %d lights",
+				     name, width, height, bit_depth, cfg->n_lights);
+	m = calloc(1, sizeof(*m));
+	if (!m || !(m->s = calloc(1, sizeof(*m->s)))) {
+		free(m);
+		return facet_err_set(err, -ENOMEM, "out of memory");
+	}
+	m->cfg = cfg;
+	snprintf(m->name, sizeof(m->name), "%s", name);
+	m->width = width;
+	m->npix = (size_t)width * (size_t)height;
+	m->bit_depth = bit_depth;
+	m->maxdn = (double)((1u << bit_depth) - 1);
+	m->saturation = c->saturation > 0 ? c->saturation : m->maxdn;
+	m->fpe = c->frames_per_exposure > 0 ? c->frames_per_exposure : 1;
+	m->n_exp = c->n_exposures;
+	m->cur = -1;
+	exposure_table(m);
+	r = build_index(m, mask);
+	if (r == 0)
+		r = merger_alloc(m);
+	if (r < 0) {
+		r = facet_err_set(err, r, "out of memory merging %d lights of %zu pixels",
+				  cfg->n_lights, m->n);
+		facet_merger_free(m);
+		return r;
+	}
+	m->s->width = width;
+	m->s->height = height;
+	m->s->n_lights = cfg->n_lights;
+	m->s->npix = m->npix;
+	m->s->index = m->index;
+	m->s->stride = m->n;
+	*out = m;
 	return 0;
 }
 
-static int merge_all(struct merge_run *m, struct facet_signals *s, facet_progress_fn progress,
-		     void *user)
+void facet_merger_free(struct facet_merger *m)
 {
+	if (!m)
+		return;
+	for (int e = 0; e < FACET_MAX_EXPOSURES; e++) {
+		free(m->dark[e]);
+		free(m->esum[e]);
+		free(m->esat[e]);
+	}
+	free(m->num);
+	free(m->done);
+	free(m->pix);
+	if (m->s)
+		m->s->index = NULL;      /* still ours: freed below */
+	free(m->index);
+	facet_signals_free(m->s);
+	free(m);
+}
+
+int facet_merger_lights_done(const struct facet_merger *m)
+{
+	return m->n_done;
+}
+
+/* Every DN of the frame (stored or not) within the bit depth. */
+#define CHECK_RANGE(m, px, what, err)                                                             \
+	do {                                                                                      \
+		for (size_t p_ = 0; p_ < (m)->npix; p_++) {                                       \
+			double v_ = (double)(px)[p_];                                             \
+			if (v_ < 0 || v_ > (m)->maxdn)                                            \
+				return facet_err_set((err), -ERANGE,                              \
+						     "%s: DN %g at (%zu, %zu) outside 0..%.0f (bit_depth %d)", \
+						     (what), v_, p_ % (size_t)(m)->width,           \
+						     p_ / (size_t)(m)->width, (m)->maxdn, (m)->bit_depth); \
+		}                                                                                 \
+	} while (0)
+
+static int check_f32(const struct facet_merger *m, const float *px, const char *what,
+		     struct facet_err *err)
+{
+	CHECK_RANGE(m, px, what, err);
+	return 0;
+}
+
+static int check_u16(const struct facet_merger *m, const uint16_t *px, const char *what,
+		     struct facet_err *err)
+{
+	CHECK_RANGE(m, px, what, err);
+	return 0;
+}
+
+/* Stored pixel q of a frame, as the float the full-frame merge uses. */
+#define AT(m, px, q) ((float)(px)[(m)->pix ? (m)->pix[q] : (q)])
+
+#define ADD_DARK(m, e, px)                                                                        \
+	do {                                                                                      \
+		float *d_ = (m)->dark[e];                                                         \
+		for (size_t q = 0; q < (m)->n; q++)                                               \
+			d_[q] += AT(m, px, q);                                                    \
+	} while (0)
+
+#define ADD_LIT(m, e, k, px)                                                                      \
+	do {                                                                                      \
+		const float *dk_ = (m)->dark[e];                                                  \
+		float black_ = (float)(m)->cfg->camera.black_level, sat_ = (float)(m)->saturation; \
+		float *es_ = (m)->esum[e];                                                        \
+		uint8_t *et_ = (m)->esat[e];                                                      \
+		for (size_t q = 0; q < (m)->n; q++) {                                             \
+			float v = AT(m, px, q);                                                   \
+			float d = v - (dk_ ? dk_[q] : black_);                                    \
+			es_[q] = (k) ? es_[q] + d : d;                                            \
+			et_[q] = (uint8_t)(((k) ? et_[q] : 0) | (v >= sat_));                     \
+		}                                                                                 \
+	} while (0)
+
+static int close_darks(struct facet_merger *m)
+{
+	for (int e = 0; e < m->n_exp; e++)
+		for (size_t q = 0; m->dark[e] && q < m->n; q++)
+			m->dark[e][q] /= (float)m->n_dark[e];
+	m->lit = true;
+	return 0;
+}
+
+static int short_error(const struct facet_merger *m, int j, struct facet_err *err)
+{
+	for (int e = 0; e < m->n_exp; e++)
+		if ((m->cur == j ? m->k[e] : 0) < m->fpe)
+			return facet_err_set(err, -EINVAL, "%s: light %s: %d frame(s) at exposure %g us, "
+					     "frames_per_exposure is %d", m->name, m->cfg->lights[j].id,
+					     m->cur == j ? m->k[e] : 0, m->cfg->camera.exposures_us[e],
+					     m->fpe);
+	return -EINVAL;
+}
+
+/* All frames of the current light are in: S and used of that light. An
+ * exposure with any saturated frame at a pixel is dropped whole there. */
+static void finish_light(struct facet_merger *m)
+{
+	size_t off = (size_t)m->cur * m->n;
+	float *S = m->s->S + off;
+	uint8_t *used = m->s->used + off;
+
+	memset(m->num, 0, m->n * sizeof(*m->num));
+	memset(used, 0, m->n);
+	for (int e = 0; e < m->n_exp; e++)
+		for (size_t q = 0; q < m->n; q++) {
+			if (m->esat[e][q])
+				continue;
+			m->num[q] += m->esum[e][q];
+			used[q] |= (uint8_t)(1u << e);
+		}
+	for (size_t q = 0; q < m->n; q++)
+		S[q] = used[q] ? (float)(m->num[q] / m->T[used[q]]) : NAN;
+	m->done[m->cur] = 1;
+	m->n_done++;
+	m->cur = -1;
+}
+
+static bool light_complete(const struct facet_merger *m)
+{
+	for (int e = 0; e < m->n_exp; e++)
+		if (m->k[e] < m->fpe)
+			return false;
+	return true;
+}
+
+/* Where a frame goes: 1 = accumulate, 0 = ignore (beyond the first
+ * frames_per_exposure), < 0 = error. */
+static int route(struct facet_merger *m, int light, int e, struct facet_err *err)
+{
+	if (e < 0 || e >= m->n_exp || light < -1 || light >= m->cfg->n_lights)
+		return facet_err_set(err, -EINVAL, "%s: frame of light %d at exposure %d: not configured",
+				     m->name, light, e);
+	if (light < 0) {
+		if (m->lit)
+			return facet_err_set(err, -EINVAL, "%s: dark frame at %g us after the lit frames",
+					     m->name, m->cfg->camera.exposures_us[e]);
+		if (!m->dark[e] && !(m->dark[e] = calloc(m->n ? m->n : 1, sizeof(float))))
+			return facet_err_set(err, -ENOMEM, "out of memory for dark frames");
+		return 1;
+	}
+	if (!m->lit)
+		close_darks(m);
+	if (m->done[light])
+		return 0;
+	if (m->cur >= 0 && m->cur != light)
+		return short_error(m, m->cur, err);
+	if (m->cur < 0) {
+		m->cur = light;
+		memset(m->k, 0, sizeof(m->k));
+	}
+	return m->k[e] < m->fpe;
+}
+
+static void after_lit(struct facet_merger *m, int e)
+{
+	m->k[e]++;
+	if (light_complete(m))
+		finish_light(m);
+}
+
+/* The frame's values are already checked. */
+static int add_f32(struct facet_merger *m, int light, int e, const float *px, struct facet_err *err)
+{
+	int r = route(m, light, e, err);
+
+	if (r <= 0)
+		return r;
+	if (light < 0) {
+		ADD_DARK(m, e, px);
+		m->n_dark[e]++;
+		return 0;
+	}
+	ADD_LIT(m, e, m->k[e], px);
+	after_lit(m, e);
+	return 0;
+}
+
+int facet_merger_add_f32(struct facet_merger *m, int light, int exposure, const float *px,
+			 const char *what, struct facet_err *err)
+{
+	int r = check_f32(m, px, what, err);
+
+	return r < 0 ? r : add_f32(m, light, exposure, px, err);
+}
+
+int facet_merger_add_u16(struct facet_merger *m, int light, int e, const uint16_t *px,
+			 const char *what, struct facet_err *err)
+{
+	int r = check_u16(m, px, what, err);
+
+	if (r == 0)
+		r = route(m, light, e, err);
+	if (r <= 0)
+		return r;
+	if (light < 0) {
+		ADD_DARK(m, e, px);
+		m->n_dark[e]++;
+		return 0;
+	}
+	ADD_LIT(m, e, m->k[e], px);
+	after_lit(m, e);
+	return 0;
+}
+
+int facet_merger_finish(struct facet_merger *m, struct facet_signals **out, struct facet_err *err)
+{
+	*out = NULL;
+	if (!m->lit)
+		close_darks(m);
+	for (int j = 0; j < m->cfg->n_lights; j++)
+		if (!m->done[j])
+			return short_error(m, j, err);
+	signals_init(m, m->s);
+	*out = m->s;
+	m->s = NULL;
+	m->index = NULL;        /* now the signals' */
+	return 0;
+}
+
+/* ---- a frame set, decoded in parallel ------------------------------- */
+
+/* One frame to add: manifest index, light (-1 dark), exposure index;
+ * last = the last frame of its light (progress). */
+struct plan_item {
+	size_t frame;
+	int light, exp;
+	bool last;
+};
+
+struct pool {
+	const struct facet_frameset *fs;
+	struct facet_merger *m;
+	const struct plan_item *items;
+	size_t n_items;
+	atomic_size_t next;
+	pthread_mutex_t lock;
+	pthread_cond_t cv;
+	size_t turn;                  /* the item whose turn it is to be added */
+	atomic_int failed;
+	int r;                        /* the first error, in plan order */
+	struct facet_err *err;
+	facet_progress_fn progress;
+	void *user;
+};
+
+/* Darks (all, manifest order), then for each light and exposure the first
+ * frames_per_exposure frames in manifest order: the full-frame merge's. */
+static int make_plan(const struct facet_frameset *fs, const struct facet_config *cfg, int fpe,
+		     struct plan_item **out, size_t *n_out, struct facet_err *err)
+{
+	struct plan_item *it = malloc((fs->n_frames ? fs->n_frames : 1) * sizeof(*it));
+	size_t n = 0;
+
+	if (!it)
+		return facet_err_set(err, -ENOMEM, "out of memory");
+	for (size_t i = 0; i < fs->n_frames; i++) {
+		int e = facet_exposure_index(cfg, fs->frames[i].exposure_us);
+		if (!fs->frames[i].light[0] && e >= 0)
+			it[n++] = (struct plan_item){ i, -1, e, false };
+	}
+	for (int j = 0; j < cfg->n_lights; j++) {
+		for (int e = 0; e < cfg->camera.n_exposures; e++) {
+			double t_us = cfg->camera.exposures_us[e];
+			int k = 0;
+			for (size_t i = 0; i < fs->n_frames && k < fpe; i++) {
+				const struct facet_frame_info *f = &fs->frames[i];
+				if (strcmp(f->light, cfg->lights[j].id) != 0 ||
+				    !facet_exposure_equal(f->exposure_us, t_us))
+					continue;
+				it[n++] = (struct plan_item){ i, j, e, false };
+				k++;
+			}
+			if (k < fpe) {
+				free(it);
+				return facet_err_set(err, -EINVAL, "%s: light %s: %d frame(s) at exposure %g us, "
+						     "frames_per_exposure is %d", fs->dir, cfg->lights[j].id,
+						     k, t_us, fpe);
+			}
+		}
+		it[n - 1].last = true;
+	}
+	*out = it;
+	*n_out = n;
+	return 0;
+}
+
+/* Decodes item i into buf and checks it (in parallel); returns the result. */
+static int decode_item(struct pool *p, size_t i, float *buf, char *path, size_t size,
+		       struct facet_err *err)
+{
+	const struct plan_item *it = &p->items[i];
 	int r;
 
-	if ((r = run_alloc(m, s)) < 0 || (r = load_darks(m)) < 0)
-		return r;
-	signals_init(m, s);
-	for (int j = 0; j < m->cfg->n_lights; j++) {
-		r = merge_light(m, j, s->S + (size_t)j * m->npix, s->used + (size_t)j * m->npix);
-		if (r < 0)
-			return r;
-		if (progress && progress((size_t)j + 1, (size_t)m->cfg->n_lights, user))
-			return facet_err_set(m->err, -ECANCELED, "merge cancelled");
+	if (facet_frameset_path(p->fs->dir, p->fs->frames[it->frame].file, path, size) < 0)
+		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", p->fs->dir);
+	r = facet_frameset_read_frame_f32(p->fs, it->frame, buf, err);   /* openat, no symlinks */
+	return r < 0 ? r : check_f32(p->m, buf, path, err);
+}
+
+/* Adds item i in its turn (serially, in plan order); the first error wins. */
+static void add_item(struct pool *p, size_t i, const float *buf, int r, const struct facet_err *e)
+{
+	const struct plan_item *it = &p->items[i];
+
+	pthread_mutex_lock(&p->lock);
+	while (p->turn != i)
+		pthread_cond_wait(&p->cv, &p->lock);
+	if (p->r == 0) {
+		if (r == 0)
+			r = add_f32(p->m, it->light, it->exp, buf, p->err);
+		else
+			*p->err = *e;
+		if (r == 0 && it->last && p->progress &&
+		    p->progress((size_t)it->light + 1, (size_t)p->m->cfg->n_lights, p->user))
+			r = facet_err_set(p->err, -ECANCELED, "merge cancelled");
+		if (r < 0) {
+			p->r = r;
+			atomic_store(&p->failed, 1);
+		}
 	}
-	return 0;
+	p->turn++;
+	pthread_cond_broadcast(&p->cv);
+	pthread_mutex_unlock(&p->lock);
+}
+
+struct pool_thread {
+	struct pool *p;
+	float *buf;
+};
+
+static void *pool_worker(void *arg)
+{
+	struct pool_thread *t = arg;
+	struct pool *p = t->p;
+	char path[FACET_PATH_MAX + 300];
+
+	for (;;) {
+		struct facet_err e = { "" };
+		size_t i = atomic_fetch_add(&p->next, 1);
+		int r = 0;
+
+		if (i >= p->n_items)
+			return NULL;
+		if (!atomic_load(&p->failed))
+			r = decode_item(p, i, t->buf, path, sizeof(path), &e);
+		add_item(p, i, t->buf, r, &e);
+	}
+}
+
+static int pool_threads(size_t n_items)
+{
+	long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
+	int n = ncpu > 0 ? (int)ncpu : 1;
+
+	if (n > FACET_MERGE_MAX_THREADS)
+		n = FACET_MERGE_MAX_THREADS;
+	return (size_t)n > n_items ? (int)(n_items ? n_items : 1) : n;
+}
+
+static int run_pool(struct pool *p)
+{
+	struct pool_thread t[FACET_MERGE_MAX_THREADS];
+	pthread_t tid[FACET_MERGE_MAX_THREADS];
+	int n = pool_threads(p->n_items), started = 0;
+
+	for (int i = 0; i < n; i++) {
+		t[i] = (struct pool_thread){ p, malloc(p->m->npix * sizeof(float)) };
+		if (!t[i].buf) {
+			n = i;
+			break;
+		}
+	}
+	if (n == 0)
+		return facet_err_set(p->err, -ENOMEM, "out of memory for a frame");
+	for (int i = 1; i < n && pthread_create(&tid[i], NULL, pool_worker, &t[i]) == 0; i++)
+		started++;
+	pool_worker(&t[0]);
+	for (int i = 1; i <= started; i++)
+		pthread_join(tid[i], NULL);
+	for (int i = 0; i < n; i++)
+		free(t[i].buf);
+	return p->r;
+}
+
+int facet_merge_frameset_masked(const struct facet_frameset *fs, const struct facet_config *cfg,
+				const uint8_t *mask, struct facet_signals **out,
+				facet_progress_fn progress, void *user, struct facet_err *err)
+{
+	struct pool p = { .fs = fs, .err = err, .progress = progress, .user = user };
+	struct plan_item *items = NULL;
+	int r, fpe = cfg->camera.frames_per_exposure > 0 ? cfg->camera.frames_per_exposure : 1;
+
+	*out = NULL;
+	if ((r = facet_frameset_check_config(fs, cfg, err)) < 0)
+		return r;
+	if ((r = facet_merger_new(cfg, fs->dir, fs->width, fs->height, fs->bit_depth, mask, &p.m,
+				  err)) < 0)
+		return r;
+	if ((r = make_plan(fs, cfg, fpe, &items, &p.n_items, err)) == 0) {
+		p.items = items;
+		pthread_mutex_init(&p.lock, NULL);
+		pthread_cond_init(&p.cv, NULL);
+		r = run_pool(&p);
+		pthread_cond_destroy(&p.cv);
+		pthread_mutex_destroy(&p.lock);
+	}
+	if (r == 0)
+		r = facet_merger_finish(p.m, out, err);
+	free(items);
+	facet_merger_free(p.m);
+	return r;
 }
 
 int facet_merge_frameset(const struct facet_frameset *fs, const struct facet_config *cfg,
 			 struct facet_signals **out, facet_progress_fn progress, void *user,
 			 struct facet_err *err)
 {
-	struct merge_run m = { .fs = fs, .cfg = cfg, .err = err };
-	struct facet_signals *s;
-	int r;
-
-	*out = NULL;
-	if ((r = facet_frameset_check_config(fs, cfg, err)) < 0)
-		return r;
-	if (cfg->camera.n_exposures > FACET_MAX_EXPOSURES)
-		return facet_err_set(err, -EINVAL, "[camera] exposures_us: more than %d values",
-				     FACET_MAX_EXPOSURES);
-	m.npix = (size_t)fs->width * (size_t)fs->height;
-	m.maxdn = (double)((1u << fs->bit_depth) - 1);
-	m.saturation = cfg->camera.saturation > 0 ? cfg->camera.saturation : m.maxdn;
-	m.fpe = cfg->camera.frames_per_exposure > 0 ? cfg->camera.frames_per_exposure : 1;
-	s = calloc(1, sizeof(*s));
-	if (!s)
-		return facet_err_set(err, -ENOMEM, "out of memory");
-	r = merge_all(&m, s, progress, user);
-	run_free(&m);
-	if (r < 0) {
-		facet_signals_free(s);
-		return r;
-	}
-	*out = s;
-	return 0;
+	return facet_merge_frameset_masked(fs, cfg, NULL, out, progress, user, err);
 }
 
 void facet_signals_free(struct facet_signals *s)
@@ -249,6 +595,7 @@ void facet_signals_free(struct facet_signals *s)
 		return;
 	free(s->S);
 	free(s->used);
+	free((void *)s->index);
 	free(s);
 }
 

@@ -152,8 +152,10 @@ FK_INLINE int gather_signal(const struct fit_job *job, size_t pix, struct scratc
 
 	/* Scalar part: strided loads from the light planes and the mask tables.
 	 * An unusable sample gets T = 0, which zeroes its weight below. */
+	const size_t col = sig->index ? sig->index[pix] : pix;
+	const size_t stride = sig->index ? sig->stride : sig->npix;
 	for (int j = 0; j < n; j++) {
-		size_t idx = (size_t)j * sig->npix + pix;
+		size_t idx = (size_t)j * stride + col;
 		uint8_t used = sig->used[idx];
 		float S = sig->S[idx];
 		int ok = used && isfinite(S) && (!require_lit || A[j] > 0);

@@ -24,8 +24,13 @@ struct facet_signals {
 	int width, height;
 	int n_lights;                   /* same order as the lights of the setup */
 	size_t npix;                    /* width * height */
-	float *S;                       /* [n_lights][npix], DN/s, NaN = unusable */
-	uint8_t *used;                  /* [n_lights][npix] */
+	float *S;                       /* [n_lights][npix] (or [n_lights][stride]), DN/s, NaN = unusable */
+	uint8_t *used;                  /* same layout */
+	/* Masked storage: when index is not NULL only the pixels of the fit
+	 * mask are stored, sample (j, p) at [j * stride + index[p]]
+	 * (index[p] = UINT32_MAX outside the mask); NULL: full frames. */
+	const uint32_t *index;          /* [npix] or NULL */
+	size_t stride;                  /* stored pixels per light when index != NULL */
 	double exposure_s[FACET_FIT_MAX_EXPOSURES];
 	int n_exposures;
 	int frames_per_exposure;
