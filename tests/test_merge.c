@@ -1,5 +1,6 @@
 /* io/merge: the HDR merge against hand-computed values, its errors, the
- * pixel mask, and the time for a bench-sized set. */
+ * pixel mask, masked storage and the streaming accumulators against the
+ * full-frame merge (bit for bit), and the time for a bench-sized set. */
 #include <errno.h>
 #include <math.h>
 #include <setjmp.h>
@@ -326,6 +327,184 @@ static void test_pixel_mask(void **state)
 	freecfg(cfg);
 }
 
+/* A set with saturated samples: W x H, 3 lights, 2 exposures, 2 frames
+ * each, 2 darks per exposure; frames[] in the sequencer's order (darks,
+ * then each light: 1000 us frames, 4000 us frames). */
+#define MW 37
+#define MH 23
+#define MN (MW * MH)
+#define MFRAMES (4 + 3 * 4)
+struct mset {
+	uint16_t px[MFRAMES][MN];
+	int light[MFRAMES], exp[MFRAMES];
+};
+
+static const char *write_mixed(const char *name, struct mset *ms)
+{
+	struct facet_frameset_writer *w;
+	struct facet_err err = { "" };
+	const char *dir = tpath(name, NULL);
+	uint32_t rng = 99;
+	int f = 0;
+
+	assert_int_equal(facet_frameset_writer_new(dir, MW, MH, 12, &w, &err), 0);
+	for (int j = -1; j < 3; j++)
+		for (int e = 0; e < 2; e++)
+			for (int k = 0; k < 2; k++, f++) {
+				for (int p = 0; p < MN; p++) {
+					rng = rng * 1664525u + 1013904223u;
+					unsigned v = 30 + (rng >> 28);
+					if (j >= 0)
+						v += (unsigned)((50 + 105 * ((p * 7 + j * 13) % 41)) * (e ? 4 : 1));
+					ms->px[f][p] = (uint16_t)(v > 4095 ? 4095 : v);
+				}
+				ms->light[f] = j;
+				ms->exp[f] = e;
+				add(w, j < 0 ? NULL : (const char *[]){ "L1", "L2", "L3" }[j], e ? 4000 : 1000,
+				    ms->px[f]);
+			}
+	assert_int_equal(facet_frameset_writer_finish(w, &err), 0);
+	facet_frameset_writer_free(w);
+	return dir;
+}
+
+static void mixed_mask(uint8_t *mask)
+{
+	for (int p = 0; p < MN; p++)
+		mask[p] = (uint8_t)((p % 3 == 0 || (p / MW > 10 && p / MW < 14)) ? 1 : 0);
+}
+
+/* Stored sample (j, p) bit-identical to the full-frame merge's. */
+static void assert_same_samples(const struct facet_signals *full, const struct facet_signals *s,
+				const uint8_t *mask)
+{
+	size_t stored = 0;
+
+	for (size_t p = 0; p < full->npix; p++) {
+		if (!mask || mask[p]) {
+			size_t c = s->index ? s->index[p] : p;
+			assert_int_equal(c, stored);
+			stored++;
+			for (int j = 0; j < full->n_lights; j++) {
+				size_t a = (size_t)j * full->npix + p, b = (size_t)j * (s->index ? s->stride : s->npix) + c;
+				assert_int_equal(full->used[a], s->used[b]);
+				assert_memory_equal(&full->S[a], &s->S[b], sizeof(float));
+			}
+		} else {
+			assert_int_equal(s->index[p], UINT32_MAX);
+		}
+	}
+	if (s->index)
+		assert_int_equal(s->stride, stored);
+	assert_true(full->read_var_dn2 == s->read_var_dn2);
+	assert_int_equal(full->n_exposures, s->n_exposures);
+	assert_int_equal(full->frames_per_exposure, s->frames_per_exposure);
+}
+
+static void test_masked_equals_full(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(MW, MH, 3, 2, true);
+	struct mset *ms = malloc(sizeof(*ms));
+	struct facet_frameset *fs;
+	struct facet_signals *full, *s;
+	struct facet_err err = { "" };
+	uint8_t mask[MN];
+	size_t nan = 0, partial = 0;
+
+	assert_int_equal(facet_frameset_read(write_mixed("mixed", ms), &fs, &err), 0);
+	assert_int_equal(facet_merge_frameset(fs, cfg, &full, NULL, NULL, &err), 0);
+	assert_null(full->index);
+	for (size_t i = 0; i < 3 * full->npix; i++) {
+		nan += full->used[i] == 0;
+		partial += full->used[i] == 1;
+	}
+	assert_true(nan > 0 && partial > 0);   /* saturation is exercised */
+	mixed_mask(mask);
+	assert_int_equal(facet_merge_frameset_masked(fs, cfg, mask, &s, NULL, NULL, &err), 0);
+	assert_non_null(s->index);
+	assert_true(s->stride < s->npix / 2 + 100);
+	assert_same_samples(full, s, mask);
+	facet_signals_free(s);
+	/* An all-set mask stores full frames. */
+	memset(mask, 1, sizeof(mask));
+	assert_int_equal(facet_merge_frameset_masked(fs, cfg, mask, &s, NULL, NULL, &err), 0);
+	assert_null(s->index);
+	assert_same_samples(full, s, NULL);
+	facet_signals_free(s);
+	facet_signals_free(full);
+	facet_frameset_free(fs);
+	free(ms);
+	freecfg(cfg);
+}
+
+/* Camera frames straight into the accumulators give the frame set's merge. */
+static void test_streaming_equals_frameset(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(MW, MH, 3, 2, true);
+	struct mset *ms = malloc(sizeof(*ms));
+	struct facet_frameset *fs;
+	struct facet_signals *full, *s;
+	struct facet_merger *m;
+	struct facet_err err = { "" };
+	uint8_t mask[MN];
+
+	assert_int_equal(facet_frameset_read(write_mixed("stream", ms), &fs, &err), 0);
+	assert_int_equal(facet_merge_frameset(fs, cfg, &full, NULL, NULL, &err), 0);
+	mixed_mask(mask);
+	assert_int_equal(facet_merger_new(cfg, "recording", MW, MH, 12, mask, &m, &err), 0);
+	for (int f = 0; f < MFRAMES; f++) {
+		assert_int_equal(facet_merger_add_u16(m, ms->light[f], ms->exp[f], ms->px[f], "frame", &err), 0);
+		if (f == 4 + 3)
+			assert_int_equal(facet_merger_lights_done(m), 1);
+	}
+	/* A frame beyond frames_per_exposure is not counted. */
+	assert_int_equal(facet_merger_add_u16(m, 0, 0, ms->px[0], "extra", &err), 0);
+	assert_int_equal(facet_merger_finish(m, &s, &err), 0);
+	facet_merger_free(m);
+	assert_same_samples(full, s, mask);
+	facet_signals_free(s);
+	facet_signals_free(full);
+	facet_frameset_free(fs);
+	free(ms);
+	freecfg(cfg);
+}
+
+static void expect_stream_error(struct facet_merger *m, int light, int e, const uint16_t *px,
+				const char *needle)
+{
+	struct facet_err err = { "" };
+
+	assert_true(facet_merger_add_u16(m, light, e, px, "L? at 1000 us", &err) < 0);
+	if (!strstr(err.msg, needle))
+		fail_msg("'%s' not in '%s'", needle, err.msg);
+}
+
+static void test_streaming_errors(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = mkcfg(3, 2, 2, 1, true);
+	struct facet_merger *m;
+	struct facet_signals *s = (void *)1;
+	struct facet_err err = { "" };
+	static const uint16_t hot[6] = { 1, 2, 3, 4096, 5, 6 };
+
+	assert_int_equal(facet_merger_new(cfg, "recording", 3, 2, 12, NULL, &m, &err), 0);
+	expect_stream_error(m, 0, 0, hot, "L? at 1000 us: DN 4096 at (0, 1) outside 0..4095 (bit_depth 12)");
+	assert_int_equal(facet_merger_add_u16(m, 0, 0, a1, "L1", &err), 0);
+	expect_stream_error(m, -1, 0, d1a, "recording: dark frame at 1000 us after the lit frames");
+	expect_stream_error(m, 1, 0, a1, "recording: light L1: 0 frame(s) at exposure 4000 us, frames_per_exposure is 1");
+	expect_stream_error(m, 0, 2, a1, "not configured");
+	assert_int_equal(facet_merger_add_u16(m, 0, 1, b1, "L1", &err), 0);
+	assert_int_equal(facet_merger_lights_done(m), 1);
+	assert_int_equal(facet_merger_finish(m, &s, &err), -EINVAL);
+	assert_null(s);
+	assert_non_null(strstr(err.msg, "recording: light L2: 0 frame(s) at exposure 1000 us"));
+	facet_merger_free(m);
+	freecfg(cfg);
+}
+
 static double now_s(clockid_t clock)
 {
 	struct timespec t;
@@ -398,6 +577,9 @@ int main(void)
 		cmocka_unit_test(test_merge_errors),
 		cmocka_unit_test(test_progress_and_cancel),
 		cmocka_unit_test(test_pixel_mask),
+		cmocka_unit_test(test_masked_equals_full),
+		cmocka_unit_test(test_streaming_equals_frameset),
+		cmocka_unit_test(test_streaming_errors),
 		cmocka_unit_test(test_bench_size),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
