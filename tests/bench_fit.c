@@ -75,7 +75,8 @@ static int render_child(const char *conf, const char *set)
 	return 0;
 }
 
-static int fit_child(const char *conf, const char *set, const char *out, bool normals, int wfd)
+static int fit_child(const char *conf, const char *set, const char *out, bool normals,
+		     const char *mask, int wfd)
 {
 	struct facet_config *cfg = load_cfg(conf);
 	struct facet_pipeline_summary sum;
@@ -83,6 +84,8 @@ static int fit_child(const char *conf, const char *set, const char *out, bool no
 	if (!cfg)
 		return 1;
 	cfg->fit.fit_normals = normals;
+	if (mask)
+		snprintf(cfg->sample.mask, sizeof(cfg->sample.mask), "%s", mask);
 	if (facet_pipeline_fit(set, cfg, out, NULL, &sum, &err) < 0) {
 		fprintf(stderr, "bench: fit: %s\n", err.msg);
 		return 1;
@@ -119,10 +122,12 @@ struct fit_args {
 	int wfd;
 };
 
+static const char *fit_mask;   /* [sample] mask of the next fit child, or NULL */
+
 static int fit_thunk(void *p)
 {
 	struct fit_args *a = p;
-	return fit_child(a->conf, a->set, a->out, a->normals, a->wfd);
+	return fit_child(a->conf, a->set, a->out, a->normals, fit_mask, a->wfd);
 }
 
 struct render_args {
@@ -237,6 +242,59 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 	return 0;
 }
 
+/* Peak RSS of a planar fit with a disc mask of 5% of the frame, against
+ * what the merge must hold: the masked samples of every frame plus two
+ * frames (16-bit); also above the RSS of a child that does nothing (the
+ * libraries and the bench itself). */
+static int idle_thunk(void *p)
+{
+	(void)p;
+	return 0;
+}
+
+static int bench_masked(const char *conf, const char *set, const char *work, int w, int h,
+			size_t n_frames)
+{
+	char mask[4200], out[4200];
+	size_t npix = (size_t)w * (size_t)h, on = 0;
+	uint8_t *px = malloc(npix);
+	double r2 = 0.05 * (double)npix / M_PI;
+	struct facet_err err = { "" };
+	struct facet_pipeline_summary sum;
+	int fds[2];
+
+	if (!px || snprintf(mask, sizeof(mask), "%s/mask5.png", work) < 0 ||
+	    snprintf(out, sizeof(out), "%s/masked", work) < 0)
+		return -1;
+	for (size_t p = 0; p < npix; p++) {
+		double dx = (double)(p % (size_t)w) - w / 2.0, dy = (double)(p / (size_t)w) - h / 2.0;
+		px[p] = dx * dx + dy * dy <= r2 ? 255 : 0;
+		on += px[p] != 0;
+	}
+	struct facet_image img = { .width = w, .height = h, .channels = 1, .type = FACET_SAMPLE_U8, .data = px };
+	int r = facet_image_write_png(mask, &img, &err);
+	free(px);
+	if (r < 0 || pipe(fds) < 0)
+		return -1;
+	facet_rmtree(out);
+	struct fit_args fa = { conf, set, out, false, fds[1] };
+	fit_mask = mask;
+	long base = run_child(idle_thunk, NULL, NULL), rss = run_child(fit_thunk, &fa, NULL);
+	fit_mask = NULL;
+	close(fds[1]);
+	ssize_t n = read(fds[0], &sum, sizeof(sum));
+	close(fds[0]);
+	if (rss < 0 || base < 0 || n != (ssize_t)sizeof(sum))
+		return -1;
+	double need = (double)(n_frames * on * 2 + 2 * npix * 2);
+	printf("bench: masked   %zu pixels (%.1f%% mask): peak RSS %.1f MiB = %.2f x (the masked samples "
+	       "+ two frames, %.1f MiB as 16-bit); %.1f MiB above an idle child (%.1f MiB) = %.2f x\n",
+	       on, 100.0 * (double)on / (double)npix, (double)rss / 1024.0,
+	       (double)rss * 1024.0 / need, need / 1048576.0, (double)(rss - base) / 1024.0,
+	       (double)base / 1024.0, (double)(rss - base) * 1024.0 / need);
+	return 0;
+}
+
 int main(int argc, char **argv)
 {
 	char set[4200], out1[4200], out2[4200], dump[4200];
@@ -268,11 +326,17 @@ int main(int argc, char **argv)
 		return 1;
 	}
 	size_t decoded = fs->n_frames * (size_t)fs->width * (size_t)fs->height * 2;
+	int w = fs->width, h = fs->height;
+	size_t n_frames = fs->n_frames;
 	printf("bench: frame set %dx%d, %zu frames (%s)\n", fs->width, fs->height, fs->n_frames, argv[1]);
 	facet_frameset_free(fs);
 	if (bench_fit(argv[1], set, out1, false, decoded) < 0 ||
 	    bench_fit(argv[1], set, out2, true, decoded) < 0) {
 		fprintf(stderr, "bench: fit failed\n");
+		return 1;
+	}
+	if (bench_masked(argv[1], set, argv[2], w, h, n_frames) < 0) {
+		fprintf(stderr, "bench: masked fit failed\n");
 		return 1;
 	}
 	if (dump_subset(argv[1], set, out1, dump) < 0)
