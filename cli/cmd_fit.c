@@ -21,6 +21,15 @@ static void on_signal(int sig)
 	fit_abort = 1;
 }
 
+/* The pipeline names the real stage: merge (frames decoded and merged),
+ * fit, then write while the outputs are written. */
+static int fit_progress(const char *stage, size_t done, size_t total, void *user)
+{
+	(void)user;
+	facet_progress(stage, done, total, -1);
+	return 0;
+}
+
 enum { OPT_SAMPLE = 256 };
 
 static const struct facet_opt fit_opts[] = {
@@ -106,7 +115,7 @@ int facet_cmd_fit(int argc, char **argv)
 	sigaction(SIGTERM, &sa, NULL);
 	struct facet_pipeline_opts opts = {
 		.sample_id = a.sample,
-		.progress = facet_cli_fit_progress,
+		.progress = fit_progress,
 		.abort = &fit_abort,
 	};
 	facet_progress_start(a.quiet);
