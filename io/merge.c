@@ -192,55 +192,74 @@ int facet_merger_lights_done(const struct facet_merger *m)
 }
 
 /* Every DN of the frame (stored or not) within the bit depth. */
-#define CHECK_RANGE(m, px, what, err)                                                             \
-	do {                                                                                      \
-		for (size_t p_ = 0; p_ < (m)->npix; p_++) {                                       \
-			double v_ = (double)(px)[p_];                                             \
-			if (v_ < 0 || v_ > (m)->maxdn)                                            \
-				return facet_err_set((err), -ERANGE,                              \
-						     "%s: DN %g at (%zu, %zu) outside 0..%.0f (bit_depth %d)", \
-						     (what), v_, p_ % (size_t)(m)->width,           \
-						     p_ / (size_t)(m)->width, (m)->maxdn, (m)->bit_depth); \
-		}                                                                                 \
-	} while (0)
+static int range_error(const struct facet_merger *m, double v, size_t p, const char *what,
+		       struct facet_err *err)
+{
+	return facet_err_set(err, -ERANGE, "%s: DN %g at (%zu, %zu) outside 0..%.0f (bit_depth %d)",
+			     what, v, p % (size_t)m->width, p / (size_t)m->width, m->maxdn, m->bit_depth);
+}
 
-static int check_f32(const struct facet_merger *m, const float *px, const char *what,
+static int check_f32(const struct facet_merger *m, const float *restrict px, const char *what,
 		     struct facet_err *err)
 {
-	CHECK_RANGE(m, px, what, err);
+	const size_t n = m->npix;
+	const float max = (float)m->maxdn;    /* an integer below 2^16: exact */
+	size_t bad = 0;
+
+	for (size_t p = 0; p < n; p++)
+		bad += px[p] < 0 || px[p] > max;
+	for (size_t p = 0; bad && p < n; p++)
+		if (px[p] < 0 || px[p] > max)
+			return range_error(m, px[p], p, what, err);
 	return 0;
 }
 
-static int check_u16(const struct facet_merger *m, const uint16_t *px, const char *what,
+static int check_u16(const struct facet_merger *m, const uint16_t *restrict px, const char *what,
 		     struct facet_err *err)
 {
-	CHECK_RANGE(m, px, what, err);
+	const size_t n = m->npix;
+	const uint16_t max = (uint16_t)m->maxdn;
+	size_t bad = 0;
+
+	for (size_t p = 0; p < n; p++)
+		bad += px[p] > max;
+	for (size_t p = 0; bad && p < n; p++)
+		if (px[p] > max)
+			return range_error(m, px[p], p, what, err);
 	return 0;
 }
 
-/* Stored pixel q of a frame, as the float the full-frame merge uses. */
-#define AT(m, px, q) ((float)(px)[(m)->pix ? (m)->pix[q] : (q)])
-
-#define ADD_DARK(m, e, px)                                                                        \
-	do {                                                                                      \
-		float *d_ = (m)->dark[e];                                                         \
-		for (size_t q = 0; q < (m)->n; q++)                                               \
-			d_[q] += AT(m, px, q);                                                    \
-	} while (0)
-
-#define ADD_LIT(m, e, k, px)                                                                      \
-	do {                                                                                      \
-		const float *dk_ = (m)->dark[e];                                                  \
-		float black_ = (float)(m)->cfg->camera.black_level, sat_ = (float)(m)->saturation; \
-		float *es_ = (m)->esum[e];                                                        \
-		uint8_t *et_ = (m)->esat[e];                                                      \
-		for (size_t q = 0; q < (m)->n; q++) {                                             \
-			float v = AT(m, px, q);                                                   \
-			float d = v - (dk_ ? dk_[q] : black_);                                    \
-			es_[q] = (k) ? es_[q] + d : d;                                            \
-			et_[q] = (uint8_t)(((k) ? et_[q] : 0) | (v >= sat_));                     \
+/* The per-frame kernels, for float and 16-bit frames: stored pixel q of a
+ * frame is px[pix[q]] (px[q] without an index), as the float the
+ * full-frame merge uses. Everything is read into locals first (the build
+ * has -fno-strict-aliasing: a byte store would otherwise reload them). */
+#define DEFINE_KERNELS(T, SUFFIX)                                                                 \
+	static void dark_##SUFFIX(const struct facet_merger *m, int e, const T *restrict px)   \
+	{                                                                                         \
+		const size_t n = m->n;                                                            \
+		const uint32_t *restrict pix = m->pix;                                            \
+		float *restrict d = m->dark[e];                                                   \
+		for (size_t q = 0; q < n; q++)                                                    \
+			d[q] += (float)px[pix ? pix[q] : q];                                      \
+	}                                                                                         \
+	static void lit_##SUFFIX(const struct facet_merger *m, int e, int k, const T *restrict px) \
+	{                                                                                         \
+		const size_t n = m->n;                                                            \
+		const uint32_t *restrict pix = m->pix;                                            \
+		const float *restrict dk = m->dark[e];                                            \
+		const float black = (float)m->cfg->camera.black_level, sat = (float)m->saturation; \
+		float *restrict es = m->esum[e];                                                  \
+		uint8_t *restrict et = m->esat[e];                                                \
+		for (size_t q = 0; q < n; q++) {                                                  \
+			float v = (float)px[pix ? pix[q] : q];                                    \
+			float d = v - (dk ? dk[q] : black);                                       \
+			es[q] = k ? es[q] + d : d;                                                \
+			et[q] = (uint8_t)((k ? et[q] : 0) | (v >= sat));                          \
 		}                                                                                 \
-	} while (0)
+	}
+
+DEFINE_KERNELS(float, f32)
+DEFINE_KERNELS(uint16_t, u16)
 
 static int close_darks(struct facet_merger *m)
 {
@@ -266,21 +285,27 @@ static int short_error(const struct facet_merger *m, int j, struct facet_err *er
  * exposure with any saturated frame at a pixel is dropped whole there. */
 static void finish_light(struct facet_merger *m)
 {
-	size_t off = (size_t)m->cur * m->n;
-	float *S = m->s->S + off;
-	uint8_t *used = m->s->used + off;
+	const size_t n = m->n, off = (size_t)m->cur * n;
+	float *restrict S = m->s->S + off;
+	uint8_t *restrict used = m->s->used + off;
+	double *restrict num = m->num;
+	const double *restrict T = m->T;
 
-	memset(m->num, 0, m->n * sizeof(*m->num));
-	memset(used, 0, m->n);
-	for (int e = 0; e < m->n_exp; e++)
-		for (size_t q = 0; q < m->n; q++) {
-			if (m->esat[e][q])
+	memset(num, 0, n * sizeof(*num));
+	memset(used, 0, n);
+	for (int e = 0; e < m->n_exp; e++) {
+		const float *restrict es = m->esum[e];
+		const uint8_t *restrict et = m->esat[e];
+		const uint8_t bit = (uint8_t)(1u << e);
+		for (size_t q = 0; q < n; q++) {
+			if (et[q])
 				continue;
-			m->num[q] += m->esum[e][q];
-			used[q] |= (uint8_t)(1u << e);
+			num[q] += es[q];
+			used[q] |= bit;
 		}
-	for (size_t q = 0; q < m->n; q++)
-		S[q] = used[q] ? (float)(m->num[q] / m->T[used[q]]) : NAN;
+	}
+	for (size_t q = 0; q < n; q++)
+		S[q] = used[q] ? (float)(num[q] / T[used[q]]) : NAN;
 	m->done[m->cur] = 1;
 	m->n_done++;
 	m->cur = -1;
@@ -337,11 +362,11 @@ static int add_f32(struct facet_merger *m, int light, int e, const float *px, st
 	if (r <= 0)
 		return r;
 	if (light < 0) {
-		ADD_DARK(m, e, px);
+		dark_f32(m, e, px);
 		m->n_dark[e]++;
 		return 0;
 	}
-	ADD_LIT(m, e, m->k[e], px);
+	lit_f32(m, e, m->k[e], px);
 	after_lit(m, e);
 	return 0;
 }
@@ -364,11 +389,11 @@ int facet_merger_add_u16(struct facet_merger *m, int light, int e, const uint16_
 	if (r <= 0)
 		return r;
 	if (light < 0) {
-		ADD_DARK(m, e, px);
+		dark_u16(m, e, px);
 		m->n_dark[e]++;
 		return 0;
 	}
-	ADD_LIT(m, e, m->k[e], px);
+	lit_u16(m, e, m->k[e], px);
 	after_lit(m, e);
 	return 0;
 }
