@@ -27,6 +27,8 @@
 #include "core/rig.h"
 #include "core/sequencer.h"
 #include "drivers/light.h"
+#include "io/frameset.h"
+#include "io/merge.h"
 #include "tests/helpers/acq_fixture.h"
 
 struct env {
@@ -358,6 +360,125 @@ static void test_abort_flag(void **state)
 	assert_nothing_left(e);
 }
 
+/* ---- recording straight into the merge ---- */
+
+/* facet_rig_record_merged into a merger (mask: every third pixel, or
+ * NULL); dir as for the call. LEDs off afterwards, whatever happened. */
+static int record_merged(struct env *e, const char *opts, const char *dir, bool masked,
+			 const struct facet_acq_hooks *hooks, struct facet_signals **sig,
+			 struct facet_err *err)
+{
+	struct facet_config *cfg = load(e, opts, 2, NULL);
+	struct facet_rig *rig = NULL;
+	struct facet_merger *m = NULL;
+	size_t npix = (size_t)e->fx.width * (size_t)e->fx.height;
+	uint8_t *mask = malloc(npix);
+	int r;
+
+	for (size_t p = 0; p < npix; p++)
+		mask[p] = p % 3 == 0;
+	*sig = NULL;
+	r = facet_merger_new(cfg, "recording", e->fx.width, e->fx.height, e->fx.bit_depth,
+			     masked ? mask : NULL, &m, err);
+	if (r == 0)
+		r = facet_rig_open(cfg, &rig, err);
+	if (r == 0) {
+		r = facet_rig_record_merged(rig, m, dir, hooks, NULL, err);
+		assert_int_equal(facet_sim_lights_current(), -1);
+		assert_int_equal(facet_rig_light_state(rig), -1);
+	}
+	if (r == 0)
+		r = facet_merger_finish(m, sig, err);
+	facet_merger_free(m);
+	facet_rig_close(rig);
+	facet_config_free(cfg);
+	free(mask);
+	assert_int_equal(facet_sim_lights_current(), -1);
+	return r;
+}
+
+static struct facet_signals *merge_source(struct env *e)
+{
+	struct facet_config *cfg = load(e, NULL, 2, NULL);
+	struct facet_frameset *fs = NULL;
+	struct facet_signals *s = NULL;
+	struct facet_err err = { "" };
+
+	if (facet_frameset_read(e->src, &fs, &err) < 0 ||
+	    facet_merge_frameset(fs, cfg, &s, NULL, NULL, &err) < 0)
+		fail_msg("merge: %s", err.msg);
+	facet_frameset_free(fs);
+	facet_config_free(cfg);
+	return s;
+}
+
+/* Sample (j, p) of got (masked or not) bit-identical to the full merge. */
+static void assert_signals_equal(const struct facet_signals *full, const struct facet_signals *got)
+{
+	size_t checked = 0;
+
+	assert_int_equal(full->n_lights, got->n_lights);
+	for (size_t p = 0; p < full->npix; p++) {
+		if (got->index && got->index[p] == UINT32_MAX)
+			continue;
+		size_t c = got->index ? got->index[p] : p, st = got->index ? got->stride : got->npix;
+		for (int j = 0; j < full->n_lights; j++) {
+			assert_int_equal(full->used[(size_t)j * full->npix + p], got->used[(size_t)j * st + c]);
+			assert_memory_equal(&full->S[(size_t)j * full->npix + p], &got->S[(size_t)j * st + c],
+					    sizeof(float));
+		}
+		checked++;
+	}
+	assert_true(checked >= full->npix / 3);
+	assert_true(full->read_var_dn2 == got->read_var_dn2);
+}
+
+/* Through an emulated camera that delivers late, drops and jitters: the
+ * sequencer's labels route every frame; the merge equals the source's. */
+static void test_record_merged_equals_source(void **state)
+{
+	struct env *e = *state;
+	const char *opts = "latency=2&drop=0.05&jitter_us=300&seed=7";
+	struct facet_signals *full, *s;
+	struct facet_err err = { "" };
+	char why[512] = "";
+	struct stat st;
+
+	regen(e, 8);
+	full = merge_source(e);
+	/* save_frames = false: nothing written anywhere. */
+	if (record_merged(e, opts, NULL, true, NULL, &s, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	assert_non_null(s->index);
+	assert_signals_equal(full, s);
+	facet_signals_free(s);
+	assert_int_equal(stat(e->out, &st), -1);
+	assert_int_equal(acq_fixture_count_entries(e->tmp, ".rec.tmp-"), 0);
+	/* save_frames = true: the writer thread keeps the same frames. */
+	if (record_merged(e, opts, e->out, false, NULL, &s, &err) < 0)
+		fail_msg("record: %s", err.msg);
+	assert_signals_equal(full, s);
+	facet_signals_free(s);
+	if (acq_fixture_compare(e->src, e->out, why, sizeof(why)) != 0)
+		fail_msg("kept frame set differs from the source: %s", why);
+	assert_int_equal(acq_fixture_count_entries(e->out, "facet.conf"), 1);
+	facet_signals_free(full);
+}
+
+static void test_record_merged_abort_leaves_nothing(void **state)
+{
+	struct env *e = *state;
+	struct facet_acq_hooks hooks = { .progress = abort_after_three };
+	struct facet_signals *s = (void *)1;
+	struct facet_err err = { "" };
+
+	assert_int_equal(record_merged(e, "latency=2", e->out, false, &hooks, &s, &err), -ECANCELED);
+	assert_null(s);
+	assert_nothing_left(e);
+	assert_int_equal(record_merged(e, "latency=2", NULL, true, &hooks, &s, &err), -ECANCELED);
+	assert_nothing_left(e);
+}
+
 static void test_existing_target_refused(void **state)
 {
 	struct env *e = *state;
@@ -549,6 +670,8 @@ int main(void)
 		cmocka_unit_test_setup_teardown(test_stall_fails_cleanly, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_abort_by_progress, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_abort_flag, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_record_merged_equals_source, setup, teardown),
+		cmocka_unit_test_setup_teardown(test_record_merged_abort_leaves_nothing, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_existing_target_refused, setup, teardown),
 		cmocka_unit_test_setup_teardown(test_bad_replay_option, setup, teardown),
 		cmocka_unit_test(test_counters_json),
