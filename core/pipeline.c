@@ -117,9 +117,10 @@ static size_t collect_warnings(const struct facet_config *cfg, const struct face
 	return n;
 }
 
-/* The fit of merged signals and the outputs, with stage "fit" then
- * "write" (0 of 1 before the outputs, 1 of 1 once they are written). */
-static int fit_and_write(const struct facet_signals *sig, const uint8_t *mask,
+/* The fit of merged signals (freed here, as soon as the fit is done) and
+ * the outputs, with stage "fit" then "write" (0 of 1 before the outputs,
+ * 1 of 1 once they are written). */
+static int fit_and_write(struct facet_signals *sig, const uint8_t *mask,
 			 const struct facet_config *cfg, const char *frameset, const char *out_dir,
 			 struct progress_ctx *pc, int64_t started, double merge_s,
 			 struct facet_pipeline_summary *summary, struct facet_err *err)
@@ -143,6 +144,9 @@ static int fit_and_write(const struct facet_signals *sig, const uint8_t *mask,
 	setup.progress = progress_bridge;
 	setup.user = pc;
 	r = facet_fit_run(&setup, sig, &maps);
+	/* The signals are not needed past the fit: not held while writing. */
+	facet_signals_free(sig);
+	sig = NULL;
 	if (r == -ECANCELED) {
 		facet_err_set(err, r, "%s: fit aborted", frameset ? frameset : "measurement");
 		goto out;
@@ -181,12 +185,13 @@ static int fit_and_write(const struct facet_signals *sig, const uint8_t *mask,
 	if (r == 0)
 		progress_bridge(1, 1, pc);
 out:
+	facet_signals_free(sig);
 	free((void *)setup.lights);
 	facet_fit_maps_free(maps);
 	return r;
 }
 
-int facet_pipeline_fit_signals(const struct facet_signals *sig, const uint8_t *mask,
+int facet_pipeline_fit_signals(struct facet_signals *sig, const uint8_t *mask,
 			       const struct facet_config *cfg, const char *frameset,
 			       const char *out_dir, const struct facet_pipeline_opts *opts_in,
 			       int64_t started_unix_ns, double merge_seconds,
@@ -245,6 +250,7 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 		goto out;
 	r = fit_and_write(sig, mask, cfg, frameset_dir, out_dir, &pc, started,
 			  1e-9 * (double)facet_mono_ns() - t0, summary, err);
+	sig = NULL;
 out:
 	free(mask);
 	facet_signals_free(sig);

@@ -40,9 +40,10 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 
 struct facet_signals;
 /* The fit and outputs of signals already merged (facet_merger_finish),
- * for the daemon's measurement path: mask as facet_pixel_mask_load gives
- * it; frameset = the kept frame set for report.json, or NULL. */
-int facet_pipeline_fit_signals(const struct facet_signals *sig, const uint8_t *mask,
+ * for the daemon's measurement path: sig is taken (freed once the fit is
+ * done, before the outputs are written); mask as facet_pixel_mask_load
+ * gives it; frameset = the kept frame set for report.json, or NULL. */
+int facet_pipeline_fit_signals(struct facet_signals *sig, const uint8_t *mask,
 			       const struct facet_config *cfg, const char *frameset,
 			       const char *out_dir, const struct facet_pipeline_opts *opts,
 			       int64_t started_unix_ns, double merge_seconds,

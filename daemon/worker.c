@@ -251,6 +251,7 @@ static int measure_into(struct facetd_worker *w, const char *sample, struct face
 		opts.acquisition_json = acq_json;
 	r = facet_pipeline_fit_signals(sig, mask, cfg, kept, tmp->path, &opts, started, 0.0,
 				       &res->summary, err);
+	sig = NULL;     /* taken */
 	if (r == 0 && atomic_load(&w->abort_flag))
 		r = facet_err_set(err, -ECANCELED, "aborted");
 	if (r == 0) {
