@@ -214,6 +214,12 @@ static int write_config(const struct facet_config *cfg, const char *dir, struct 
 	return fclose(f) == 0 ? 0 : facet_err_set(err, -EIO, "%s: %s", dst, strerror(errno));
 }
 
+static int storage_fault(struct facet_rig *rig, int r)
+{
+	rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
+	return r;
+}
+
 static int record_into(struct facet_rig *rig, const char *tmp, const struct facet_acq_hooks *hooks,
 		       struct facet_acq_counters *c, struct facet_err *err)
 {
@@ -234,32 +240,6 @@ static int record_into(struct facet_rig *rig, const char *tmp, const struct face
 	facet_frameset_writer_free(w);
 	if (r == 0 && (r = write_config(rig->cfg, tmp, err)) < 0)
 		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
-	return r;
-}
-
-int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_acq_hooks *hooks,
-		     struct facet_acq_counters *counters, struct facet_err *err)
-{
-	struct facet_acq_counters local;
-	struct facet_tmpdir tmp;
-	int r;
-
-	if (!counters)
-		counters = &local;
-	memset(counters, 0, sizeof(*counters));
-	rig->fault = FACET_ACQ_OK;
-	/* Refuses an existing dir; a missing parent is named. */
-	r = facet_tmpdir_create(&tmp, dir, "record", err);
-	if (r < 0) {
-		rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
-	} else {
-		r = record_into(rig, tmp.path, hooks, counters, err);
-		if (r == 0 && (r = facet_tmpdir_commit(&tmp, err)) < 0)
-			rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
-		facet_tmpdir_discard(&tmp);
-	}
-	if (rig->fault == FACET_ACQ_STORAGE)
-		facet_storage_note(err, dir);
 	return r;
 }
 
@@ -423,12 +403,6 @@ static int frame_to_merger(void *user, const char *light_id, double exposure_us,
 	return facet_merger_add_u16(ms->merger, j, e, f->pixels, what, err);
 }
 
-static int storage_fault(struct facet_rig *rig, int r)
-{
-	rig->fault = facet_storage_errno(r) ? FACET_ACQ_STORAGE : FACET_ACQ_OTHER;
-	return r;
-}
-
 /* The sequence into the merger and, with tmp, into a frame set there. */
 static int record_merged_into(struct facet_rig *rig, struct facet_merger *merger, const char *tmp,
 			      const struct facet_acq_hooks *hooks, struct facet_acq_counters *c,
@@ -464,9 +438,10 @@ static int record_merged_into(struct facet_rig *rig, struct facet_merger *merger
 	return r;
 }
 
-int facet_rig_record_merged(struct facet_rig *rig, struct facet_merger *merger, const char *dir,
-			    const struct facet_acq_hooks *hooks, struct facet_acq_counters *counters,
-			    struct facet_err *err)
+/* Into dir (atomically) and/or the merger; at least one of the two. */
+static int record_to(struct facet_rig *rig, struct facet_merger *merger, const char *dir,
+		     const struct facet_acq_hooks *hooks, struct facet_acq_counters *counters,
+		     struct facet_err *err)
 {
 	struct facet_acq_counters local;
 	struct facet_tmpdir tmp;
@@ -479,9 +454,10 @@ int facet_rig_record_merged(struct facet_rig *rig, struct facet_merger *merger, 
 	if (!dir) {
 		r = record_merged_into(rig, merger, NULL, hooks, counters, err);
 	} else if ((r = facet_tmpdir_create(&tmp, dir, "record", err)) < 0) {
-		storage_fault(rig, r);
+		storage_fault(rig, r);     /* refuses an existing dir; a missing parent is named */
 	} else {
-		r = record_merged_into(rig, merger, tmp.path, hooks, counters, err);
+		r = merger ? record_merged_into(rig, merger, tmp.path, hooks, counters, err)
+			   : record_into(rig, tmp.path, hooks, counters, err);
 		if (r == 0 && (r = facet_tmpdir_commit(&tmp, err)) < 0)
 			storage_fault(rig, r);
 		facet_tmpdir_discard(&tmp);
@@ -489,6 +465,21 @@ int facet_rig_record_merged(struct facet_rig *rig, struct facet_merger *merger, 
 	if (rig->fault == FACET_ACQ_STORAGE)
 		facet_storage_note(err, dir ? dir : rig->cfg->output.directory);
 	return r;
+}
+
+int facet_rig_record(struct facet_rig *rig, const char *dir, const struct facet_acq_hooks *hooks,
+		     struct facet_acq_counters *counters, struct facet_err *err)
+{
+	if (!dir)
+		return facet_err_set(err, -EINVAL, "record: no directory");
+	return record_to(rig, NULL, dir, hooks, counters, err);
+}
+
+int facet_rig_record_merged(struct facet_rig *rig, struct facet_merger *merger, const char *dir,
+			    const struct facet_acq_hooks *hooks, struct facet_acq_counters *counters,
+			    struct facet_err *err)
+{
+	return record_to(rig, merger, dir, hooks, counters, err);
 }
 
 int facet_rig_light(struct facet_rig *rig, int index, struct facet_err *err)
