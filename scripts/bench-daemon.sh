@@ -7,11 +7,13 @@
 # tests/daemon_lib.sh does. facetd's worker runs at nice 10 (daemon/worker.c),
 # so the offline fit runs at the same niceness (NICE=0 to change): on a
 # loaded machine both then compete alike for the CPUs.
-#   scripts/bench-daemon.sh [BUILD]        (RUNS=5 for more runs)
+#   scripts/bench-daemon.sh [BUILD]        (RUNS=5 for more runs; SAVE_FRAMES=true
+#                                          to keep the frames, PNG-encoded)
 set -eu
 BUILD=${1:-build}
 RUNS=${RUNS:-3}
 NICE=${NICE:-10}
+SAVE_FRAMES=${SAVE_FRAMES:-false}
 top=$(cd "$(dirname "$0")/.." && pwd)
 FACET=$BUILD/facet
 FACETD=$BUILD/facetd
@@ -25,9 +27,9 @@ trap cleanup EXIT
 
 "$FACET" render -c "$top/tests/data/bench.conf" -o "$work/set" --noise >/dev/null 2>"$work/render.log" || { cat "$work/render.log"; exit 1; }
 sed -e "s|^device = .*|device = $work/set|" -e "s|^directory = .*|directory = $work/results|" \
-    -e "s|^save_frames = .*|save_frames = false|" -e "s|^socket = .*|socket = $work/facetd.sock|" \
+    -e "s|^save_frames = .*|save_frames = $SAVE_FRAMES|" -e "s|^socket = .*|socket = $work/facetd.sock|" \
     "$work/set/facet.conf" >"$work/facetd.conf"
-grep -q "^device = $work/set\$" "$work/facetd.conf" && grep -q "^save_frames = false" "$work/facetd.conf"
+grep -q "^device = $work/set\$" "$work/facetd.conf" && grep -q "^save_frames = $SAVE_FRAMES\$" "$work/facetd.conf"
 
 "$FACETD" -c "$work/facetd.conf" 2>>"$work/facetd.log" &
 dpid=$!
@@ -62,7 +64,7 @@ fw=$(cut -d' ' -f1 "$work/fit.txt" | median)
 fc=$(cut -d' ' -f2 "$work/fit.txt" | median)
 mw=$(cut -d' ' -f1 "$work/measure.txt" | median)
 mc=$(cut -d' ' -f2 "$work/measure.txt" | median)
-printf 'bench: daemon   measurement (replay, no frame period, save_frames = false) %.3f s wall, %.2f s CPU (median of %d)\n' "$mw" "$mc" "$RUNS"
+printf 'bench: daemon   measurement (replay, no frame period, save_frames = %s) %.3f s wall, %.2f s CPU (median of %d)\n' "$SAVE_FRAMES" "$mw" "$mc" "$RUNS"
 printf 'bench: daemon   offline facet fit of the same set (nice %d) %.3f s wall, %.2f s CPU (median of %d, interleaved)\n' "$NICE" "$fw" "$fc" "$RUNS"
 printf 'bench: daemon   measurement / offline fit = %.2f x wall, %.2f x CPU (load average %s)\n' \
 	"$(awk "BEGIN {print $mw / $fw}")" "$(awk "BEGIN {print $mc / $fc}")" "$(cut -d' ' -f1-3 /proc/loadavg)"
