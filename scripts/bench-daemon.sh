@@ -39,16 +39,20 @@ for _ in $(seq 200); do
 done
 "$FACET" status --socket "$work/facetd.sock" >/dev/null
 
+TIMEFORMAT='%U %S'
 now() { date +%s.%N; }
 cpu_of() { awk '{print ($14 + $15) / '"$(getconf CLK_TCK)"'}' "/proc/$1/stat"; }
 median() { sort -g | awk '{v[NR] = $1} END {print v[int((NR + 1) / 2)]}'; }
 
+# Not counted: the replay camera decodes its frame set once, on first use
+# (a real camera has nothing to decode).
+"$FACET" measure -q --sample warm-up --socket "$work/facetd.sock" >/dev/null 2>&1
 : >"$work/fit.txt"
 : >"$work/measure.txt"
 for i in $(seq "$RUNS"); do
 	t0=$(now)
-	/usr/bin/time -f "%U %S" -o "$work/time.txt" nice -n "$NICE" \
-		"$FACET" fit -q -i "$work/set" -o "$work/fit$i" >/dev/null 2>&1
+	{ time nice -n "$NICE" "$FACET" fit -q -i "$work/set" -o "$work/fit$i" >/dev/null 2>&1; } \
+		2>"$work/time.txt"    # bash's time, TIMEFORMAT: user and system seconds
 	t1=$(now)
 	echo "$t0 $t1 $(cat "$work/time.txt")" | awk '{print $2 - $1, $3 + $4}' >>"$work/fit.txt"
 
