@@ -261,13 +261,12 @@ static int check_u16(const struct facet_merger *m, const uint16_t *restrict px, 
 DEFINE_KERNELS(float, f32)
 DEFINE_KERNELS(uint16_t, u16)
 
-static int close_darks(struct facet_merger *m)
+static void close_darks(struct facet_merger *m)
 {
 	for (int e = 0; e < m->n_exp; e++)
 		for (size_t q = 0; m->dark[e] && q < m->n; q++)
 			m->dark[e][q] /= (float)m->n_dark[e];
 	m->lit = true;
-	return 0;
 }
 
 static int short_error(const struct facet_merger *m, int j, struct facet_err *err)
