@@ -353,19 +353,26 @@ static void after_lit(struct facet_merger *m, int e)
 		finish_light(m);
 }
 
-/* The frame's values are already checked. */
-static int add_f32(struct facet_merger *m, int light, int e, const float *px, struct facet_err *err)
+/* A checked frame, float (f) or 16-bit (u). */
+static int add_frame(struct facet_merger *m, int light, int e, const float *f, const uint16_t *u,
+		     struct facet_err *err)
 {
 	int r = route(m, light, e, err);
 
 	if (r <= 0)
 		return r;
 	if (light < 0) {
-		dark_f32(m, e, px);
+		if (f)
+			dark_f32(m, e, f);
+		else
+			dark_u16(m, e, u);
 		m->n_dark[e]++;
 		return 0;
 	}
-	lit_f32(m, e, m->k[e], px);
+	if (f)
+		lit_f32(m, e, m->k[e], f);
+	else
+		lit_u16(m, e, m->k[e], u);
 	after_lit(m, e);
 	return 0;
 }
@@ -375,26 +382,15 @@ int facet_merger_add_f32(struct facet_merger *m, int light, int exposure, const 
 {
 	int r = check_f32(m, px, what, err);
 
-	return r < 0 ? r : add_f32(m, light, exposure, px, err);
+	return r < 0 ? r : add_frame(m, light, exposure, px, NULL, err);
 }
 
-int facet_merger_add_u16(struct facet_merger *m, int light, int e, const uint16_t *px,
+int facet_merger_add_u16(struct facet_merger *m, int light, int exposure, const uint16_t *px,
 			 const char *what, struct facet_err *err)
 {
 	int r = check_u16(m, px, what, err);
 
-	if (r == 0)
-		r = route(m, light, e, err);
-	if (r <= 0)
-		return r;
-	if (light < 0) {
-		dark_u16(m, e, px);
-		m->n_dark[e]++;
-		return 0;
-	}
-	lit_u16(m, e, m->k[e], px);
-	after_lit(m, e);
-	return 0;
+	return r < 0 ? r : add_frame(m, light, exposure, NULL, px, err);
 }
 
 int facet_merger_finish(struct facet_merger *m, struct facet_signals **out, struct facet_err *err)
@@ -502,7 +498,7 @@ static void add_item(struct pool *p, size_t i, const float *buf, int r, const st
 		pthread_cond_wait(&p->cv, &p->lock);
 	if (p->r == 0) {
 		if (r == 0)
-			r = add_f32(p->m, it->light, it->exp, buf, p->err);
+			r = add_frame(p->m, it->light, it->exp, buf, NULL, p->err);
 		else
 			*p->err = *e;
 		if (r == 0 && it->last && p->progress &&
