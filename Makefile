@@ -5,6 +5,7 @@
 #                    the threaded tests under TSan)
 #   make check-arm64 cross-built aarch64 unit tests under qemu-aarch64
 PREFIX   ?= /usr/local
+LIBDIR   ?= $(PREFIX)/lib
 DESTDIR  ?=
 SAN      ?= 0
 TSAN     ?= 0
@@ -68,11 +69,15 @@ HAVE_OPENCV    := $(shell test -f $(OPENCV_INC)/opencv2/calib3d.hpp && echo 1)
 C_SRCS   := $(wildcard common/*.c model/*.c io/*.c config/*.c core/*.c drivers/*.c calib/*.c)
 CXX_SRCS :=
 C_SRCS   := $(filter-out drivers/aravis%.c drivers/gpiod%.c,$(C_SRCS))
+# Aravis, libcamera and OpenCV are reached through modules (common/module.h)
+# that facet and facetd load on first use: the binaries do not link them.
+MODDIR   := $(BUILD)/lib/facet
+MODULES  :=
 ifeq ($(HAVE_ARAVIS),1)
-C_SRCS     += $(wildcard drivers/aravis*.c)
 CPPFLAGS   += -DFACET_HAVE_ARAVIS=1
 PKG_CFLAGS += $(shell $(PKG_CONFIG) --cflags aravis-0.8)
-PKG_LIBS   += $(shell $(PKG_CONFIG) --libs aravis-0.8)
+ARAVIS_LIBS := $(shell $(PKG_CONFIG) --libs aravis-0.8)
+MODULES    += $(MODDIR)/facet-aravis.so
 endif
 ifeq ($(HAVE_GPIOD),1)
 C_SRCS     += $(wildcard drivers/gpiod.c drivers/gpiod_v$(GPIOD_MAJOR).c)
@@ -81,16 +86,16 @@ PKG_CFLAGS += $(shell $(PKG_CONFIG) --cflags libgpiod)
 PKG_LIBS   += $(shell $(PKG_CONFIG) --libs libgpiod)
 endif
 ifeq ($(HAVE_LIBCAMERA),1)
-CXX_SRCS   += $(wildcard drivers/*.cpp)
 CPPFLAGS   += -DFACET_HAVE_LIBCAMERA=1
 LIBCAMERA_CFLAGS := $(shell $(PKG_CONFIG) --cflags libcamera)
-PKG_LIBS   += $(shell $(PKG_CONFIG) --libs libcamera)
+LIBCAMERA_LIBS := $(shell $(PKG_CONFIG) --libs libcamera)
+MODULES    += $(MODDIR)/facet-libcamera.so
 endif
 ifeq ($(HAVE_OPENCV),1)
-CXX_SRCS   += $(wildcard calib/*.cpp)
 CPPFLAGS   += -DFACET_HAVE_OPENCV=1
 OPENCV_CFLAGS := -I$(OPENCV_INC)
-PKG_LIBS   += -lopencv_calib3d -lopencv_imgproc -lopencv_core
+OPENCV_LIBS := -lopencv_calib3d -lopencv_imgproc -lopencv_core
+MODULES    += $(MODDIR)/facet-opencv.so
 endif
 
 LIB_OBJS := $(C_SRCS:%.c=$(BUILD)/%.o) $(CXX_SRCS:%.cpp=$(BUILD)/%.o)
@@ -103,7 +108,7 @@ BENCH_BINS := $(BENCH_SRCS:tests/%.c=$(BUILD)/tests/%)
 TEST_HELPER_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard tests/helpers/*.c))
 LIBS := $(PKG_LIBS) -lm
 
-BINS := $(BUILD)/facet $(BUILD)/facetd
+BINS := $(BUILD)/facet $(BUILD)/facetd $(MODULES)
 
 # Keep intermediate objects (test programs' .o files): no rebuild, no "rm" noise.
 .SECONDARY:
@@ -132,6 +137,41 @@ $(BUILD)/%.o: %.cpp
 # reassociation, and NaN marks unusable samples.
 $(BUILD)/model/fit.o $(BUILD)/model/fit_normals.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off --param vect-max-version-for-alias-checks=40
 
+# Modules: position-independent objects of their own, only the ABI string and
+# the ops table exported (default visibility), every library they need linked
+# in; -z defs catches a missing one at build time (not under the sanitizers,
+# whose runtime the executable brings).
+MOD_CFLAGS := -fPIC -fvisibility=hidden
+MOD_LDFLAGS := -shared $(if $(filter 1,$(SAN) $(TSAN)),,-Wl,-z,defs)
+$(BUILD)/pic/%.o: %.c
+	@mkdir -p $(dir $@)
+	$(call msg,CC,$@)
+	$(Q)$(CC) $(CPPFLAGS) $(PKG_CFLAGS) $(CFLAGS) $(MOD_CFLAGS) -c $< -o $@
+
+$(BUILD)/pic/%.o: %.cpp
+	@mkdir -p $(dir $@)
+	$(call msg,CXX,$@)
+	$(Q)$(CXX) $(CPPFLAGS) $(LIBCAMERA_CFLAGS) $(OPENCV_CFLAGS) $(CXXFLAGS) $(MOD_CFLAGS) -c $< -o $@
+
+$(MODDIR)/facet-aravis.so: $(addprefix $(BUILD)/pic/,drivers/aravis.o drivers/unpack12.o \
+		common/err.o common/clock.o common/parse.o)
+	@mkdir -p $(dir $@)
+	$(call msg,LINK,$@)
+	$(Q)$(CC) $(LDFLAGS) $(MOD_LDFLAGS) -o $@ $^ $(ARAVIS_LIBS) -lm
+
+$(MODDIR)/facet-libcamera.so: $(BUILD)/pic/drivers/libcamera_shim.o
+	@mkdir -p $(dir $@)
+	$(call msg,LINK,$@)
+	$(Q)$(CXX) $(LDFLAGS) $(MOD_LDFLAGS) -o $@ $^ $(LIBCAMERA_LIBS)
+
+$(MODDIR)/facet-opencv.so: $(BUILD)/pic/calib/cv_shim.o
+	@mkdir -p $(dir $@)
+	$(call msg,LINK,$@)
+	$(Q)$(CXX) $(LDFLAGS) $(MOD_LDFLAGS) -o $@ $^ $(OPENCV_LIBS)
+
+# Where an installed facet finds its modules (beside the executable first).
+$(BUILD)/common/module.o: CPPFLAGS += -DFACET_MODULE_DIR='"$(LIBDIR)/facet"'
+
 # The web page's files, as installed (http.web_dir overrides it).
 $(BUILD)/daemon/http.o: CPPFLAGS += -DFACETD_WEB_DIR='"$(PREFIX)/share/facet/web"'
 
@@ -147,19 +187,23 @@ $(BUILD)/libfacet.a: $(LIB_OBJS)
 	$(Q)rm -f $@
 	$(Q)ar rcs $@ $^
 
-# Linked with the C++ driver so the libcamera/OpenCV shims' runtime comes
-# along; --as-needed drops every library a binary does not use.
+# C only (the C++ shims are modules); --as-needed drops every library a
+# binary does not use.
 $(BUILD)/facet: $(CLI_OBJS) $(BUILD)/libfacet.a
 	$(call msg,LINK,$@)
-	$(Q)$(CXX) $(LDFLAGS) -o $@ $(CLI_OBJS) $(BUILD)/libfacet.a $(LIBS)
+	$(Q)$(CC) $(LDFLAGS) -o $@ $(CLI_OBJS) $(BUILD)/libfacet.a $(LIBS)
 
 $(BUILD)/facetd: $(DAEMON_OBJS) $(BUILD)/libfacet.a
 	$(call msg,LINK,$@)
-	$(Q)$(CXX) $(LDFLAGS) -o $@ $(DAEMON_OBJS) $(BUILD)/libfacet.a $(LIBS)
+	$(Q)$(CC) $(LDFLAGS) -o $@ $(DAEMON_OBJS) $(BUILD)/libfacet.a $(LIBS)
 
-$(BUILD)/tests/%: $(BUILD)/tests/%.o $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a
+# Tests that load modules find them in $(MODDIR), beside their directory.
+$(BUILD)/tests/%: $(BUILD)/tests/%.o $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a | $(MODULES)
 	$(call msg,LINK,$@)
-	$(Q)$(CXX) $(LDFLAGS) -o $@ $< $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a $(LIBS) -lcmocka
+	$(Q)$(CC) $(LDFLAGS) -o $@ $< $(TEST_HELPER_OBJS) $(BUILD)/libfacet.a $(LIBS) -lcmocka
+
+# The aravis test runs Aravis's own fake camera in the test process.
+$(BUILD)/tests/test_aravis: LIBS += $(ARAVIS_LIBS)
 
 tests: $(BINS) $(TEST_BINS) $(BENCH_BINS)
 
@@ -214,11 +258,15 @@ install: all
 	install -d $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/sbin
 	install -m 0755 $(BUILD)/facet $(DESTDIR)$(PREFIX)/bin/facet
 	install -m 0755 $(BUILD)/facetd $(DESTDIR)$(PREFIX)/sbin/facetd
+	$(if $(MODULES),install -d $(DESTDIR)$(LIBDIR)/facet)
+	$(if $(MODULES),install -m 0644 $(MODULES) $(DESTDIR)$(LIBDIR)/facet/)
 	scripts/install-data.sh "$(DESTDIR)" "$(PREFIX)"
 
 # Removes what install wrote (an edited /etc/facet/facet.conf stays).
 uninstall:
 	rm -f $(DESTDIR)$(PREFIX)/bin/facet $(DESTDIR)$(PREFIX)/sbin/facetd
+	rm -f $(addprefix $(DESTDIR)$(LIBDIR)/facet/,$(notdir $(MODULES)))
+	$(if $(MODULES),-rmdir $(DESTDIR)$(LIBDIR)/facet 2>/dev/null)
 	$(if $(DESTDIR),-rmdir $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/sbin 2>/dev/null)
 	scripts/install-data.sh --uninstall "$(DESTDIR)" "$(PREFIX)"
 

@@ -84,7 +84,10 @@ int facet_calib_find_board(const struct facet_calib_view *v, const struct facet_
 {
 #ifdef FACET_HAVE_OPENCV
 	int n = b->cols * b->rows;
-	int rc = facet_cv_find_chessboard(v->gray, v->width, v->height, b->cols, b->rows, corners);
+	const struct facet_cv_ops *cv = facet_cv("chessboard detection (OpenCV)", err);
+	if (!cv)
+		return -ELIBACC;
+	int rc = cv->find_chessboard(v->gray, v->width, v->height, b->cols, b->rows, corners);
 	if (rc == -ENOENT)
 		return facet_err_set(err, rc, "%s: no %dx%d chessboard found", v->name, b->cols, b->rows);
 	if (rc)
@@ -137,8 +140,13 @@ static int run_calibration(const struct facet_calib_board *b, const double *obj,
 	double *vrms = malloc((size_t)res->n_used * sizeof(*vrms));
 	if (!vrms)
 		return facet_err_set(err, -ENOMEM, "out of memory");
-	int rc = facet_cv_calibrate(res->n_used, npts, obj, img, res->K.width, res->K.height,
-				    !res->fit_k3, &ci, NULL, NULL, vrms, &res->rms_px);
+	const struct facet_cv_ops *cv = facet_cv("camera calibration (OpenCV)", err);
+	if (!cv) {
+		free(vrms);
+		return -ELIBACC;
+	}
+	int rc = cv->calibrate(res->n_used, npts, obj, img, res->K.width, res->K.height,
+			       !res->fit_k3, &ci, NULL, NULL, vrms, &res->rms_px);
 	if (rc) {
 		free(vrms);
 		return facet_err_set(err, rc, "calibrateCamera failed (views too similar or degenerate?)");
@@ -363,7 +371,12 @@ int facet_calib_pose(const struct facet_calib_view *v, const struct facet_calib_
 	struct facet_cv_intrinsics ci = { K->fx, K->fy, K->cx, K->cy, { 0 } };
 	memcpy(ci.dist, K->dist, sizeof(ci.dist));
 	double rvec[3], R[9];
-	if ((rc = facet_cv_solve_pnp(npts, obj, img, &ci, rvec, out->tvec, &out->rms_px))) {
+	const struct facet_cv_ops *cv = facet_cv("pose calibration (OpenCV)", err);
+	if (!cv) {
+		rc = -ELIBACC;
+		goto out;
+	}
+	if ((rc = cv->solve_pnp(npts, obj, img, &ci, rvec, out->tvec, &out->rms_px))) {
 		rc = facet_err_set(err, rc, "%s: solvePnP failed", v->name);
 		goto out;
 	}

@@ -53,7 +53,7 @@ double reproj_rms(const std::vector<cv::Point3f> &obj, const std::vector<cv::Poi
 
 } // namespace
 
-extern "C" int facet_cv_find_chessboard(const uint8_t *gray, int w, int h, int cols, int rows,
+static int facet_cv_find_chessboard(const uint8_t *gray, int w, int h, int cols, int rows,
 					double *corners)
 {
 	if (!gray || !corners || w <= 0 || h <= 0 || cols < 2 || rows < 2)
@@ -86,7 +86,7 @@ extern "C" int facet_cv_find_chessboard(const uint8_t *gray, int w, int h, int c
 	}
 }
 
-extern "C" int facet_cv_calibrate(int n_views, int n_pts, const double *obj, const double *img,
+static int facet_cv_calibrate(int n_views, int n_pts, const double *obj, const double *img,
 				  int w, int h, int fix_k3, facet_cv_intrinsics *cam,
 				  double *rvecs, double *tvecs, double *per_view_rms, double *rms)
 {
@@ -126,7 +126,7 @@ extern "C" int facet_cv_calibrate(int n_views, int n_pts, const double *obj, con
 	}
 }
 
-extern "C" int facet_cv_solve_pnp(int n, const double *obj, const double *img,
+static int facet_cv_solve_pnp(int n, const double *obj, const double *img,
 				  const facet_cv_intrinsics *cam, double rvec[3], double tvec[3],
 				  double *rms)
 {
@@ -168,3 +168,15 @@ extern "C" int facet_cv_solve_pnp(int n, const double *obj, const double *img,
 		return -EINVAL;
 	}
 }
+
+/* Built as the module facet-opencv (common/module.h): calib/cv_load.c
+ * looks these two up by name on first use. */
+extern "C" {
+FACET_MODULE_DEFINE_ABI;
+}
+
+extern "C" const struct facet_cv_ops facet_cv_opencv = {
+	facet_cv_find_chessboard,
+	facet_cv_calibrate,
+	facet_cv_solve_pnp,
+};

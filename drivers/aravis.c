@@ -38,6 +38,7 @@
 #include <time.h>
 
 #include "common/clock.h"
+#include "common/module.h"
 #include "common/parse.h"
 #include "drivers/camera.h"
 
@@ -471,22 +472,6 @@ static uint64_t unwrap_id(struct arv_cam *a, uint64_t raw)
 	return a->seq_base + raw;
 }
 
-void facet_aravis_unpack12(const uint8_t *src, uint16_t *dst, size_t n, bool pfnc)
-{
-	/* 2 pixels in 3 bytes; an odd last pixel has only its 2 bytes. */
-	for (size_t i = 0; i < n; i += 2, src += 3) {
-		if (pfnc) {          /* PFNC Mono12p: LSB first */
-			dst[i] = (uint16_t)(src[0] | (src[1] & 0x0f) << 8);
-			if (i + 1 < n)
-				dst[i + 1] = (uint16_t)(src[1] >> 4 | src[2] << 4);
-		} else {             /* GigE Vision Mono12Packed */
-			dst[i] = (uint16_t)(src[0] << 4 | (src[1] & 0x0f));
-			if (i + 1 < n)
-				dst[i + 1] = (uint16_t)(src[2] << 4 | src[1] >> 4);
-		}
-	}
-}
-
 /* Wire bytes -> LSB-aligned DN; false if the buffer is short. */
 static bool convert(struct arv_cam *a, const uint8_t *data, size_t size)
 {
@@ -608,6 +593,11 @@ static void arv_close_cam(void *priv)
 	free(a);
 }
 
+/* Built as the module facet-aravis (common/module.h): the registry in
+ * drivers/camera.c looks these two up by name. */
+FACET_MODULE_DEFINE_ABI;
+
+extern FACET_MODULE_EXPORT const struct facet_camera_ops facet_camera_aravis_ops;
 const struct facet_camera_ops facet_camera_aravis_ops = {
 	.name = "aravis",
 	.open = arv_open_cam,

@@ -2,29 +2,47 @@
  * fills in hooks; the order open -> configured -> streaming, and what a
  * frame returned in a bad state means, is checked here once for all. */
 #include <errno.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
+#include "common/module.h"
 #include "drivers/camera.h"
 
 extern const struct facet_camera_ops facet_camera_replay_ops;
-/* Drivers built only where their library exists are referenced under the
- * same FACET_HAVE_* the Makefile sets when it compiles them. The
- * reference must be strong: a weak one does not pull the driver's object
- * out of libfacet.a, and the driver would be missing from every binary. */
 extern const struct facet_camera_ops facet_camera_v4l2_ops;
-#if defined(FACET_HAVE_ARAVIS)
-extern const struct facet_camera_ops facet_camera_aravis_ops;
-#define ARAVIS_OPS (&facet_camera_aravis_ops)
-#else
-#define ARAVIS_OPS NULL
-#endif
+/* libcamera's driver is built only where the library exists (under the
+ * FACET_HAVE_LIBCAMERA the Makefile sets then); it loads its C++ shim over
+ * libcamera from the module facet-libcamera on open. The reference must be
+ * strong: a weak one does not pull the driver's object out of libfacet.a. */
 #if defined(FACET_HAVE_LIBCAMERA)
 extern const struct facet_camera_ops facet_camera_libcamera_ops;
 #define LIBCAMERA_OPS (&facet_camera_libcamera_ops)
+#define LIBCAMERA_BUILT true
 #else
 #define LIBCAMERA_OPS NULL
+#define LIBCAMERA_BUILT false
 #endif
+#if defined(FACET_HAVE_ARAVIS)
+#define ARAVIS_BUILT true
+#else
+#define ARAVIS_BUILT false
+#endif
+
+/* Every driver by name. A driver over a heavy library lives in a module
+ * (common/module.h) that exports its ops table as symbol: it is loaded on
+ * first use, so that a process that never opens it does not load Aravis. */
+static const struct cam_driver {
+	const char *name;
+	const struct facet_camera_ops *ops;   /* linked in; NULL: module or not built */
+	bool built;
+	const char *module, *symbol;
+} drivers[] = {
+	{ "replay", &facet_camera_replay_ops, true, NULL, NULL },
+	{ "v4l2", &facet_camera_v4l2_ops, true, NULL, NULL },
+	{ "aravis", NULL, ARAVIS_BUILT, "facet-aravis", "facet_camera_aravis_ops" },
+	{ "libcamera", LIBCAMERA_OPS, LIBCAMERA_BUILT, NULL, NULL },
+};
 
 enum cam_state { CAM_OPEN, CAM_CONFIGURED, CAM_STREAMING };
 
@@ -35,40 +53,53 @@ struct facet_camera {
 	struct facet_camera_settings settings;
 };
 
-const struct facet_camera_ops *facet_camera_driver(const char *name)
+static const struct cam_driver *find_driver(const char *name)
 {
-	if (!name)
-		return NULL;
-	if (!strcmp(name, "replay"))
-		return &facet_camera_replay_ops;
-	if (!strcmp(name, "v4l2"))
-		return &facet_camera_v4l2_ops;
-	if (!strcmp(name, "aravis"))
-		return ARAVIS_OPS;
-	if (!strcmp(name, "libcamera"))
-		return LIBCAMERA_OPS;
+	for (size_t i = 0; name && i < sizeof(drivers) / sizeof(drivers[0]); i++)
+		if (!strcmp(drivers[i].name, name))
+			return &drivers[i];
 	return NULL;
 }
 
-static bool known_driver(const char *name)
+static int driver_ops(const char *name, const struct facet_camera_ops **ops, struct facet_err *err)
 {
-	return !strcmp(name, "replay") || !strcmp(name, "v4l2") || !strcmp(name, "aravis") ||
-	       !strcmp(name, "libcamera");
+	const struct cam_driver *d = find_driver(name);
+	char what[64];
+	const void *p;
+	int r;
+
+	*ops = NULL;
+	if (!d)
+		return facet_err_set(err, -EINVAL, "camera: unknown driver '%s'", name ? name : "");
+	if (!d->built)
+		return facet_err_set(err, -ENOTSUP, "camera: driver %s not built into this facet", name);
+	if (d->ops) {
+		*ops = d->ops;
+		return 0;
+	}
+	snprintf(what, sizeof(what), "camera driver %s", d->name);
+	if ((r = facet_module_sym(d->module, d->symbol, what, &p, err)) < 0)
+		return r;
+	*ops = p;
+	return 0;
+}
+
+const struct facet_camera_ops *facet_camera_driver(const char *name)
+{
+	const struct facet_camera_ops *ops;
+
+	return driver_ops(name, &ops, NULL) < 0 ? NULL : ops;
 }
 
 int facet_camera_open(const struct facet_config *cfg, struct facet_camera **out, struct facet_err *err)
 {
-	const struct facet_camera_ops *ops = facet_camera_driver(cfg->camera.driver);
+	const struct facet_camera_ops *ops;
 	struct facet_camera *cam;
 	int r;
 
 	*out = NULL;
-	if (!ops) {
-		if (known_driver(cfg->camera.driver))
-			return facet_err_set(err, -ENOTSUP, "camera: driver %s not built into this facet",
-					     cfg->camera.driver);
-		return facet_err_set(err, -EINVAL, "camera: unknown driver '%s'", cfg->camera.driver);
-	}
+	if ((r = driver_ops(cfg->camera.driver, &ops, err)) < 0)
+		return r;
 	cam = calloc(1, sizeof(*cam));
 	if (!cam)
 		return facet_err_set(err, -ENOMEM, "camera: out of memory");

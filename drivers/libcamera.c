@@ -23,6 +23,7 @@
  * 4 pixels in 5 bytes, RAW12 = 2 in 3). Bayer -> luminance by
  * facet_bayer_to_luminance(): (R + 2G + B) / 4 for every Bayer order. */
 #include "common/clock.h"
+#include "common/module.h"
 #include "drivers/libcamera_shim.h"
 
 #if defined(FACET_HAVE_LIBCAMERA) && FACET_HAVE_LIBCAMERA
@@ -147,6 +148,7 @@ static int lc_open(const struct facet_config *cfg, void **priv, struct facet_err
 {
 	char msg[256] = "";
 	struct lc_cam *c;
+	const void *so;
 	int r;
 
 	*priv = NULL;
@@ -156,7 +158,15 @@ static int lc_open(const struct facet_config *cfg, void **priv, struct facet_err
 	c = calloc(1, sizeof(*c));
 	if (!c)
 		return facet_err_set(err, -ENOMEM, "libcamera: out of memory");
-	c->so = current_shim ? current_shim : &facet_lc_shim_libcamera;
+	if (current_shim) {
+		c->so = current_shim;
+	} else if ((r = facet_module_sym("facet-libcamera", "facet_lc_shim_libcamera",
+					  "camera driver libcamera", &so, err)) < 0) {
+		free(c);
+		return r;
+	} else {
+		c->so = so;
+	}
 	snprintf(c->id, sizeof(c->id), "%s", cfg->camera.device);
 	if ((r = c->so->open(c->id, &c->shim, msg, sizeof(msg))) < 0) {
 		/* ENODEV here is "no such camera", not "disappeared" */

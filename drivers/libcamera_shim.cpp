@@ -490,6 +490,12 @@ const char *shim_describe(void *p)
 
 } // namespace
 
+/* Built as the module facet-libcamera (common/module.h): the libcamera
+ * driver looks these two up by name when it opens a camera. */
+extern "C" {
+FACET_MODULE_DEFINE_ABI;
+}
+
 extern "C" const struct facet_lc_shim_ops facet_lc_shim_libcamera = {
 	shim_open,    shim_limits, shim_configure, shim_start,    shim_wait,
 	shim_requeue, shim_stop,   shim_close,     shim_describe,

@@ -17,6 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "common/module.h"
 #include "drivers/camera.h"
 
 #ifdef __cplusplus
@@ -69,8 +70,9 @@ struct facet_lc_shim_ops {
 	const char *(*describe)(void *shim);
 };
 
-/* The libcamera implementation (drivers/libcamera_shim.cpp). */
-extern const struct facet_lc_shim_ops facet_lc_shim_libcamera;
+/* The libcamera implementation (drivers/libcamera_shim.cpp), in the module
+ * facet-libcamera: the driver loads it on open. */
+extern FACET_MODULE_EXPORT const struct facet_lc_shim_ops facet_lc_shim_libcamera;
 
 /* Shim used by cameras opened from now on; NULL restores libcamera. */
 void facet_libcamera_shim_set(const struct facet_lc_shim_ops *ops);

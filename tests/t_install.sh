@@ -30,6 +30,26 @@ out=$("$B/facetd" --check-config -c "$T/facet.conf" 2>&1)
 check "installed facet.conf passes --check-config ($out)" [ "$out" = "configuration OK" ]
 "$B/facet" fit -i "$D/usr/share/doc/facet/examples/frames" -o "$T/fitted" --quiet 2>/dev/null
 check "the installed demo frame set fits" [ -s "$T/fitted/report.json" ]
+# Modules (Aravis, libcamera, OpenCV): installed under PREFIX/lib/facet, not
+# linked into the binaries, found by the installed facet beside itself.
+for m in "$B"/lib/facet/*.so; do
+	[ -e "$m" ] || continue
+	check "installed /usr/lib/facet/$(basename "$m")" [ -s "$D/usr/lib/facet/$(basename "$m")" ]
+done
+for b in usr/bin/facet usr/sbin/facetd; do
+	libs=$(readelf -d "$D/$b" | grep -E 'NEEDED.*(aravis|camera|opencv)')
+	check "/$b does not link Aravis, libcamera or OpenCV ($libs)" [ -z "$libs" ]
+done
+png=$(ls "$D"/usr/share/doc/facet/examples/frames/*.png | head -n 1)
+if [ -e "$D/usr/lib/facet/facet-opencv.so" ]; then
+	out=$(env -u FACET_MODULE_DIR "$D/usr/bin/facet" calibrate camera --board 9x6 --square 10 "$png" 2>&1)
+	check "the installed facet loads its OpenCV module ($out)" grep -q "not found in: .*$(basename "$png")" <<<"$out"
+	mv "$D/usr/lib/facet/facet-opencv.so" "$T/"
+	out=$(env -u FACET_MODULE_DIR "$D/usr/bin/facet" calibrate camera --board 9x6 --square 10 "$png" 2>&1)
+	check "  a missing module is one line naming it ($out)" \
+		[ "$(wc -l <<<"$out")" -eq 1 -a -n "$(grep -F "chessboard detection (OpenCV): cannot load $D/usr/lib/facet/facet-opencv.so: No such file or directory" <<<"$out")" ]
+	mv "$T/facet-opencv.so" "$D/usr/lib/facet/"
+fi
 for ex in "$D"/usr/share/doc/facet/examples/*.conf; do
 	out=$("$B/facet" config --check -c "$ex" 2>&1)
 	check "example $(basename "$ex"): $out" [ "$out" = "configuration OK" ]
