@@ -272,9 +272,31 @@ static int sync_entry(const char *path, const struct stat *sb, int flag, struct 
 	return 0;
 }
 
+/* Starts the write-back of a regular file's dirty pages without waiting
+ * (best effort: the fsync that follows is what counts). */
+static int start_writeback(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
+{
+	int fd;
+
+	(void)ftw;
+	if (flag != FTW_F || !S_ISREG(sb->st_mode))
+		return 0;
+	fd = open(path, O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
+	if (fd >= 0) {
+		sync_file_range(fd, 0, 0, SYNC_FILE_RANGE_WRITE);
+		close(fd);
+	}
+	return 0;
+}
+
 int facet_fsync_tree(const char *path)
 {
-	/* Depth first: files, then the directories holding their names. */
+	/* Every file's write-back is started first, so that the disk writes
+	 * them together and the first fsync's journal commit covers the
+	 * blocks of all (one commit instead of one per file); then, depth
+	 * first, the fsync of each file and of the directories holding
+	 * their names. */
+	nftw(path, start_writeback, 16, FTW_PHYS);
 	return nftw(path, sync_entry, 16, FTW_DEPTH | FTW_PHYS) < 0 ? -errno : 0;
 }
 

@@ -885,13 +885,22 @@ int facet_image_write_png_rgb(const char *path, int w, int h, const uint8_t *rgb
 	return png_write(path, w, h, 8, PNG_COLOR_TYPE_RGB, rgb, (size_t)w * 3, 0, err);
 }
 
+/* Whole strips, not scanlines: libtiff's deflate codec then compresses
+ * each strip in one call, with libdeflate where libtiff has it (several
+ * times faster than zlib's streaming deflate, same decoded pixels). */
 static int tiff_write_rows(TIFF *tif, const struct facet_image *img)
 {
 	size_t stride = (size_t)img->width * (size_t)img->channels * sample_size(img->type);
+	uint32_t rps = 0;
 
-	for (int y = 0; y < img->height; y++)
-		if (TIFFWriteScanline(tif, (char *)img->data + (size_t)y * stride, (uint32_t)y, 0) < 0)
+	if (!TIFFGetField(tif, TIFFTAG_ROWSPERSTRIP, &rps) || rps == 0)
+		return -EIO;
+	for (uint32_t y = 0, strip = 0; y < (uint32_t)img->height; y += rps, strip++) {
+		uint32_t rows = (uint32_t)img->height - y < rps ? (uint32_t)img->height - y : rps;
+		if (TIFFWriteEncodedStrip(tif, strip, (char *)img->data + (size_t)y * stride,
+					  (tmsize_t)(rows * stride)) < 0)
 			return -EIO;
+	}
 	return TIFFWriteDirectory(tif) ? 0 : -EIO;
 }
 
@@ -943,6 +952,8 @@ int facet_image_write_tiff_meta(const char *path, const struct facet_image *img,
 	TIFFSetField(tif, TIFFTAG_PLANARCONFIG, PLANARCONFIG_CONTIG);
 	TIFFSetField(tif, TIFFTAG_COMPRESSION, deflate ? COMPRESSION_ADOBE_DEFLATE : COMPRESSION_NONE);
 	TIFFSetField(tif, TIFFTAG_ROWSPERSTRIP, TIFFDefaultStripSize(tif, 0));
+	if (deflate)
+		TIFFSetField(tif, TIFFTAG_ZIPQUALITY, 1);
 	tiff_set_meta(tif, meta);
 	r = tiff_write_rows(tif, img);
 	TIFFClose(tif);

@@ -22,6 +22,27 @@ static void fsync_parent(const char *path)
 	}
 }
 
+#define JSON_FLAGS (JSON_INDENT(2) | JSON_PRESERVE_ORDER | JSON_REAL_PRECISION(17))
+
+int facet_json_write_new(const char *path, const json_t *root, struct facet_err *err)
+{
+	int fd = open(path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666), e = 0;
+
+	if (fd < 0) {
+		e = errno;
+		return facet_err_set(err, -e, "%s: cannot create: %s", path, strerror(e));
+	}
+	if (json_dumpfd(root, fd, JSON_FLAGS) != 0 || write(fd, "\n", 1) != 1)
+		e = errno ? errno : EIO;
+	if (close(fd) != 0 && !e)
+		e = errno;
+	if (e) {
+		unlink(path);
+		return facet_err_set(err, -e, "%s: cannot write: %s", path, strerror(e));
+	}
+	return 0;
+}
+
 int facet_json_write_atomic(const char *path, const json_t *root, struct facet_err *err)
 {
 	char tmp[4096 + 16];
@@ -37,7 +58,7 @@ int facet_json_write_atomic(const char *path, const json_t *root, struct facet_e
 	/* mkostemp makes 0600; results and manifests are meant to be shared */
 	if (fchmod(fd, 0644) != 0)
 		e = errno;
-	else if (json_dumpfd(root, fd, JSON_INDENT(2) | JSON_PRESERVE_ORDER | JSON_REAL_PRECISION(17)) != 0)
+	else if (json_dumpfd(root, fd, JSON_FLAGS) != 0)
 		e = errno ? errno : EIO;
 	else if (write(fd, "\n", 1) != 1 || fsync(fd) != 0)
 		e = errno ? errno : EIO;

@@ -11,4 +11,9 @@
 /* Writes root (indented, keys in insertion order, reals with 17 digits). */
 int facet_json_write_atomic(const char *path, const json_t *root, struct facet_err *err);
 
+/* The same text into a new file inside a directory that is committed as a
+ * whole (a facet_tmpdir, whose commit fsyncs every file): no temporary,
+ * no fsync of its own. */
+int facet_json_write_new(const char *path, const json_t *root, struct facet_err *err);
+
 #endif

@@ -6,6 +6,8 @@
 #include <fcntl.h>
 #include <jansson.h>
 #include <math.h>
+#include <pthread.h>
+#include <stdbool.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -446,8 +448,10 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 			 "notes", REPORT_NOTES);
 }
 
-/* A new file in the (still temporary) result directory, fsync'd. */
-static int write_file_synced(const char *path, const char *data, size_t len, struct facet_err *err)
+/* A new file in the result directory while it has its temporary name. It
+ * is not fsync'd here: the commit (facet_tmpdir_commit) fsyncs every file
+ * and directory of the tree before the rename, once, after all writes. */
+static int write_new_file(const char *path, const char *data, size_t len, struct facet_err *err)
 {
 	int fd = open(path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666), e = 0;
 
@@ -460,8 +464,6 @@ static int write_file_synced(const char *path, const char *data, size_t len, str
 		else if (n > 0)
 			off += (size_t)n;
 	}
-	if (!e && fsync(fd) != 0)
-		e = errno;
 	if (close(fd) != 0 && !e)
 		e = errno;
 	if (e) {
@@ -494,7 +496,7 @@ static int write_config(const char *dir, const struct facet_config *cfg, char ha
 	for (unsigned int i = 0; i < mdlen && i < 32; i++)
 		snprintf(hash + 2 * i, 3, "%02x", md[i]);
 	snprintf(path, sizeof(path), "%s/facet.conf", dir);
-	r = write_file_synced(path, text, len, err);
+	r = write_new_file(path, text, len, err);
 	free(text);
 	return r;
 }
@@ -540,7 +542,7 @@ static int write_report(const char *dir, const struct facet_config *cfg,
 	snprintf(path, sizeof(path), "%s/report.json", dir);
 	r = add_acquisition(root, info, err);
 	if (r == 0)
-		r = facet_json_write_atomic(path, root, err);
+		r = facet_json_write_new(path, root, err);
 	json_decref(root);
 	return r;
 }
@@ -561,22 +563,56 @@ static int write_preview(const char *path, const struct facet_config *cfg,
 	return facet_preview_render(path, m->sigma, m->width, m->height, &pi, err);
 }
 
+struct preview_job {
+	const char *dir;
+	const struct facet_config *cfg;
+	const struct facet_fit_maps *maps;
+	const struct facet_report_info *info;
+	struct facet_err err;
+	int r;
+};
+
+static void *preview_thread(void *arg)
+{
+	struct preview_job *j = arg;
+	char path[FACET_PATH_MAX + 64];
+
+	snprintf(path, sizeof(path), "%s/preview.png", j->dir);
+	j->r = write_preview(path, j->cfg, j->maps, j->info, &j->err);
+	return NULL;
+}
+
+/* The preview (cairo drawing and PNG encoding, the longest part) is drawn
+ * on a thread of its own while this one writes the maps and the report:
+ * all of them only read the maps. The first error in the order maps,
+ * preview, report is the one reported. */
 int facet_output_write(const char *dir, const struct facet_config *cfg,
 		       const struct facet_fit_maps *maps, const struct facet_report_info *info,
 		       struct facet_err *err)
 {
-	char path[FACET_PATH_MAX + 64];
-	int r;
-
+	struct preview_job job = { .dir = dir, .cfg = cfg, .maps = maps, .info = info };
 	struct map_ctx mc;
+	pthread_t tid;
+	bool threaded;
+	int r, r_report = 0;
 
 	if (!maps || !maps->sigma || !maps->status || maps->width <= 0 || maps->height <= 0)
 		return facet_err_set(err, -EINVAL, "%s: no fit maps to write", dir);
 	map_ctx_init(&mc, dir, cfg, info);
-	if ((r = write_maps(&mc, maps, err)) < 0)
+	threaded = pthread_create(&tid, NULL, preview_thread, &job) == 0;
+	r = write_maps(&mc, maps, err);
+	if (r == 0)
+		r_report = write_report(dir, cfg, maps, info, err);
+	if (!threaded)
+		preview_thread(&job);
+	else
+		pthread_join(tid, NULL);
+	if (r < 0)
 		return r;
-	snprintf(path, sizeof(path), "%s/preview.png", dir);
-	if ((r = write_preview(path, cfg, maps, info, err)) < 0)
-		return r;
-	return write_report(dir, cfg, maps, info, err);
+	if (job.r < 0) {
+		if (err)
+			*err = job.err;
+		return job.r;
+	}
+	return r_report;
 }

@@ -1,6 +1,7 @@
 /* Outputs of one measurement (SPEC §6), written into a directory that the
- * caller created under a temporary name (core/pipeline renames it when
- * complete), and the one statistics routine every summary uses. */
+ * caller created under a temporary name (a facet_tmpdir: its commit
+ * fsyncs every file once and renames it when complete; nothing is synced
+ * here), and the one statistics routine every summary uses. */
 #ifndef FACET_IO_OUTPUT_H
 #define FACET_IO_OUTPUT_H
 

@@ -7,7 +7,7 @@ libpng-dev libtiff-dev libjansson-dev libinih-dev libsystemd-dev libcmocka-dev l
 libcairo2-dev fonts-dejavu-core man-db
 libgpiod-dev gpiod libaravis-dev aravis-tools libcamera-dev
 libopencv-core-dev libopencv-imgproc-dev libopencv-calib3d-dev
-python3 python3-numpy valgrind systemd
+python3 python3-numpy valgrind systemd strace
 clang libclang-rt-14-dev
 libsqlite3-dev sqlite3 libmosquitto-dev mosquitto mosquitto-clients python3-tifffile
 libmicrohttpd-dev libturbojpeg0-dev curl chromium chromium-driver python3-selenium"
