@@ -1,7 +1,8 @@
 #!/bin/sh
 # make bench: fit throughput and peak memory on a 640x480 frame set with
 # 40 LEDs x 2 exposures (tests/data/bench.conf), planar and fit_normals,
-# then the numpy reference on the same data.
+# then the numpy reference on the same data; then the whole `facet fit`
+# process on a 320x240 set against numpy fitting all of its pixels.
 set -eu
 BUILD=${1:-build}
 work=${BENCH_DIR:-$BUILD/bench}
@@ -10,3 +11,27 @@ echo "bench: $(nproc) CPUs: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 
 "$BUILD/tests/bench_fit" tests/data/bench.conf "$work" | tee "$work/bench.txt"
 rate=$(grep 'planar ' "$work/bench.txt" | grep -o '[0-9]* pixel fits/s' | head -1 | cut -d' ' -f1)
 /usr/bin/python3 tests/ref/fit_numpy.py "$work/numpy.bin" "$rate"
+
+# The whole `facet fit` process (start-up, decode and merge, fit, writing
+# the durable result) on a 320x240 set with 40 LEDs x 2 exposures, median
+# wall time of 3 runs, against the numpy reference fitting all its pixels.
+small=$work/small
+mkdir -p "$small"
+/usr/bin/python3 scripts/gen-dome-conf.py 40 320 240 1200 >"$small/b.conf"
+rm -rf "$small/set"
+"$BUILD/facet" render -c "$small/b.conf" -o "$small/set" --sigma-deg 5 --noise >/dev/null 2>&1 ||
+	{ echo "bench: rendering the 320x240 set failed"; exit 1; }
+walls=""
+for i in 1 2 3; do
+	rm -rf "$small/out"
+	t0=$(date +%s%N)
+	"$BUILD/facet" fit -c "$small/b.conf" -i "$small/set" -o "$small/out" --quiet 2>/dev/null
+	t1=$(date +%s%N)
+	walls="$walls $(( (t1 - t0) / 1000 ))"
+done
+facet_s=$(printf '%s\n' $walls | sort -n | sed -n 2p | awk '{printf "%.3f", $1 / 1e6}')
+echo "bench: facet fit whole process, 3 runs (us):$walls"
+"$BUILD/tests/bench_fit" --dump-all "$small/b.conf" "$small/set" "$small/out" "$small/numpy.bin"
+/usr/bin/python3 tests/ref/fit_numpy.py "$small/numpy.bin" "$rate" | tee "$small/numpy.txt"
+numpy_s=$(grep -o 'pixels in [0-9.]* s' "$small/numpy.txt" | awk '{print $3}')
+echo "facet fit whole process $facet_s s vs numpy $numpy_s s: $(awk -v a="$facet_s" -v b="$numpy_s" 'BEGIN { printf "%.0f", b / a }')×"

@@ -11,9 +11,14 @@
  *    of pixels for the numpy reference (tests/ref/fit_numpy.py), with the
  *    C fit's sigma for those pixels, so the two can be compared on the same
  *    data.
- * Prints "bench: ..." lines; scripts/bench.sh adds the numpy comparison. */
+ * Prints "bench: ..." lines; scripts/bench.sh adds the numpy comparison.
+ *
+ * usage: bench_fit --dump-all CONFIG SET RESULT OUT
+ *    dumps every pixel of the frame set SET (fitted into RESULT) in the
+ *    same format, for the whole-process comparison of scripts/bench.sh. */
 #include <errno.h>
 #include <math.h>
+#include <stdbool.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -165,8 +170,10 @@ static int bench_fit(const char *conf, const char *set, const char *out, bool no
 /* Writes WORKDIR/numpy.bin: header, lights, then per subset pixel
  * P(3) v(3) cam S(n) w(n) sigma_c. Weights are computed exactly as the C
  * fit does (noise model of model/fit_types.h plus the [fit] model_error
- * floor); unusable samples have w = 0. */
-static int dump_subset(const char *conf, const char *set, const char *result, const char *path)
+ * floor); unusable samples have w = 0. all: every pixel in order instead
+ * of SUBSET random ones. */
+static int dump_subset(const char *conf, const char *set, const char *result, const char *path,
+		       bool all)
 {
 	struct facet_config *cfg = load_cfg(conf);
 	struct facet_frameset *fs = NULL;
@@ -185,14 +192,15 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 	if ((size_t)snprintf(sp, sizeof(sp), "%s/sigma_alpha.tiff", result) >= sizeof(sp))
 		return -1;
 	struct facet_image simg;
-	if (facet_image_read(sp, &simg, &err) < 0) {
+	if (facet_map_read(sp, &simg, &err) < 0) {
 		fprintf(stderr, "bench: %s\n", err.msg);
 		return -1;
 	}
 	f = fopen(path, "wb");
 	if (!f)
 		return -1;
-	double hdr[8] = { cfg->n_lights, SUBSET, cfg->sample.refractive_index, cfg->sample.extinction,
+	size_t n = all ? sig->npix : SUBSET;
+	double hdr[8] = { (double)cfg->n_lights, (double)n, cfg->sample.refractive_index, cfg->sample.extinction,
 			  cfg->fit.sigma_min_deg * FACET_DEG, cfg->fit.sigma_max_deg * FACET_DEG, 0, 0 };
 	fwrite(hdr, sizeof(double), 8, f);
 	for (int j = 0; j < cfg->n_lights; j++) {
@@ -203,8 +211,8 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 	}
 	srand(3);
 	double *rec = malloc(sizeof(double) * (size_t)(7 + 2 * cfg->n_lights + 1));
-	for (int i = 0; i < SUBSET; i++) {
-		size_t pix = (size_t)rand() % sig->npix;
+	for (size_t i = 0; i < n; i++) {
+		size_t pix = all ? i : (size_t)rand() % sig->npix;
 		struct facet_pixel_geom g;
 		facet_camera_pixel(&cam, (double)(pix % (size_t)sig->width),
 				   (double)(pix / (size_t)sig->width), &g);
@@ -243,6 +251,8 @@ int main(int argc, char **argv)
 	struct facet_frameset *fs = NULL;
 	struct facet_err err = { "" };
 
+	if (argc == 6 && !strcmp(argv[1], "--dump-all"))
+		return dump_subset(argv[2], argv[3], argv[4], argv[5], true) < 0 ? 1 : 0;
 	if (argc != 3) {
 		fprintf(stderr, "usage: bench_fit CONFIG WORKDIR\n");
 		return 2;
@@ -275,7 +285,7 @@ int main(int argc, char **argv)
 		fprintf(stderr, "bench: fit failed\n");
 		return 1;
 	}
-	if (dump_subset(argv[1], set, out1, dump) < 0)
+	if (dump_subset(argv[1], set, out1, dump, false) < 0)
 		return 1;
 	printf("bench: wrote %s for the numpy reference\n", dump);
 	return 0;
