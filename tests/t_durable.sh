@@ -14,7 +14,8 @@ fi
 python3 scripts/gen-dome-conf.py 8 32 24 300 fit.min_samples=4 >"$T/b.conf"
 "$B/facet" render -c "$T/b.conf" -o "$T/set" --sigma-deg 6 --kd 400000 --ks 8000000 >/dev/null || exit 1
 mkdir "$T/res"
-strace -f -y -qq -e trace=fsync,fdatasync,rename,renameat,renameat2 -o "$T/trace" \
+# LeakSanitizer cannot run under ptrace: no leak check in the traced run.
+ASAN_OPTIONS="${ASAN_OPTIONS:+$ASAN_OPTIONS:}detect_leaks=0" strace -f -y -qq -e trace=fsync,fdatasync,rename,renameat,renameat2 -o "$T/trace" \
 	"$B/facet" fit -c "$T/b.conf" -i "$T/set" -o "$T/res/out" --quiet 2>/dev/null || { echo "FAIL fit"; exit 1; }
 python3 - "$T/trace" "$(cd "$T/res" && pwd -P)" <<'PY'
 import os, re, sys
