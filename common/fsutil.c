@@ -300,6 +300,28 @@ int facet_fsync_tree(const char *path)
 	return nftw(path, sync_entry, 16, FTW_DEPTH | FTW_PHYS) < 0 ? -errno : 0;
 }
 
+int facet_file_write_new(const char *path, const void *data, size_t len, struct facet_err *err)
+{
+	int fd = open(path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666), e = 0;
+
+	if (fd < 0)
+		return facet_err_set(err, -errno, "%s: cannot create: %s", path, strerror(errno));
+	for (size_t off = 0; off < len && !e;) {
+		ssize_t n = write(fd, (const char *)data + off, len - off);
+		if (n < 0 && errno != EINTR)
+			e = errno;
+		else if (n > 0)
+			off += (size_t)n;
+	}
+	if (close(fd) != 0 && !e)
+		e = errno;
+	if (e) {
+		unlink(path);
+		return facet_err_set(err, -e, "%s: cannot write: %s", path, strerror(e));
+	}
+	return 0;
+}
+
 int facet_file_sha256(const char *path, char hex[65])
 {
 	unsigned char buf[65536], md[EVP_MAX_MD_SIZE];

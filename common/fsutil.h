@@ -47,6 +47,12 @@ int facet_rmtree(const char *path);
 /* fsync of every regular file and directory under path, path included. */
 int facet_fsync_tree(const char *path);
 
+/* A new file (0666 less the umask) holding len bytes of data, inside a
+ * temporary directory: not fsync'd here, since facet_tmpdir_commit fsyncs
+ * every file of the tree once, after all writes. On failure the file is
+ * removed. */
+int facet_file_write_new(const char *path, const void *data, size_t len, struct facet_err *err);
+
 /* Hex SHA-256 of a file's bytes, into hex[65]. */
 int facet_file_sha256(const char *path, char hex[65]);
 

@@ -1,4 +1,5 @@
 #include "io/jsonfile.h"
+#include "common/fsutil.h"
 
 #include <errno.h>
 #include <fcntl.h>
@@ -26,21 +27,20 @@ static void fsync_parent(const char *path)
 
 int facet_json_write_new(const char *path, const json_t *root, struct facet_err *err)
 {
-	int fd = open(path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666), e = 0;
+	char *text = json_dumps(root, JSON_FLAGS);
+	size_t len = text ? strlen(text) : 0;
+	char *all = text ? realloc(text, len + 2) : NULL;
+	int r;
 
-	if (fd < 0) {
-		e = errno;
-		return facet_err_set(err, -e, "%s: cannot create: %s", path, strerror(e));
+	if (!all) {
+		free(text);
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
 	}
-	if (json_dumpfd(root, fd, JSON_FLAGS) != 0 || write(fd, "\n", 1) != 1)
-		e = errno ? errno : EIO;
-	if (close(fd) != 0 && !e)
-		e = errno;
-	if (e) {
-		unlink(path);
-		return facet_err_set(err, -e, "%s: cannot write: %s", path, strerror(e));
-	}
-	return 0;
+	all[len] = '\n';
+	all[len + 1] = '\0';
+	r = facet_file_write_new(path, all, len + 1, err);
+	free(all);
+	return r;
 }
 
 int facet_json_write_atomic(const char *path, const json_t *root, struct facet_err *err)

@@ -17,6 +17,7 @@
 
 #include <openssl/evp.h>
 
+#include "common/fsutil.h"
 #include "common/version.h"
 #include "io/colormap.h"
 #include "io/preview.h"
@@ -448,31 +449,6 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 			 "notes", REPORT_NOTES);
 }
 
-/* A new file in the result directory while it has its temporary name. It
- * is not fsync'd here: the commit (facet_tmpdir_commit) fsyncs every file
- * and directory of the tree before the rename, once, after all writes. */
-static int write_new_file(const char *path, const char *data, size_t len, struct facet_err *err)
-{
-	int fd = open(path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666), e = 0;
-
-	if (fd < 0)
-		return facet_err_set(err, -errno, "%s: cannot create: %s", path, strerror(errno));
-	for (size_t off = 0; off < len && !e;) {
-		ssize_t n = write(fd, data + off, len - off);
-		if (n < 0 && errno != EINTR)
-			e = errno;
-		else if (n > 0)
-			off += (size_t)n;
-	}
-	if (close(fd) != 0 && !e)
-		e = errno;
-	if (e) {
-		unlink(path);
-		return facet_err_set(err, -e, "%s: cannot write: %s", path, strerror(e));
-	}
-	return 0;
-}
-
 /* The configuration in force, as facet.conf in the result; its SHA-256
  * is the report's config_hash. */
 static int write_config(const char *dir, const struct facet_config *cfg, char hash[65],
@@ -496,7 +472,7 @@ static int write_config(const char *dir, const struct facet_config *cfg, char ha
 	for (unsigned int i = 0; i < mdlen && i < 32; i++)
 		snprintf(hash + 2 * i, 3, "%02x", md[i]);
 	snprintf(path, sizeof(path), "%s/facet.conf", dir);
-	r = write_new_file(path, text, len, err);
+	r = facet_file_write_new(path, text, len, err);
 	free(text);
 	return r;
 }

@@ -1,7 +1,7 @@
 /* Unit tests of common/fsutil: atomic directories (naming per producer,
  * no replacement of an existing name, even an empty directory), stale
  * clean-up only of temporaries whose owner is gone (across processes), the
- * directory lock, fsync of a tree, SHA-256. */
+ * directory lock, fsync of a tree, SHA-256, new unsynced files. */
 #include <errno.h>
 #include <fcntl.h>
 #include <setjmp.h>
@@ -225,6 +225,29 @@ static void test_fsync_tree_and_sha(void **state)
 	assert_int_equal(facet_rmtree(at("tree")), 0);     /* absent: fine */
 }
 
+static void test_file_write_new(void **state)
+{
+	struct facet_err err = { "" };
+	char buf[16] = "";
+	struct stat st;
+	FILE *f;
+	mode_t old = umask(027);
+
+	(void)state;
+	assert_int_equal(facet_file_write_new(at("new"), "abc\n", 4, &err), 0);
+	umask(old);
+	f = fopen(at("new"), "r");
+	assert_non_null(f);
+	assert_int_equal(fread(buf, 1, sizeof(buf) - 1, f), 4);
+	fclose(f);
+	assert_string_equal(buf, "abc\n");
+	assert_int_equal(stat(at("new"), &st), 0);
+	assert_int_equal(st.st_mode & 0777, 0640);            /* 0666 less the umask */
+	assert_int_equal(facet_file_write_new(at("nodir/x"), "a", 1, &err), -ENOENT);
+	assert_non_null(strstr(err.msg, "nodir/x: cannot create: No such file or directory"));
+	assert_int_equal(unlink(at("new")), 0);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -236,6 +259,7 @@ int main(void)
 		cmocka_unit_test(test_stale_other_process),
 		cmocka_unit_test(test_dir_lock),
 		cmocka_unit_test(test_fsync_tree_and_sha),
+		cmocka_unit_test(test_file_write_new),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }
