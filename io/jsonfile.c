@@ -1,4 +1,5 @@
 #include "io/jsonfile.h"
+#include "common/fsutil.h"
 
 #include <errno.h>
 #include <fcntl.h>
@@ -22,6 +23,26 @@ static void fsync_parent(const char *path)
 	}
 }
 
+#define JSON_FLAGS (JSON_INDENT(2) | JSON_PRESERVE_ORDER | JSON_REAL_PRECISION(17))
+
+int facet_json_write_new(const char *path, const json_t *root, struct facet_err *err)
+{
+	char *text = json_dumps(root, JSON_FLAGS);
+	size_t len = text ? strlen(text) : 0;
+	char *all = text ? realloc(text, len + 2) : NULL;
+	int r;
+
+	if (!all) {
+		free(text);
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
+	}
+	all[len] = '\n';
+	all[len + 1] = '\0';
+	r = facet_file_write_new(path, all, len + 1, err);
+	free(all);
+	return r;
+}
+
 int facet_json_write_atomic(const char *path, const json_t *root, struct facet_err *err)
 {
 	char tmp[4096 + 16];
@@ -37,7 +58,7 @@ int facet_json_write_atomic(const char *path, const json_t *root, struct facet_e
 	/* mkostemp makes 0600; results and manifests are meant to be shared */
 	if (fchmod(fd, 0644) != 0)
 		e = errno;
-	else if (json_dumpfd(root, fd, JSON_INDENT(2) | JSON_PRESERVE_ORDER | JSON_REAL_PRECISION(17)) != 0)
+	else if (json_dumpfd(root, fd, JSON_FLAGS) != 0)
 		e = errno ? errno : EIO;
 	else if (write(fd, "\n", 1) != 1 || fsync(fd) != 0)
 		e = errno ? errno : EIO;
