@@ -109,6 +109,7 @@ struct facet_fit_cfg {
 	double model_error;           /* relative model-error floor of the weights (extension) */
 	double max_sigma_rel_err;     /* identifiability: largest std error / sigma (extension) */
 	double max_chi2_red;          /* goodness of fit: largest reduced chi^2 (extension) */
+	double max_second_lobe_f;     /* model mismatch: largest F of a second lobe (extension) */
 };
 
 struct facet_output_cfg {

@@ -153,6 +153,8 @@ const struct cfg_key facet_cfg_keys[] = {
 	  NULL, "0.1", "sigma is reported only where its standard error / sigma is at most this" },
 	{ G_FIT, "max_chi2_red", T_DOUBLE, KF_MIN_EXCL, 0, 1e6, C(fit.max_chi2_red), 0, 0, 0,
 	  NULL, "4", "reduced chi^2 above which a pixel is a model mismatch (sigma NaN)" },
+	{ G_FIT, "max_second_lobe_f", T_DOUBLE, KF_MIN_EXCL, 0, 1e6, C(fit.max_second_lobe_f), 0, 0, 0,
+	  NULL, "9", "F statistic of a second, broader lobe above which a pixel is a model mismatch (sigma NaN)" },
 
 	/* [output] */
 	{ G_OUTPUT, "directory", T_STRING, KF_PATH | KF_NONEMPTY, 0, 0, C(output.directory), CSZ(output.directory), 0, 0,

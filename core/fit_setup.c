@@ -65,6 +65,7 @@ int facet_fit_setup_from_config(const struct facet_config *cfg, struct facet_fit
 	setup->model_error = cfg->fit.model_error;
 	setup->max_sigma_rel_err = cfg->fit.max_sigma_rel_err;
 	setup->max_chi2_red = cfg->fit.max_chi2_red;
+	setup->max_second_lobe_f = cfg->fit.max_second_lobe_f;
 	setup->threads = cfg->fit.threads;
 	return 0;
 }

@@ -265,6 +265,7 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 	v.bound = pr.at_bound;
 	v.n_peak = peak_samples(n, s, s->w, pr.t);
 	v.structured = structured_residual(n, s, s->w, pr.kd, pr.q, v.dof);
+	v.second_lobe_f = second_lobe_f(n, s, s->w, pr.kd, pr.q, pr.t, v.dof);
 	peak_scales(n, s, s->w, &v.smax, &v.bmax);
 	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, pr.chi2, n_usable) : NAN;
 	o->bound = pr.at_bound;
@@ -446,7 +447,8 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 		return -EINVAL;
 	if (!(setup->sigma_min > 0 && setup->sigma_min < setup->sigma_max))
 		return -EINVAL;
-	if (!(setup->model_error >= 0) || !(setup->max_sigma_rel_err > 0) || !(setup->max_chi2_red > 0))
+	if (!(setup->model_error >= 0) || !(setup->max_sigma_rel_err > 0) || !(setup->max_chi2_red > 0) ||
+	    !(setup->max_second_lobe_f > 0))
 		return -EINVAL;
 	memset(&job, 0, sizeof(job));
 	job.setup = setup;

@@ -31,6 +31,9 @@ struct facet_fit_setup {
 	double max_sigma_rel_err;
 	/* Goodness of fit: a reduced chi^2 above this is a model mismatch. */
 	double max_chi2_red;
+	/* Model mismatch: a second, broader lobe whose F statistic exceeds
+	 * this (docs/fit.md). */
+	double max_second_lobe_f;
 	int threads;                             /* 0 = online CPUs */
 	const uint8_t *pixel_mask;               /* npix, non-zero = fit; NULL = all */
 	/* Called from worker threads with the number of pixels done so far;
@@ -43,6 +46,7 @@ struct facet_fit_setup {
 #define FACET_FIT_MODEL_ERROR 0.03
 #define FACET_FIT_MAX_SIGMA_REL_ERR 0.1
 #define FACET_FIT_MAX_CHI2_RED 4.0
+#define FACET_FIT_MAX_SECOND_LOBE_F 9.0
 
 int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signals *sig,
 		  struct facet_fit_maps **out);

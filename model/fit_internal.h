@@ -428,6 +428,7 @@ struct pixel_verdict {
 	int bound;                  /* -1 at sigma_max, +1 at sigma_min, 0 inside */
 	int n_peak;                 /* samples near the peak */
 	int structured;             /* structured_residual() */
+	double second_lobe_f;       /* second_lobe_f() */
 	double smax, bmax;          /* peak_scales() */
 };
 
@@ -442,7 +443,8 @@ FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel
 			    double sigma)
 {
 	double chi2_red = v->dof > 0 ? v->chi2 / v->dof : 1.0;
-	if ((v->dof > 0 && chi2_red > st->max_chi2_red) || v->structured)
+	if ((v->dof > 0 && chi2_red > st->max_chi2_red) || v->structured ||
+	    v->second_lobe_f > st->max_second_lobe_f)
 		return FACET_PX_MISMATCH;
 	if (!(v->q > 0) || v->chi2_diffuse - v->chi2 < 9.0 * fmax(1.0, chi2_red))
 		return FACET_PX_NO_LOBE;
@@ -493,6 +495,77 @@ FK_INLINE int structured_residual(int n, const struct scratch *s, const double *
 		return 1;
 	double mu = 2.0 * npos * nneg / m + 1.0, var = (mu - 1) * (mu - 2) / (m - 1);
 	return var > 0 && (runs - mu) / sqrt(var) < -3.0;
+}
+
+/* Model mismatch the floor hides, second test: a second, broader lobe.
+ * For each width 2^k sigma (k = 1..SECOND_LOBE_WIDTHS: 2 to 16 sigma) the
+ * basis C_j = B_j exp(-a_j t / 4^k) is added to the linear model
+ * k_d A_j + q B_j e_j at the fitted t and normal, both solved by
+ * unconstrained weighted least squares, and the F statistic of the extra
+ * term is formed:
+ *   F = (chi2_1 - chi2_2) / (chi2_2 / (dof - 1)).
+ * It is normalised by the scatter the residuals actually have, so random
+ * misfit of any size (noise, per-light calibration errors) gives
+ * F ~ chi^2(1), while a broad component, which a single lobe absorbs by
+ * widening and by raising k_d, gives a large F. Returns the largest F
+ * (0 when dof < 2, when the residuals are within the noise, or when no
+ * system is positive definite). e_j must be exp(-a_j t) in s->ek. */
+#define SECOND_LOBE_WIDTHS 4
+FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, double kd,
+				double q, double t, int dof)
+{
+	double eb[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
+	double best = 0;
+	const fk_v4d zero = { 0 };
+	fk_v4d chi2n = { 0 };
+	if (dof < 2)
+		return 0;
+	/* Only where the residuals exceed the noise (reduced chi^2 under the
+	 * noise-only weights above 2, as structured_residual()): a structured
+	 * misfit far below the noise changes nothing measurable. */
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
+			   q * fk_load(s->B + j) * fk_load(s->ek + j);
+		fk_v4d wn = (fk_v4d)((__typeof__(zero < zero))(fk_load(w + j) > zero) &
+				     (__typeof__(zero < zero))fk_load(s->wn + j));
+		chi2n += wn * r * r;
+	}
+	if (!(fk_hsum(chi2n) > 2.0 * dof))
+		return 0;
+	/* exp(-a t / 4^K), then raised to the 4th power for each narrower width. */
+	fk_exp_all(n, s->a, t / (double)(1 << (2 * SECOND_LOBE_WIDTHS)), eb);
+	for (int k = SECOND_LOBE_WIDTHS; k >= 1; k--) {
+		fk_v4d m00 = { 0 }, m10 = { 0 }, m11 = { 0 }, m20 = { 0 }, m21 = { 0 }, m22 = { 0 };
+		fk_v4d b0 = { 0 }, b1 = { 0 }, b2 = { 0 }, ss = { 0 };
+		for (int j = 0; j < n; j += 4) {
+			fk_v4d wj = fk_load(w + j), Sj = fk_load(s->S + j), Bj = fk_load(s->B + j);
+			fk_v4d c0 = fk_load(s->A + j), c1 = Bj * fk_load(s->ek + j), e4 = fk_load(eb + j);
+			fk_v4d c2 = Bj * e4, wS = wj * Sj;
+			m00 += wj * c0 * c0;
+			m10 += wj * c1 * c0;
+			m11 += wj * c1 * c1;
+			m20 += wj * c2 * c0;
+			m21 += wj * c2 * c1;
+			m22 += wj * c2 * c2;
+			b0 += wS * c0;
+			b1 += wS * c1;
+			b2 += wS * c2;
+			ss += wS * Sj;
+			e4 *= e4;
+			*(fk_v4d *)__builtin_assume_aligned(eb + j, 32) = e4 * e4;
+		}
+		double M[SPD_MAX][SPD_MAX] = { { fk_hsum(m00) }, { fk_hsum(m10), fk_hsum(m11) },
+					       { fk_hsum(m20), fk_hsum(m21), fk_hsum(m22) } };
+		double b[3] = { fk_hsum(b0), fk_hsum(b1), fk_hsum(b2) }, x2[3], x1[2];
+		if (spd_solve(3, M, b, x2) < 0 || spd_solve(2, M, b, x1) < 0)
+			continue;
+		double SS = fk_hsum(ss);
+		double chi2_2 = SS - (b[0] * x2[0] + b[1] * x2[1] + b[2] * x2[2]);
+		double chi2_1 = SS - (b[0] * x1[0] + b[1] * x1[1]);
+		double f = chi2_2 > 0 ? (chi2_1 - chi2_2) * (dof - 1) / chi2_2 : 0;
+		best = f > best ? f : best;
+	}
+	return best;
 }
 
 /* A double that is a finite float32, or NaN. */

@@ -472,6 +472,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	v.bound = x[2] <= st->sigma_min * (1 + 1e-9) ? 1 : x[2] >= st->sigma_max * (1 - 1e-9) ? -1 : 0;
 	v.n_peak = peak_samples(n, s, wall, t);
 	v.structured = structured_residual(n, s, wall, x[0], q, v.dof);
+	v.second_lobe_f = second_lobe_f(n, s, wall, x[0], q, t, v.dof);
 	peak_scales(n, s, wall, &v.smax, &v.bmax);
 	/* Standard error of sigma from the full 5-parameter Fisher matrix (the
 	 * normal's uncertainty included), scaled by the reduced chi2; k_d held

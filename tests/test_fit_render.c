@@ -54,8 +54,8 @@ static struct facet_config *dome_config(void)
 			     "[sample]\nrefractive_index = 1.5\nextinction = 0\n"
 			     "[acquisition]\nlight_driver = sim\nsettle_ms = 0\ndark_frames = true\n"
 			     "[fit]\nsigma_min_deg = 0.5\nsigma_max_deg = 30\nmin_samples = 8\n"
-			     "fit_normals = true\nthreads = 2\n",
-			     W, H, (W - 1) / 2.0, (H - 1) / 2.0);
+			     "fit_normals = true\nthreads = 2\nmax_second_lobe_f = %s\n",
+			     W, H, (W - 1) / 2.0, (H - 1) / 2.0, getenv("SLF") ? getenv("SLF") : "9");
 	/* Fibonacci spiral over the cap of zenith angles 0..80 deg: equal
 	 * solid angle per light. */
 	double zmax = 80 * FACET_DEG, ga = FACET_PI * (3 - sqrt(5.0));
@@ -283,6 +283,37 @@ static void test_sphere_96_lights(void **state)
 	facet_config_free(cfg);
 }
 
+/* Real-data-like: a fixed per-light calibration error (the fit believes
+ * the configured intensities, the signals are off by a few percent per
+ * light, the same for every pixel). Random misfit, not a second lobe. */
+static void test_calibration_error(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = dome_config();
+	struct facet_render_opts o;
+	struct verdict v;
+	sphere_opts(&o, 41);
+	struct facet_signals *sig = render_merge(cfg, "calib", &o);
+	float *tn = truth_normals("calib");
+	double rms = 0;
+	for (int j = 0; j < sig->n_lights; j++) {
+		/* Deterministic, uncorrelated with the light's position. */
+		double e = 0.06 * sin(12.9898 * (j + 1) + 78.233 * sin(j + 3.0));
+		rms += e * e;
+		for (size_t p = 0; p < sig->npix; p++)
+			sig->S[(size_t)j * sig->npix + p] *= (float)(1 + e);
+	}
+	printf("  calibration error %.2f%% rms\n", 100 * sqrt(rms / sig->n_lights));
+	struct facet_fit_maps *m = fit(cfg, sig);
+	check_nan_rules(m);
+	judge(cfg, m, tn, NULL, &v);
+	print_verdict("sphere with per-light calibration error", &v);
+	facet_fit_maps_free(m);
+	free(tn);
+	facet_signals_free(sig);
+	facet_config_free(cfg);
+}
+
 /* No sigma anywhere within 1e-6 of a bound; the bound pixels are NaN. */
 static void no_value_on_bound(const struct facet_config *cfg, const struct facet_fit_maps *m)
 {
@@ -400,6 +431,7 @@ int main(void)
 		cmocka_unit_test(test_sphere_96_lights),
 		cmocka_unit_test(test_two_component),
 		cmocka_unit_test(test_edge_band),
+		cmocka_unit_test(test_calibration_error),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }
