@@ -185,7 +185,8 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 	if ((size_t)snprintf(sp, sizeof(sp), "%s/sigma_alpha.tiff", result) >= sizeof(sp))
 		return -1;
 	struct facet_image simg;
-	if (facet_image_read(sp, &simg, &err) < 0) {
+	/* A map: NaN where a pixel has no sigma (the reference skips those). */
+	if (facet_map_read(sp, &simg, &err) < 0 || simg.channels != 1) {
 		fprintf(stderr, "bench: %s\n", err.msg);
 		return -1;
 	}

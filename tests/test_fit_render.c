@@ -54,8 +54,8 @@ static struct facet_config *dome_config(void)
 			     "[sample]\nrefractive_index = 1.5\nextinction = 0\n"
 			     "[acquisition]\nlight_driver = sim\nsettle_ms = 0\ndark_frames = true\n"
 			     "[fit]\nsigma_min_deg = 0.5\nsigma_max_deg = 30\nmin_samples = 8\n"
-			     "fit_normals = true\nthreads = 2\nmax_second_lobe_f = %s\n",
-			     W, H, (W - 1) / 2.0, (H - 1) / 2.0, getenv("SLF") ? getenv("SLF") : "9");
+			     "fit_normals = true\nthreads = 2\n",
+			     W, H, (W - 1) / 2.0, (H - 1) / 2.0);
 	/* Fibonacci spiral over the cap of zenith angles 0..80 deg: equal
 	 * solid angle per light. */
 	double zmax = 80 * FACET_DEG, ga = FACET_PI * (3 - sqrt(5.0));
@@ -153,6 +153,7 @@ static int cmp_double(const void *a, const void *b)
 struct verdict {
 	size_t far, far_sigma;        /* no light within 4 sigma; of those, with a sigma */
 	size_t good, good_sigma;      /* two or more within 1.5 sigma; of those, with a sigma */
+	size_t good_off;              /* of those with a sigma, off the truth by > 10% */
 	double good_median_err;       /* median |relative error| of sigma there */
 	double all_median_err, all_p90_err;  /* over every pixel with a sigma */
 	size_t fitted;
@@ -196,6 +197,7 @@ static void judge(const struct facet_config *cfg, const struct facet_fit_maps *m
 		if (lights_near(cfg, n, view, 1.5 * s) >= 2) {
 			v->good++;
 			v->good_sigma += has;
+			v->good_off += has && rel > 0.1;
 			if (has)
 				errs[ne++] = rel;
 			else
@@ -276,6 +278,8 @@ static void test_sphere_96_lights(void **state)
 	assert_true(v.good_sigma >= v.good * 90 / 100);
 	assert_true(v.good_median_err <= 0.03);
 	assert_true(v.normal_mean_deg <= 0.6);
+	/* One lobe: the mismatch tests stay quiet (5 of 16384 measured). */
+	assert_true(v.status[FACET_PX_MISMATCH] * 200 <= v.fitted);
 	assert_int_equal(v.ks_bad, 0);
 	facet_fit_maps_free(m);
 	free(tn);
@@ -308,6 +312,15 @@ static void test_calibration_error(void **state)
 	check_nan_rules(m);
 	judge(cfg, m, tn, NULL, &v);
 	print_verdict("sphere with per-light calibration error", &v);
+	/* The second-lobe test is normalised by the scatter the residuals
+	 * have: a misfit that is not a lobe flags few pixels (172 of 16384
+	 * measured, 109 without the test), and the floor keeps most of the
+	 * well-sampled ones (87 of 109, median error 4.3%). */
+	assert_true(v.status[FACET_PX_MISMATCH] * 50 <= v.fitted);
+	assert_true(v.far_sigma <= v.far * 5 / 100);
+	assert_true(v.good_sigma >= v.good * 75 / 100);
+	assert_true(v.good_median_err <= 0.05);
+	assert_int_equal(v.ks_bad, 0);
 	facet_fit_maps_free(m);
 	free(tn);
 	facet_signals_free(sig);
@@ -365,15 +378,40 @@ static void test_two_component(void **state)
 	judge(cfg, m, tn, NULL, &v);
 	print_verdict("narrow + broad sheen", &v);
 	/* Never a number from a bound; far from every light no number at
-	 * all; where the narrow lobe is sampled, most pixels are either its
-	 * value or flagged. (How often the sheen biases sigma undetected is
-	 * printed above and quoted in docs/fit.md: the single-lobe model
-	 * cannot always tell.) */
+	 * all; a sigma is the narrow lobe's (within 10%) or NaN: where the
+	 * narrow lobe is sampled, NaN says "model mismatch" (the second-lobe
+	 * test of docs/fit.md; without it 655 of 875 sigmas were off by more
+	 * than 10%). */
 	no_value_on_bound(cfg, m);
 	assert_true(v.far_sigma <= v.far * 5 / 100);
+	assert_true(v.sigma_off * 20 <= v.sigma_any);
+	assert_true(v.good_sigma - v.good_off + v.good_nan_status[FACET_PX_MISMATCH] >= v.good * 95 / 100);
 	assert_true(v.good_nan_status[FACET_PX_AT_BOUND] == 0);
-	assert_true(v.status[FACET_PX_MISMATCH] > v.status[FACET_PX_SIGMA_DEFINED]);
+	assert_true(v.status[FACET_PX_MISMATCH] >= v.fitted * 85 / 100);
 	assert_int_equal(v.ks_bad, 0);
+	facet_fit_maps_free(m);
+
+	/* The planar fit, same rule, on the plane around the sphere (normal +z). */
+	uint8_t *plane = calloc((size_t)W * H, 1);
+	size_t nplane = 0, pdef = 0, poff = 0, pmis = 0;
+	for (int y = 0; y < H; y++)
+		for (int x = 0; x < W; x++)
+			nplane += plane[y * W + x] = hypot(x - (W - 1) / 2.0, y - (H - 1) / 2.0) > 53;
+	cfg->fit.fit_normals = false;
+	m = fit(cfg, sig);
+	for (size_t p = 0; p < (size_t)W * H; p++) {
+		if (!plane[p])
+			continue;
+		pdef += isfinite(m->sigma[p]);
+		poff += isfinite(m->sigma[p]) && fabs(m->sigma[p] / (SIGMA_DEG * FACET_DEG) - 1) > 0.1;
+		pmis += m->status[p] == FACET_PX_MISMATCH;
+	}
+	printf("  planar fit, plane pixels: %zu, sigma-defined %zu, off by > 10%% %zu, model mismatch %zu\n",
+	       nplane, pdef, poff, pmis);
+	no_value_on_bound(cfg, m);
+	assert_true(poff * 20 <= pdef);
+	assert_true(pmis >= nplane * 95 / 100);
+	free(plane);
 	facet_fit_maps_free(m);
 	free(tn);
 	facet_signals_free(broad);
