@@ -356,9 +356,10 @@ static json_t *warnings_json(const struct facet_fit_maps *m, const struct facet_
 	if (a && m->n_fitted > 0 && m->n_status[FACET_PX_MISMATCH] > 0) {
 		snprintf(buf, sizeof(buf),
 			 "%.1f%% of fitted pixels (%zu) fit the model poorly (reduced chi2 > %g with "
-			 "model_error %g): their roughness is NaN (see chi2 in docs/fit.md)",
+			 "model_error %g, residuals ordered along the lobe, or a second, broader lobe "
+			 "with F > %g): their roughness is NaN (see model mismatch in docs/fit.md)",
 			 100.0 * (double)m->n_status[FACET_PX_MISMATCH] / (double)m->n_fitted,
-			 m->n_status[FACET_PX_MISMATCH], m->max_chi2_red, m->model_error);
+			 m->n_status[FACET_PX_MISMATCH], m->max_chi2_red, m->model_error, m->max_second_lobe_f);
 		json_array_append_new(a, json_string(buf));
 	}
 	return a;

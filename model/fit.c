@@ -515,6 +515,7 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 		if (!setup->pixel_mask || setup->pixel_mask[p])
 			m->n_pixels++;
 	m->max_chi2_red = setup->max_chi2_red;
+	m->max_second_lobe_f = setup->max_second_lobe_f;
 	m->model_error = setup->model_error;
 	*out = job.maps;
 	return 0;

@@ -68,6 +68,7 @@ struct facet_fit_maps {
 	size_t n_at_sigma_min, n_at_sigma_max;   /* FACET_PX_AT_BOUND split by bound */
 	int *usable_per_light; /* [n_lights]: usable samples inside ROI and mask */
 	double max_chi2_red;   /* the goodness-of-fit limit in force */
+	double max_second_lobe_f; /* the second-lobe limit in force */
 	double model_error;    /* the relative model-error floor in force */
 };
 
