@@ -433,7 +433,8 @@ struct pixel_verdict {
 };
 
 /* The rule of docs/fit.md, in this order: model mismatch (reduced chi^2
- * above the limit), no significant lobe (3 standard deviations: chi^2
+ * above the limit, residuals ordered along alpha, or a second, broader
+ * lobe with F above max_second_lobe_f), no significant lobe (3 standard deviations: chi^2
  * must improve by 9, scaled by the reduced chi^2 when the data are
  * noisier than the weights say), sigma on a bound, lobe not sampled
  * (fewer than PEAK_SAMPLES near the peak, a peak brighter than

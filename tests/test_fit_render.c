@@ -7,7 +7,10 @@
  * two exposures, shot and read noise, a glossy sphere (sigma 2.5 deg) on a
  * glossy plane. With the view along +z the half vector of a light at zenith
  * angle z has tilt z/2, so normals tilted beyond ~40 deg (the sphere's rim)
- * have no sample near their lobe and must get no sigma. */
+ * have no sample near their lobe and must get no sigma. The same bench
+ * with a broad sheen added (a second lobe: model mismatch), with a band of
+ * mixed sphere/plane pixels at the silhouette, and with a per-light
+ * calibration error (random misfit, not a second lobe). */
 #include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
