@@ -206,25 +206,15 @@ FK_INLINE double sigma_std_error(int n, const struct scratch *s, double kd, doub
 {
 	double c = facet_c_norm(sigma), dc = facet_c_norm_deriv(sigma);
 	int use_kd = kd > 0;
-	fk_v4d m00 = { 0 }, m01 = { 0 }, m02 = { 0 }, m11 = { 0 }, m12 = { 0 }, m22 = { 0 };
+	struct gram3 gm = { 0 };
 	const double k2 = c * 2.0 / (sigma * sigma * sigma);
 	for (int j = 0; j < n; j += 4) {
 		fk_v4d Be = fk_load(s->B + j) * fk_load(s->ek + j), w = fk_load(s->w + j);
 		fk_v4d J0 = fk_load(s->A + j), J1 = c * Be, J2 = ks * Be * (dc + k2 * fk_load(s->a + j));
-		m00 += w * J0 * J0;
-		m01 += w * J0 * J1;
-		m02 += w * J0 * J2;
-		m11 += w * J1 * J1;
-		m12 += w * J1 * J2;
-		m22 += w * J2 * J2;
+		gram3_add(&gm, w, J0, J1, J2);
 	}
 	double M[SPD_MAX][SPD_MAX];
-	M[0][0] = fk_hsum(m00);
-	M[1][0] = fk_hsum(m01);
-	M[2][0] = fk_hsum(m02);
-	M[1][1] = fk_hsum(m11);
-	M[2][1] = fk_hsum(m12);
-	M[2][2] = fk_hsum(m22);
+	gram3_sum(&gm, M);
 	const int use[3] = { use_kd, 1, 1 };
 	int dof = n_usable - (use_kd ? 3 : 2);
 	double scale = dof > 0 ? chi2 / dof : NAN;

@@ -498,6 +498,32 @@ FK_INLINE int structured_residual(int n, const struct scratch *s, const double *
 	return var > 0 && (runs - mu) / sqrt(var) < -3.0;
 }
 
+/* Lower triangle of a weighted 3x3 Gram matrix sum_j w c c^T, four lanes
+ * (the standard error of model/fit.c and second_lobe_f()). */
+struct gram3 {
+	fk_v4d m00, m10, m11, m20, m21, m22;
+};
+
+FK_INLINE void gram3_add(struct gram3 *g, fk_v4d w, fk_v4d c0, fk_v4d c1, fk_v4d c2)
+{
+	g->m00 += w * c0 * c0;
+	g->m10 += w * c1 * c0;
+	g->m11 += w * c1 * c1;
+	g->m20 += w * c2 * c0;
+	g->m21 += w * c2 * c1;
+	g->m22 += w * c2 * c2;
+}
+
+FK_INLINE void gram3_sum(const struct gram3 *g, double M[SPD_MAX][SPD_MAX])
+{
+	M[0][0] = fk_hsum(g->m00);
+	M[1][0] = fk_hsum(g->m10);
+	M[1][1] = fk_hsum(g->m11);
+	M[2][0] = fk_hsum(g->m20);
+	M[2][1] = fk_hsum(g->m21);
+	M[2][2] = fk_hsum(g->m22);
+}
+
 /* Model mismatch the floor hides, second test: a second, broader lobe.
  * For each width 2^k sigma (k = 1..SECOND_LOBE_WIDTHS: 2 to 16 sigma) the
  * basis C_j = B_j exp(-a_j t / 4^k) is added to the linear model
@@ -536,18 +562,13 @@ FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, 
 	/* exp(-a t / 4^K), then raised to the 4th power for each narrower width. */
 	fk_exp_all(n, s->a, t / (double)(1 << (2 * SECOND_LOBE_WIDTHS)), eb);
 	for (int k = SECOND_LOBE_WIDTHS; k >= 1; k--) {
-		fk_v4d m00 = { 0 }, m10 = { 0 }, m11 = { 0 }, m20 = { 0 }, m21 = { 0 }, m22 = { 0 };
+		struct gram3 g = { 0 };
 		fk_v4d b0 = { 0 }, b1 = { 0 }, b2 = { 0 }, ss = { 0 };
 		for (int j = 0; j < n; j += 4) {
 			fk_v4d wj = fk_load(w + j), Sj = fk_load(s->S + j), Bj = fk_load(s->B + j);
 			fk_v4d c0 = fk_load(s->A + j), c1 = Bj * fk_load(s->ek + j), e4 = fk_load(eb + j);
 			fk_v4d c2 = Bj * e4, wS = wj * Sj;
-			m00 += wj * c0 * c0;
-			m10 += wj * c1 * c0;
-			m11 += wj * c1 * c1;
-			m20 += wj * c2 * c0;
-			m21 += wj * c2 * c1;
-			m22 += wj * c2 * c2;
+			gram3_add(&g, wj, c0, c1, c2);
 			b0 += wS * c0;
 			b1 += wS * c1;
 			b2 += wS * c2;
@@ -555,8 +576,8 @@ FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, 
 			e4 *= e4;
 			*(fk_v4d *)__builtin_assume_aligned(eb + j, 32) = e4 * e4;
 		}
-		double M[SPD_MAX][SPD_MAX] = { { fk_hsum(m00) }, { fk_hsum(m10), fk_hsum(m11) },
-					       { fk_hsum(m20), fk_hsum(m21), fk_hsum(m22) } };
+		double M[SPD_MAX][SPD_MAX];
+		gram3_sum(&g, M);
 		double b[3] = { fk_hsum(b0), fk_hsum(b1), fk_hsum(b2) }, x2[3], x1[2];
 		if (spd_solve(3, M, b, x2) < 0 || spd_solve(2, M, b, x1) < 0)
 			continue;
