@@ -7,7 +7,10 @@
  * two exposures, shot and read noise, a glossy sphere (sigma 2.5 deg) on a
  * glossy plane. With the view along +z the half vector of a light at zenith
  * angle z has tilt z/2, so normals tilted beyond ~40 deg (the sphere's rim)
- * have no sample near their lobe and must get no sigma. */
+ * have no sample near their lobe and must get no sigma. The same bench
+ * with a broad sheen added (a second lobe: model mismatch), with a band of
+ * mixed sphere/plane pixels at the silhouette, and with a per-light
+ * calibration error (random misfit, not a second lobe). */
 #include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
@@ -153,6 +156,7 @@ static int cmp_double(const void *a, const void *b)
 struct verdict {
 	size_t far, far_sigma;        /* no light within 4 sigma; of those, with a sigma */
 	size_t good, good_sigma;      /* two or more within 1.5 sigma; of those, with a sigma */
+	size_t good_off;              /* of those with a sigma, off the truth by > 10% */
 	double good_median_err;       /* median |relative error| of sigma there */
 	double all_median_err, all_p90_err;  /* over every pixel with a sigma */
 	size_t fitted;
@@ -196,6 +200,7 @@ static void judge(const struct facet_config *cfg, const struct facet_fit_maps *m
 		if (lights_near(cfg, n, view, 1.5 * s) >= 2) {
 			v->good++;
 			v->good_sigma += has;
+			v->good_off += has && rel > 0.1;
 			if (has)
 				errs[ne++] = rel;
 			else
@@ -276,6 +281,48 @@ static void test_sphere_96_lights(void **state)
 	assert_true(v.good_sigma >= v.good * 90 / 100);
 	assert_true(v.good_median_err <= 0.03);
 	assert_true(v.normal_mean_deg <= 0.6);
+	/* One lobe: the mismatch tests stay quiet (5 of 16384 measured). */
+	assert_true(v.status[FACET_PX_MISMATCH] * 200 <= v.fitted);
+	assert_int_equal(v.ks_bad, 0);
+	facet_fit_maps_free(m);
+	free(tn);
+	facet_signals_free(sig);
+	facet_config_free(cfg);
+}
+
+/* Real-data-like: a fixed per-light calibration error (the fit believes
+ * the configured intensities, the signals are off by a few percent per
+ * light, the same for every pixel). Random misfit, not a second lobe. */
+static void test_calibration_error(void **state)
+{
+	(void)state;
+	struct facet_config *cfg = dome_config();
+	struct facet_render_opts o;
+	struct verdict v;
+	sphere_opts(&o, 41);
+	struct facet_signals *sig = render_merge(cfg, "calib", &o);
+	float *tn = truth_normals("calib");
+	double rms = 0;
+	for (int j = 0; j < sig->n_lights; j++) {
+		/* Deterministic, uncorrelated with the light's position. */
+		double e = 0.06 * sin(12.9898 * (j + 1) + 78.233 * sin(j + 3.0));
+		rms += e * e;
+		for (size_t p = 0; p < sig->npix; p++)
+			sig->S[(size_t)j * sig->npix + p] *= (float)(1 + e);
+	}
+	printf("  calibration error %.2f%% rms\n", 100 * sqrt(rms / sig->n_lights));
+	struct facet_fit_maps *m = fit(cfg, sig);
+	check_nan_rules(m);
+	judge(cfg, m, tn, NULL, &v);
+	print_verdict("sphere with per-light calibration error", &v);
+	/* The second-lobe test is normalised by the scatter the residuals
+	 * have: a misfit that is not a lobe flags few pixels (172 of 16384
+	 * measured, 109 without the test), and the floor keeps most of the
+	 * well-sampled ones (87 of 109, median error 4.3%). */
+	assert_true(v.status[FACET_PX_MISMATCH] * 50 <= v.fitted);
+	assert_true(v.far_sigma <= v.far * 5 / 100);
+	assert_true(v.good_sigma >= v.good * 75 / 100);
+	assert_true(v.good_median_err <= 0.05);
 	assert_int_equal(v.ks_bad, 0);
 	facet_fit_maps_free(m);
 	free(tn);
@@ -334,15 +381,40 @@ static void test_two_component(void **state)
 	judge(cfg, m, tn, NULL, &v);
 	print_verdict("narrow + broad sheen", &v);
 	/* Never a number from a bound; far from every light no number at
-	 * all; where the narrow lobe is sampled, most pixels are either its
-	 * value or flagged. (How often the sheen biases sigma undetected is
-	 * printed above and quoted in docs/fit.md: the single-lobe model
-	 * cannot always tell.) */
+	 * all; a sigma is the narrow lobe's (within 10%) or NaN: where the
+	 * narrow lobe is sampled, NaN says "model mismatch" (the second-lobe
+	 * test of docs/fit.md; without it 655 of 875 sigmas were off by more
+	 * than 10%). */
 	no_value_on_bound(cfg, m);
 	assert_true(v.far_sigma <= v.far * 5 / 100);
+	assert_true(v.sigma_off * 20 <= v.sigma_any);
+	assert_true(v.good_sigma - v.good_off + v.good_nan_status[FACET_PX_MISMATCH] >= v.good * 95 / 100);
 	assert_true(v.good_nan_status[FACET_PX_AT_BOUND] == 0);
-	assert_true(v.status[FACET_PX_MISMATCH] > v.status[FACET_PX_SIGMA_DEFINED]);
+	assert_true(v.status[FACET_PX_MISMATCH] >= v.fitted * 85 / 100);
 	assert_int_equal(v.ks_bad, 0);
+	facet_fit_maps_free(m);
+
+	/* The planar fit, same rule, on the plane around the sphere (normal +z). */
+	uint8_t *plane = calloc((size_t)W * H, 1);
+	size_t nplane = 0, pdef = 0, poff = 0, pmis = 0;
+	for (int y = 0; y < H; y++)
+		for (int x = 0; x < W; x++)
+			nplane += plane[y * W + x] = hypot(x - (W - 1) / 2.0, y - (H - 1) / 2.0) > 53;
+	cfg->fit.fit_normals = false;
+	m = fit(cfg, sig);
+	for (size_t p = 0; p < (size_t)W * H; p++) {
+		if (!plane[p])
+			continue;
+		pdef += isfinite(m->sigma[p]);
+		poff += isfinite(m->sigma[p]) && fabs(m->sigma[p] / (SIGMA_DEG * FACET_DEG) - 1) > 0.1;
+		pmis += m->status[p] == FACET_PX_MISMATCH;
+	}
+	printf("  planar fit, plane pixels: %zu, sigma-defined %zu, off by > 10%% %zu, model mismatch %zu\n",
+	       nplane, pdef, poff, pmis);
+	no_value_on_bound(cfg, m);
+	assert_true(poff * 20 <= pdef);
+	assert_true(pmis >= nplane * 95 / 100);
+	free(plane);
 	facet_fit_maps_free(m);
 	free(tn);
 	facet_signals_free(broad);
@@ -400,6 +472,7 @@ int main(void)
 		cmocka_unit_test(test_sphere_96_lights),
 		cmocka_unit_test(test_two_component),
 		cmocka_unit_test(test_edge_band),
+		cmocka_unit_test(test_calibration_error),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
 }
