@@ -9,19 +9,114 @@
  *    k_s and sigma.
  * 3. Levenberg–Marquardt on (k_d, k_s, sigma, two tilts of the normal).
  *    Samples with n.l <= 0 stay in the fit with I = 0: a dark sample is
- *    evidence about the normal too. */
+ *    evidence about the normal too.
+ *
+ * Speed: the half vectors, v.h and the Fresnel factor do not depend on the
+ * normal and are computed once per pixel (struct nfixed); a trial normal
+ * costs one vectorised pass for its bases (struct nbases, two of them, so
+ * a refused step restores nothing); the Jacobian, the normal matrix and
+ * chi^2 are 4-lane loops. */
 
 #include "model/fit_internal.h"
 
 #define LM_MAX_ITER 25
+#define NL FACET_FIT_MAX_LIGHTS
+#define AL32 __attribute__((aligned(32)))
+
+/* Steps that tilt the normal to n.v <= NV_MIN are refused (the camera
+ * could not see such a facet). */
+#define NV_MIN 0.02
 
 FK_INLINE double nv_of(const double n[3], const double v[3])
 {
 	return n[0] * v[0] + n[1] * v[1] + n[2] * v[2];
 }
 
+/* What does not depend on the normal, per sample: the unit half vector,
+ * v.h, cam E and cam E F / 4 (F at l.h). Padded to 4 like the scratch
+ * (pads have E = 0, so both products are 0 there). */
+struct nfixed {
+	double hx[NL] AL32, hy[NL] AL32, hz[NL] AL32;
+	double vh[NL] AL32;
+	double cE[NL] AL32, cEF[NL] AL32;
+};
 
-/* Orthonormal tangent basis (t1, t2) of unit n. */
+/* The model bases of one normal: A, B, a as model_bases() defines them,
+ * and n.l, n.h for the Jacobian. */
+struct nbases {
+	double A[NL] AL32, B[NL] AL32, a[NL] AL32;
+	double nl[NL] AL32, nh[NL] AL32;
+	double n[3], nv;
+};
+
+FK_INLINE void pixel_fixed(int n4, const struct scratch *s, const struct pixel_in *px,
+			   double eta_n, double eta_k, struct nfixed *f)
+{
+	const double vx = px->v[0], vy = px->v[1], vz = px->v[2], cam = px->cam;
+	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
+	const double *restrict Ej = s->E;
+#pragma GCC ivdep
+	for (int j = 0; j < n4; j++) {
+		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
+		double hx = lx + vx, hy = ly + vy, hz = lz + vz;
+		double hinv = 1.0 / sqrt(hx * hx + hy * hy + hz * hz);
+		hx *= hinv;
+		hy *= hinv;
+		hz *= hinv;
+		double lh = lx * hx + ly * hy + lz * hz;
+		lh = lh > 0.0 ? (lh < 1.0 ? lh : 1.0) : 0.0;
+		double cE = cam * Ej[j];
+		f->hx[j] = hx;
+		f->hy[j] = hy;
+		f->hz[j] = hz;
+		f->vh[j] = vx * hx + vy * hy + vz * hz;
+		f->cE[j] = cE;
+		f->cEF[j] = 0.25 * cE * fk_fresnel(lh, eta_n, eta_k);
+	}
+}
+
+/* Bases for unit normal nrm (n.v > NV_MIN); I = 0 where n.l <= 0. */
+FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed *f,
+			    const double v[3], const double nrm[3], struct nbases *b)
+{
+	const double nx = nrm[0], ny = nrm[1], nz = nrm[2];
+	const double nv = nx * v[0] + ny * v[1] + nz * v[2], inv_nv = 1.0 / nv;
+	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
+	b->n[0] = nx;
+	b->n[1] = ny;
+	b->n[2] = nz;
+	b->nv = nv;
+#pragma GCC ivdep
+	for (int j = 0; j < n4; j++) {
+		double nl = nx * Lx[j] + ny * Ly[j] + nz * Lz[j];
+		double nh = nx * f->hx[j] + ny * f->hy[j] + nz * f->hz[j];
+		double mn = nv < nl ? nv : nl;
+		double g = 2.0 * nh * mn / f->vh[j];
+		g = g < 1.0 ? g : 1.0;
+		g = g > 0.0 ? g : 0.0;
+		double alpha = fk_acos(nh);
+		double lit = nl > 0 ? 1.0 : 0.0;
+		b->a[j] = 0.5 * alpha * alpha;
+		b->A[j] = lit * f->cE[j] * nl;
+		b->B[j] = lit * f->cEF[j] * g * inv_nv;
+		b->nl[j] = nl;
+		b->nh[j] = nh;
+	}
+}
+
+/* A view of the scratch with the bases b and weights w, for the shared
+ * kernels of fit_internal.h (planar search, verdict). */
+FK_INLINE struct scratch scratch_view(const struct scratch *s, const struct nbases *b, double *w)
+{
+	struct scratch v = *s;
+	v.A = (double *)b->A;
+	v.B = (double *)b->B;
+	v.a = (double *)b->a;
+	v.w = w;
+	return v;
+}
+
+/* Tangent basis (t1, t2) of unit n. */
 static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 {
 	double a[3] = { 1, 0, 0 };
@@ -42,33 +137,58 @@ static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 	t2[2] = n[0] * t1[1] - n[1] * t1[0];
 }
 
-/* Photometric stereo with trimming. keep[] marks samples in use. */
-static int photometric_normal(int n, const struct scratch *s, double cam, double nout[3],
-			      double *kd_out)
+/* The k-th smallest of x[0..m) (x is reordered), Hoare's selection. */
+static double select_kth(double *x, int m, int k)
 {
-	unsigned char keep[FACET_FIT_MAX_LIGHTS];
+	int lo = 0, hi = m - 1;
+	while (lo < hi) {
+		double p = x[lo + (hi - lo) / 2];
+		int i = lo, j = hi;
+		while (i <= j) {
+			while (x[i] < p)
+				i++;
+			while (x[j] > p)
+				j--;
+			if (i <= j) {
+				double t = x[i];
+				x[i++] = x[j];
+				x[j--] = t;
+			}
+		}
+		if (k <= j)
+			hi = j;
+		else if (k >= i)
+			lo = i;
+		else
+			break;
+	}
+	return x[k];
+}
+
+/* Photometric stereo with trimming. */
+static int photometric_normal(int n, const struct scratch *s, double cam, double nout[3])
+{
+	unsigned char keep[NL];
+	double y[NL], res[NL], absres[NL];
 	double b[3] = { 0, 0, 1 };
 	int m = 0;
 
 	for (int j = 0; j < n; j++) {
 		keep[j] = s->w[j] > 0 && s->S[j] > 0 && s->E[j] > 0;
+		y[j] = keep[j] ? s->S[j] / (cam * s->E[j]) : 0;
 		m += keep[j];
 	}
 	for (int round = 0; round < 4; round++) {
 		double M[SPD_MAX][SPD_MAX] = { { 0 } }, r[3] = { 0 };
-		double l3[3];
 		if (m < 3)
 			return -1;
 		for (int j = 0; j < n; j++) {
 			if (!keep[j])
 				continue;
-			double y = s->S[j] / (cam * s->E[j]);
-			l3[0] = s->lx[j];
-			l3[1] = s->ly[j];
-			l3[2] = s->lz[j];
+			const double l3[3] = { s->lx[j], s->ly[j], s->lz[j] };
 			for (int a = 0; a < 3; a++) {
-				r[a] += l3[a] * y;
-				for (int c = 0; c < 3; c++)
+				r[a] += l3[a] * y[j];
+				for (int c = 0; c <= a; c++)
 					M[a][c] += l3[a] * l3[c];
 			}
 		}
@@ -76,26 +196,14 @@ static int photometric_normal(int n, const struct scratch *s, double cam, double
 			return -1;
 		/* Leave out the samples far above the Lambertian prediction
 		 * (specular) and the ones the current normal says are unlit. */
-		double res[FACET_FIT_MAX_LIGHTS], absres[FACET_FIT_MAX_LIGHTS];
 		int q = 0;
 		for (int j = 0; j < n; j++) {
 			if (!keep[j])
 				continue;
-			double pred = b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j];
-			res[j] = s->S[j] / (cam * s->E[j]) - pred;
+			res[j] = y[j] - (b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j]);
 			absres[q++] = fabs(res[j]);
 		}
-		/* Median absolute residual by partial insertion sort (q <= 256). */
-		for (int i = 1; i < q; i++) {
-			double v = absres[i];
-			int k = i - 1;
-			while (k >= 0 && absres[k] > v) {
-				absres[k + 1] = absres[k];
-				k--;
-			}
-			absres[k + 1] = v;
-		}
-		double mad = q ? absres[q / 2] : 0;
+		double mad = q ? select_kth(absres, q, q / 2) : 0;
 		double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
 		int changed = 0;
 		for (int j = 0; j < n; j++) {
@@ -117,14 +225,12 @@ static int photometric_normal(int n, const struct scratch *s, double cam, double
 	nout[0] = b[0] / bl;
 	nout[1] = b[1] / bl;
 	nout[2] = b[2] / bl;
-	*kd_out = bl;
 	return 0;
 }
 
 /* Normal estimate from the specular peak: the intensity-weighted half
  * vector of the three samples brightest relative to their irradiance. */
-static int peak_half_vector(int n, const struct scratch *s, const struct pixel_in *px,
-			    double nout[3])
+static int peak_half_vector(int n, const struct scratch *s, const struct nfixed *f, double nout[3])
 {
 	int top[3] = { -1, -1, -1 };
 	double val[3] = { -INFINITY, -INFINITY, -INFINITY };
@@ -149,12 +255,9 @@ static int peak_half_vector(int n, const struct scratch *s, const struct pixel_i
 	for (int k = 0; k < 3; k++) {
 		if (top[k] < 0 || !(val[k] > 0))
 			continue;
-		int j = top[k];
-		double hx = s->lx[j] + px->v[0], hy = s->ly[j] + px->v[1], hz = s->lz[j] + px->v[2];
-		double l = sqrt(hx * hx + hy * hy + hz * hz);
-		h[0] += val[k] * hx / l;
-		h[1] += val[k] * hy / l;
-		h[2] += val[k] * hz / l;
+		h[0] += val[k] * f->hx[top[k]];
+		h[1] += val[k] * f->hy[top[k]];
+		h[2] += val[k] * f->hz[top[k]];
 	}
 	double l = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
 	if (!(l > 0))
@@ -165,30 +268,48 @@ static int peak_half_vector(int n, const struct scratch *s, const struct pixel_i
 	return 0;
 }
 
-/* Model bases for normal n with every gathered sample kept (I = 0 where
- * n.l <= 0 is part of the model). */
-FK_INLINE void bases_for_normal(const struct fit_job *job, struct scratch *s,
-				    struct pixel_in *px, const double n[3])
-{
-	px->n[0] = n[0];
-	px->n[1] = n[1];
-	px->n[2] = n[2];
-	model_bases(job->L.n, px, job->setup->eta_n, job->setup->eta_k, s);
-}
-
 /* chi^2 over all gathered samples and the predictions (arrays padded to 4). */
-FK_INLINE double chi2_at(int n, const struct scratch *s, const double *wall, double kd,
-			 double q, double t, double *pred)
+FK_INLINE double chi2_at(int n4, const struct nbases *b, const double *w, const double *S,
+			 double kd, double q, double t, double *pred)
 {
 	fk_v4d chi2 = { 0 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d I = kd * fk_load(s->A + j) +
-			   q * fk_load(s->B + j) * fk_exp_neg4(-fk_load(s->a + j) * t);
-		fk_v4d r = fk_load(s->S + j) - I;
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d I = kd * fk_load(b->A + j) +
+			   q * fk_load(b->B + j) * fk_exp_neg4(-fk_load(b->a + j) * t);
+		fk_v4d r = fk_load(S + j) - I;
 		*(fk_v4d *)__builtin_assume_aligned(pred + j, 32) = I;
-		chi2 += fk_load(wall + j) * r * r;
+		chi2 += fk_load(w + j) * r * r;
 	}
 	return fk_hsum(chi2);
+}
+
+/* chi^2 of the best diffuse-only model (k_s = 0) for the bases b. */
+FK_INLINE double diffuse_chi2(int n4, const struct nbases *b, const double *w, const double *S)
+{
+	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(b->A + j);
+		vSS += wS * fk_load(S + j);
+		vSA += wS * Aj;
+		vAA += fk_load(w + j) * Aj * Aj;
+	}
+	double SS = fk_hsum(vSS), SA = fk_hsum(vSA), AA = fk_hsum(vAA);
+	return AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
+}
+
+/* Largest k_s the data can support at sigma (KS_PEAK_RATIO) for the bases
+ * b; INFINITY when no usable sample has a specular basis. */
+FK_INLINE double ks_cap(int n, const struct nbases *b, const double *w, const double *S,
+			double sigma)
+{
+	double smax = 0, bmax = 0;
+	for (int j = 0; j < n; j++) {
+		if (!(w[j] > 0))
+			continue;
+		smax = S[j] > smax ? S[j] : smax;
+		bmax = b->B[j] > bmax ? b->B[j] : bmax;
+	}
+	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * facet_c_norm(sigma)) : INFINITY;
 }
 
 static inline void normal_from_tilt(const double n0[3], const double t1[3], const double t2[3],
@@ -203,263 +324,346 @@ static inline void normal_from_tilt(const double n0[3], const double t1[3], cons
 	n[2] /= l;
 }
 
-/* d I_j / d(p, q) for the two tilts of the normal n = (n0 + p t1 + q t2) /
- * |...|, analytic, at the bases of the current normal nrm (SPEC §2):
+/* The tilt frame: n = (n0 + p t1 + q t2) / |...|. */
+struct tilt {
+	double n0[3], t1[3], t2[3];
+};
+
+/* Jacobian of the model at x = (kd, ks, sigma, p, q), analytic, at the
+ * bases b of the normal of x (SPEC §2):
  *   d(n.l)/dn = l,   d a/dn = -(alpha / sin alpha) h   (a = alpha^2 / 2),
  *   d ln B/dn = d ln G/dn - v / (n.v), with G = 2 (n.h)(n.m)/(v.h) on its
  *   active branch (m = v or l; 0 where G = 1),
  * so dI/dn = k_d cam E l + q B e (d ln B/dn - t da/dn) on lit samples, and
  * dn/dp = (t1 - n (n.t1)) / |n0 + p t1 + q t2|. The branch switches of G
- * and of n.l are not differentiable; the active branch is used. */
-FK_INLINE void tilt_jacobian(int n, const struct scratch *s, const struct pixel_in *px,
-			     const double n0[3], const double t1[3], const double t2[3],
-			     const double nrm[3], const double x[5], double t, double c,
-			     double *Jp, double *Jq)
+ * and of n.l are not differentiable; the active branch is used. ek
+ * receives exp(-a t). */
+FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
+			const struct nbases *b, const double v[3], const struct tilt *tf,
+			const double x[5], double *restrict ek, double J[5][NL])
 {
-	const double *v = px->v;
+	const double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
+	const double t = 1.0 / (x[2] * x[2]), k2 = c * 2.0 / (x[2] * x[2] * x[2]);
+	const double kd = x[0], ks = x[1], q = x[1] * c;
+	const double nv = b->nv, inv_nv = 1.0 / nv;
 	double m[3], dn[2][3];
 	for (int i = 0; i < 3; i++)
-		m[i] = n0[i] + x[3] * t1[i] + x[4] * t2[i];
-	double ml = sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
-	double nt1 = nv_of(nrm, t1), nt2 = nv_of(nrm, t2);
+		m[i] = tf->n0[i] + x[3] * tf->t1[i] + x[4] * tf->t2[i];
+	const double ml = sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+	const double nt1 = nv_of(b->n, tf->t1), nt2 = nv_of(b->n, tf->t2);
 	for (int i = 0; i < 3; i++) {
-		dn[0][i] = (t1[i] - nrm[i] * nt1) / ml;
-		dn[1][i] = (t2[i] - nrm[i] * nt2) / ml;
+		dn[0][i] = (tf->t1[i] - b->n[i] * nt1) / ml;
+		dn[1][i] = (tf->t2[i] - b->n[i] * nt2) / ml;
 	}
-	const double nv = nv_of(nrm, v), q = x[1] * c;
-	for (int j = 0; j < n; j++) {
-		double l[3] = { s->lx[j], s->ly[j], s->lz[j] };
-		double nl = nv_of(nrm, l);
-		double grad[3] = { 0, 0, 0 };
-		if (nl > 0) {
-			double k = x[0] * px->cam * s->E[j];
-			for (int i = 0; i < 3; i++)
-				grad[i] = k * l[i];
-			if (s->B[j] > 0) {
-				double h[3] = { l[0] + v[0], l[1] + v[1], l[2] + v[2] };
-				double hl = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
-				for (int i = 0; i < 3; i++)
-					h[i] /= hl;
-				double nh = nv_of(nrm, h), vh = nv_of(v, h);
-				double g_v = 2 * nh * nv / vh, g_l = 2 * nh * nl / vh;
-				double dlnb[3];
-				for (int i = 0; i < 3; i++) {
-					double dg = 0;
-					if (g_v < 1 && g_v <= g_l)
-						dg = h[i] / nh + v[i] / nv;
-					else if (g_l < 1)
-						dg = h[i] / nh + l[i] / nl;
-					dlnb[i] = dg - v[i] / nv;
+	const double vd0 = nv_of(v, dn[0]) * inv_nv, vd1 = nv_of(v, dn[1]) * inv_nv;
+	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
+	double *restrict J0 = J[0], *restrict J1 = J[1], *restrict J2 = J[2];
+	double *restrict J3 = J[3], *restrict J4 = J[4];
+
+	fk_exp_all(n4, b->a, t, ek);
+#pragma GCC ivdep
+	for (int j = 0; j < n4; j++) {
+		double e = ek[j], B = b->B[j], Be = B * e, nl = b->nl[j], nh = b->nh[j];
+		double hx = f->hx[j], hy = f->hy[j], hz = f->hz[j];
+		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
+		J0[j] = b->A[j];
+		J1[j] = c * Be;
+		J2[j] = ks * Be * (dc + k2 * b->a[j]);
+		double ld0 = lx * dn[0][0] + ly * dn[0][1] + lz * dn[0][2];
+		double ld1 = lx * dn[1][0] + ly * dn[1][1] + lz * dn[1][2];
+		double hd0 = hx * dn[0][0] + hy * dn[0][1] + hz * dn[0][2];
+		double hd1 = hx * dn[1][0] + hy * dn[1][1] + hz * dn[1][2];
+		int lit = nl > 0, spec = B > 0;
+		/* B > 0 implies n.h > 0 and n.l > 0: the guards only keep the
+		 * unused lanes finite. */
+		double inh = 1.0 / (spec ? nh : 1.0), inl = 1.0 / (lit ? nl : 1.0);
+		double gv = 2 * nh * nv / f->vh[j], gl = 2 * nh * nl / f->vh[j];
+		int on_v = (gv < 1) & (gv <= gl), on_l = !on_v & (gl < 1);
+		double dg0 = on_v ? hd0 * inh + vd0 : on_l ? hd0 * inh + ld0 * inl : 0.0;
+		double dg1 = on_v ? hd1 * inh + vd1 : on_l ? hd1 * inh + ld1 * inl : 0.0;
+		double alpha = sqrt(2 * b->a[j]), s2 = 1 - nh * nh;
+		double sa = sqrt(s2 > 0 ? s2 : 0.0);
+		double tr = t * (sa > 1e-12 ? alpha / sa : 1.0);
+		double sp = q * Be, kdE = kd * f->cE[j];
+		double jp = kdE * ld0 + (spec ? sp * (dg0 - vd0 + tr * hd0) : 0.0);
+		double jq = kdE * ld1 + (spec ? sp * (dg1 - vd1 + tr * hd1) : 0.0);
+		J3[j] = lit ? jp : 0.0;
+		J4[j] = lit ? jq : 0.0;
+	}
+}
+
+/* Weighted normal matrix M = J^T W J and gradient g = J^T W (S - pred). */
+FK_INLINE void normal_matrix(int n4, const double J[5][NL], const double *w, const double *S,
+			     const double *pred, double M[SPD_MAX][SPD_MAX], double g[5])
+{
+	fk_v4d acc[5][5], gacc[5];
+	memset(acc, 0, sizeof(acc));
+	memset(gacc, 0, sizeof(gacc));
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d w4 = fk_load(w + j), wr = w4 * (fk_load(S + j) - fk_load(pred + j));
+		fk_v4d Jv[5];
+		for (int a = 0; a < 5; a++)
+			Jv[a] = fk_load(J[a] + j);
+		for (int a = 0; a < 5; a++) {
+			fk_v4d wJ = w4 * Jv[a];
+			gacc[a] += Jv[a] * wr;
+			for (int c = a; c < 5; c++)
+				acc[a][c] += wJ * Jv[c];
+		}
+	}
+	for (int a = 0; a < 5; a++) {
+		g[a] = fk_hsum(gacc[a]);
+		for (int c = a; c < 5; c++)
+			M[a][c] = M[c][a] = fk_hsum(acc[a][c]);
+	}
+}
+
+/* One damped Gauss–Newton step: (M + lambda diag M) dx = g, with the
+ * parameters in held[] kept where they are (dx = 0). */
+FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], double lambda,
+		      const int held[5], double dx[5])
+{
+	double A[SPD_MAX][SPD_MAX], r[5];
+	for (int a = 0; a < 5; a++) {
+		for (int b = 0; b < a; b++)
+			A[a][b] = held[a] || held[b] ? 0 : M[a][b];
+		A[a][a] = held[a] ? 1 : M[a][a] + lambda * (M[a][a] > 0 ? M[a][a] : 1e-30);
+		r[a] = held[a] ? 0 : g[a];
+	}
+	return spd_solve(5, A, r, dx);
+}
+
+/* State of the joint fit from one start. */
+struct lm_state {
+	double x[5], chi2, cap;      /* cap: ks_cap() at x */
+	struct nbases *cur, *trial;  /* bases of x's normal; scratch for a step */
+	double *pred, *pred_trial;
+	double M[SPD_MAX][SPD_MAX], g[5];   /* at x */
+};
+
+/* Which bounded parameters stay on their bound this step: those the
+ * gradient (the descent direction is +g) or the unconstrained step dx
+ * pushes outwards. sigma is held with k_s = 0 (it has no effect then). */
+FK_INLINE void held_params(const struct lm_state *st, const struct facet_fit_setup *set,
+			   const double d[5], int held[5])
+{
+	const double *x = st->x;
+	held[0] = x[0] <= 0 && d[0] < 0;
+	held[1] = (x[1] <= 0 && d[1] < 0) || (x[1] >= st->cap && d[1] > 0);
+	held[2] = (x[1] <= 0 && held[1]) || (x[2] <= set->sigma_min && d[2] < 0) ||
+		  (x[2] >= set->sigma_max && d[2] > 0);
+	held[3] = held[4] = 0;
+}
+
+/* Levenberg–Marquardt on x = (kd, ks, sigma, p, q) from st->x (its bases
+ * and predictions in st->cur and st->pred), k_d >= 0, 0 <= k_s <= ks_cap(),
+ * sigma in [sigma_min, sigma_max]: a parameter on its bound that the step
+ * would push outwards is held there (so the step and its predicted
+ * decrease stay those of the free parameters). It stops when the step
+ * would lower chi^2 by less than LM_PRED_TOL (x is then within about
+ * sqrt(LM_PRED_TOL) standard errors of the minimum), when chi^2 stops
+ * decreasing, or after LM_MAX_ITER steps. On return M and g are those of
+ * the final x, and ek holds exp(-a t) there. */
+#ifndef LM_PRED_TOL
+#define LM_PRED_TOL 1e-8
+#endif
+FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const struct nfixed *f,
+		      const struct pixel_in *px, const struct tilt *tf, const double *w,
+		      const double *S, struct lm_state *st, double J[5][NL])
+{
+	const int n = job->L.n, n4 = (n + 3) & ~3;
+	const struct facet_fit_setup *set = job->setup;
+	double lambda = 1e-3;
+
+	jacobian(n4, s, f, st->cur, px->v, tf, st->x, s->ek, J);
+	normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
+	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
+		int accepted = 0, held[5];
+		held_params(st, set, st->g, held);
+		for (int tries = 0; tries < 10 && !accepted; tries++) {
+			double dx[5], xn[5], nn[3], c2 = INFINITY;
+			if (lm_step(st->M, st->g, lambda, held, dx) < 0) {
+				lambda *= 10;
+				continue;
+			}
+			if (tries == 0) {
+				/* A bounded parameter the step pushes out stays too. */
+				int more[5], again = 0;
+				held_params(st, set, dx, more);
+				for (int a = 0; a < 5; a++) {
+					again |= more[a] && !held[a];
+					held[a] |= more[a];
 				}
-				double alpha = sqrt(2 * s->a[j]), sa = sqrt(fmax(0.0, 1 - nh * nh));
-				double ratio = sa > 1e-12 ? alpha / sa : 1.0;
-				double spec = q * s->B[j] * s->ek[j];
-				for (int i = 0; i < 3; i++)
-					grad[i] += spec * (dlnb[i] + t * ratio * h[i]);
+				if (again && lm_step(st->M, st->g, lambda, held, dx) < 0) {
+					lambda *= 10;
+					continue;
+				}
+				/* Predicted decrease g.dx (chi^2 is quadratic to first order). */
+				double pd = 0;
+				for (int a = 0; a < 5; a++)
+					pd += st->g[a] * dx[a];
+				if (pd < LM_PRED_TOL)
+					return;
+			}
+			for (int a = 0; a < 5; a++)
+				xn[a] = st->x[a] + dx[a];
+			xn[0] = fmax(xn[0], 0.0);
+			xn[2] = fmin(fmax(xn[2], set->sigma_min), set->sigma_max);
+			normal_from_tilt(tf->n0, tf->t1, tf->t2, xn[3], xn[4], nn);
+			double cap = INFINITY;
+			if (nv_of(nn, px->v) > NV_MIN) {
+				normal_bases(n4, s, f, px->v, nn, st->trial);
+				cap = ks_cap(n, st->trial, w, S, xn[2]);
+				xn[1] = fmin(fmax(xn[1], 0.0), cap);
+				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * facet_c_norm(xn[2]),
+					     1.0 / (xn[2] * xn[2]), st->pred_trial);
+			}
+			if (c2 <= st->chi2) {
+				struct nbases *tb = st->cur;
+				double *tp = st->pred;
+				accepted = st->chi2 - c2 > 1e-12 * st->chi2 ? 1 : -1;
+				memcpy(st->x, xn, sizeof(st->x));
+				st->cap = cap;
+				st->cur = st->trial;
+				st->trial = tb;
+				st->pred = st->pred_trial;
+				st->pred_trial = tp;
+				st->chi2 = c2;
+				lambda = fmax(lambda * 0.3, 1e-12);
+			} else {
+				lambda *= 10;
 			}
 		}
-		Jp[j] = nv_of(grad, dn[0]);
-		Jq[j] = nv_of(grad, dn[1]);
+		if (!accepted)
+			return;
+		jacobian(n4, s, f, st->cur, px->v, tf, st->x, s->ek, J);
+		normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
+		if (accepted < 0)
+			return;
 	}
 }
 
-/* Jacobian of the model at x = (kd, ks, sigma, p, q), analytic
- * (tilt_jacobian() for the tilts), and the weighted
- * normal matrix M = J^T W J and gradient g = J^T W r. pred holds the model
- * at x; on return the bases are those of the normal nrm (= tilt x[3], x[4]). */
-FK_INLINE void lm_normal_matrix(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
-				const double n0[3], const double t1[3], const double t2[3],
-				const double nrm[3], const double x[5], const double *wall,
-				const double *Sall, const double *pred, double J[5][FACET_FIT_MAX_LIGHTS],
-				double M[SPD_MAX][SPD_MAX], double g[5])
-{
-	const int n = job->L.n;
-	double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
-	double t = 1.0 / (x[2] * x[2]);
+/* Scratch of one pixel's fit: the samples, per-sample constants, and the
+ * bases of up to three normals (two for the running fit, one holding the
+ * best result so far). */
+struct nwork {
+	double wall[NL] AL32, wlit[NL] AL32, S[NL] AL32;
+	double pred[3][NL] AL32;
+	double J[5][NL] AL32;
+	struct nfixed fx;
+	struct nbases bases[3];
+};
 
-	fk_exp_all(n, s->a, t, s->ek);
-	for (int j = 0; j < n; j++) {
-		double e = s->ek[j];
-		J[0][j] = s->A[j];
-		J[1][j] = c * s->B[j] * e;
-		J[2][j] = x[1] * s->B[j] * e * (dc + c * 2.0 * s->a[j] / (x[2] * x[2] * x[2]));
-	}
-	tilt_jacobian(n, s, px, n0, t1, t2, nrm, x, t, c, J[3], J[4]);
-	memset(M, 0, sizeof(double) * 25);
-	memset(g, 0, sizeof(double) * 5);
-	for (int j = 0; j < n; j++) {
-		double r = Sall[j] - pred[j];
-		for (int a = 0; a < 5; a++) {
-			g[a] += wall[j] * J[a][j] * r;
-			for (int b = a; b < 5; b++)
-				M[a][b] += wall[j] * J[a][j] * J[b][j];
-		}
-	}
-	for (int a = 0; a < 5; a++)
-		for (int b = 0; b < a; b++)
-			M[a][b] = M[b][a];
+/* The planar search at normal n0 and the joint fit's start from there,
+ * into st (bases and predictions in slots slot0, slot1 of w). *chi2_diff
+ * takes the diffuse-only chi^2 at n0. Returns -1 when n0 faces away from
+ * the camera. */
+FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const struct pixel_in *px,
+		       struct nwork *w, const double n0[3], int slot0, int slot1,
+		       struct tilt *tf, struct lm_state *st, double *chi2_diff)
+{
+	const int n = job->L.n, n4 = (n + 3) & ~3;
+	struct planar_result pr;
+	struct nbases *b = &w->bases[slot0];
+
+	if (nv_of(n0, px->v) <= NV_MIN)
+		return -1;
+	normal_bases(n4, s, &w->fx, px->v, n0, b);
+	*chi2_diff = fmin(*chi2_diff, diffuse_chi2(n4, b, w->wall, w->S));
+	/* The planar search uses only samples lit under that normal. */
+	for (int j = 0; j < n4; j++)
+		w->wlit[j] = b->A[j] > 0 ? w->wall[j] : 0;
+	struct scratch view = scratch_view(s, b, w->wlit);
+	solve_planar(job, &view, &pr);
+
+	memcpy(tf->n0, n0, sizeof(tf->n0));
+	tangent_basis(tf->n0, tf->t1, tf->t2);
+	st->cur = b;
+	st->trial = &w->bases[slot1];
+	st->pred = w->pred[slot0];
+	st->pred_trial = w->pred[slot1];
+	st->x[0] = pr.kd;
+	st->x[2] = 1.0 / sqrt(pr.t);
+	st->cap = ks_cap(n, b, w->wall, w->S, st->x[2]);
+	st->x[1] = fmin(pr.q / facet_c_norm(st->x[2]), st->cap);
+	st->x[3] = st->x[4] = 0;
+	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * facet_c_norm(st->x[2]),
+			   1.0 / (st->x[2] * st->x[2]), st->pred);
+	return 0;
 }
 
-/* chi^2 of the best diffuse-only model (k_s = 0) for the current bases. */
-FK_INLINE double diffuse_chi2(int n, const struct scratch *s, const double *w)
-{
-	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d wS = fk_load(w + j) * fk_load(s->S + j), Aj = fk_load(s->A + j);
-		vSS += wS * fk_load(s->S + j);
-		vSA += wS * Aj;
-		vAA += fk_load(w + j) * Aj * Aj;
-	}
-	double SS = fk_hsum(vSS), SA = fk_hsum(vSA), AA = fk_hsum(vAA);
-	return AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
-}
-
-/* Largest k_s the data can support at sigma (KS_PEAK_RATIO), for the
- * current bases; INFINITY when no lit sample has a specular basis. */
-FK_INLINE double ks_cap(int n, const struct scratch *s, const double *w, double sigma)
-{
-	double smax, bmax;
-	peak_scales(n, s, w, &smax, &bmax);
-	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * facet_c_norm(sigma)) : INFINITY;
-}
-
-/* One damped Gauss–Newton step: (M + lambda diag M) dx = g. */
-FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], double lambda,
-		      double dx[5])
-{
-	double A[SPD_MAX][SPD_MAX];
-	for (int a = 0; a < 5; a++)
-		for (int b = 0; b <= a; b++)
-			A[a][b] = M[a][b] + (a == b ? lambda * (M[a][a] > 0 ? M[a][a] : 1e-30) : 0);
-	return spd_solve(5, A, g, dx);
-}
-
-/* Levenberg–Marquardt on x = (kd, ks, sigma, p, q). Steps that tilt the
- * normal to n.v <= NV_MIN are refused (the camera could not see such a
- * facet); k_s is held below ks_cap(). */
-#define NV_MIN 0.02
+/* A joint fit that ends with chi^2 above the noise level (reduced chi^2
+ * above this) or with sigma on a bound is repeated from the other start. */
+#define GOOD_CHI2_RED 1.0
 
 FACET_FIT_CLONES
 void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
 			    int n_usable, struct pixel_out *o)
 {
-	const int n = job->L.n;
+	const int n = job->L.n, n4 = (n + 3) & ~3;
 	const struct facet_fit_setup *st = job->setup;
-	double wall[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
-	double Sall[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
-	double pred[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
-	double J[5][FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
-	double n0[3] = { 0, 0, 1 }, t1[3], t2[3], kd_ps = 0;
-	struct planar_result pr = { 0 };
+	struct nwork w;
+	struct lm_state ls, ls2;
+	struct tilt tf, tf2;
+	double chi2_diff = INFINITY, cand[3];
 
 	/* Copies padded to a multiple of 4 with zero weight (the 4-lane loops
 	 * read the pads; scratch arrays are zero there already). */
-	const int n4 = (n + 3) & ~3;
-	memcpy(wall, s->w, sizeof(double) * (size_t)n4);
-	memcpy(Sall, s->S, sizeof(double) * (size_t)n4);
+	memcpy(w.wall, s->w, sizeof(double) * (size_t)n4);
+	memcpy(w.S, s->S, sizeof(double) * (size_t)n4);
+	pixel_fixed(n4, s, px, st->eta_n, st->eta_k, &w.fx);
 
-	/* Starting normals: photometric stereo (good when some LEDs are far
-	 * from every specular direction), the half vector of the brightest
-	 * samples (good when the lobe dominates) and the nominal +z. The one
-	 * whose planar fit explains the data best starts the joint fit. */
-	double cand[3][3] = { { 0, 0, 1 } };
-	int ncand = 1;
-	/* The nominal +z only where photometric stereo fails (it is the
-	 * better start wherever it succeeds: one planar search less). */
-	if (photometric_normal(n, s, px->cam, cand[0], &kd_ps) < 0)
-		memcpy(cand[0], (const double[3]){ 0, 0, 1 }, sizeof(cand[0]));
-	if (peak_half_vector(n, s, px, cand[ncand]) == 0)
-		ncand++;
-	double best_chi2 = INFINITY, chi2_diff = INFINITY;
-	for (int c = 0; c < ncand; c++) {
-		struct planar_result cpr;
-		if (nv_of(cand[c], px->v) <= NV_MIN)
-			continue;
-		bases_for_normal(job, s, px, cand[c]);
-		chi2_diff = fmin(chi2_diff, diffuse_chi2(n, s, wall));
-		/* The planar search uses only samples lit under that normal. */
-		for (int j = 0; j < n; j++)
-			s->w[j] = s->A[j] > 0 ? wall[j] : 0;
-		solve_planar(job, s, &cpr);
-		memcpy(s->w, wall, sizeof(double) * (size_t)n);
-		double e2 = chi2_at(n, s, wall, cpr.kd, cpr.q, cpr.t, pred);
-		if (e2 < best_chi2) {
-			best_chi2 = e2;
-			pr = cpr;
-			memcpy(n0, cand[c], sizeof(n0));
+	/* Two starting normals: photometric stereo (good when some LEDs are
+	 * far from every specular direction; +z where it fails) and the half
+	 * vector of the brightest samples (good when the lobe dominates). The
+	 * one whose planar fit explains the data better starts the joint fit;
+	 * the other one only where that fit ends badly. */
+	double cand2[3];
+	if (photometric_normal(n, s, px->cam, cand) < 0)
+		memcpy(cand, (const double[3]){ 0, 0, 1 }, sizeof(cand));
+	int ok = start_at(job, s, px, &w, cand, 0, 1, &tf, &ls, &chi2_diff) == 0;
+	int ok2 = peak_half_vector(n, s, &w.fx, cand2) == 0 &&
+		  start_at(job, s, px, &w, cand2, 2, 1, &tf2, &ls2, &chi2_diff) == 0;
+	if (ok2 && (!ok || ls2.chi2 < ls.chi2)) {
+		struct lm_state tl = ls;
+		struct tilt tt = tf;
+		ls = ls2;
+		tf = tf2;
+		ls2 = tl;
+		tf2 = tt;
+		ok2 = ok;
+		ok = 1;
+	}
+	if (ok) {
+		lm_run(job, s, &w.fx, px, &tf, w.wall, w.S, &ls, w.J);
+		int dof = n_usable - 5;
+		int bad = !(ls.chi2 <= GOOD_CHI2_RED * (dof > 0 ? dof : 1)) ||
+			  (ls.x[1] > 0 && (ls.x[2] <= st->sigma_min || ls.x[2] >= st->sigma_max));
+		if (bad && ok2) {
+			/* ls2's start is in its own slot; its trial slot is the one
+			 * neither start holds now. */
+			int free_slot = 3 - (int)(ls.cur - w.bases) - (int)(ls2.cur - w.bases);
+			ls2.trial = &w.bases[free_slot];
+			ls2.pred_trial = w.pred[free_slot];
+			lm_run(job, s, &w.fx, px, &tf2, w.wall, w.S, &ls2, w.J);
+			if (ls2.chi2 < ls.chi2) {
+				ls = ls2;
+				tf = tf2;
+			}
+			fk_exp_all(n4, ls.cur->a, 1.0 / (ls.x[2] * ls.x[2]), s->ek);
 		}
 	}
-	if (!isfinite(best_chi2)) {
+	if (!ok) {
 		o->status = FACET_PX_BAD_NORMAL;
 		return;
 	}
-	bases_for_normal(job, s, px, n0);
 
-	double x[5];
-	x[0] = pr.kd;
-	x[2] = 1.0 / sqrt(pr.t);
-	x[1] = fmin(pr.q / facet_c_norm(x[2]), ks_cap(n, s, wall, x[2]));
-	x[3] = x[4] = 0;
-	tangent_basis(n0, t1, t2);
-	double nrm[3];
-	memcpy(nrm, n0, sizeof(nrm));
-	double lambda = 1e-3;
-	double chi2 = chi2_at(n, s, wall, x[0], x[1] * facet_c_norm(x[2]), 1.0 / (x[2] * x[2]), pred);
-
-	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
-		double M[SPD_MAX][SPD_MAX], g[5];
-		lm_normal_matrix(job, s, px, n0, t1, t2, nrm, x, wall, Sall, pred, J, M, g);
-
-		int accepted = 0;
-		for (int tries = 0; tries < 10 && !accepted; tries++) {
-			double dx[5];
-			if (lm_step(M, g, lambda, dx) < 0) {
-				lambda *= 10;
-				continue;
-			}
-			double xn[5];
-			for (int a = 0; a < 5; a++)
-				xn[a] = x[a] + dx[a];
-			xn[0] = fmax(xn[0], 0.0);
-			xn[2] = fmin(fmax(xn[2], st->sigma_min), st->sigma_max);
-			double nn[3];
-			normal_from_tilt(n0, t1, t2, xn[3], xn[4], nn);
-			double c2 = INFINITY;
-			double newpred[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
-			if (nv_of(nn, px->v) > NV_MIN) {
-				bases_for_normal(job, s, px, nn);
-				xn[1] = fmin(fmax(xn[1], 0.0), ks_cap(n, s, wall, xn[2]));
-				c2 = chi2_at(n, s, wall, xn[0], xn[1] * facet_c_norm(xn[2]),
-					     1.0 / (xn[2] * xn[2]), newpred);
-			}
-			if (c2 <= chi2) {
-				double rel = (chi2 - c2) / (chi2 > 0 ? chi2 : 1);
-				memcpy(x, xn, sizeof(x));
-				memcpy(nrm, nn, sizeof(nrm));
-				memcpy(pred, newpred, sizeof(double) * (size_t)n);
-				chi2 = c2;
-				lambda = fmax(lambda * 0.3, 1e-12);
-				accepted = 1;
-				if (rel < 1e-10)
-					iter = LM_MAX_ITER;
-			} else {
-				bases_for_normal(job, s, px, nrm);
-				lambda *= 10;
-			}
-		}
-		if (!accepted)
-			break;
-	}
-
-	/* Outputs at the final normal. */
-	if (nv_of(nrm, px->v) <= NV_MIN) {
-		o->status = FACET_PX_BAD_NORMAL;
-		return;
-	}
-	bases_for_normal(job, s, px, nrm);
-	chi2_diff = fmin(chi2_diff, diffuse_chi2(n, s, wall));
+	/* Outputs at the final normal (ls.cur, s->ek at the final t). */
+	const double *x = ls.x, *nrm = ls.cur->n;
+	double chi2 = ls.chi2;
+	struct scratch view = scratch_view(s, ls.cur, w.wall);
+	chi2_diff = fmin(chi2_diff, diffuse_chi2(n4, ls.cur, w.wall, w.S));
 	double t = 1.0 / (x[2] * x[2]);
-	fk_exp_all(n, s->a, t, s->ek);
 	double q = x[1] * facet_c_norm(x[2]);
 	const int use[5] = { x[0] > 0, 1, 1, 1, 1 };
 	const int p = 4 + use[0];
@@ -470,18 +674,15 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	v.q = q;
 	v.t = t;
 	v.bound = x[2] <= st->sigma_min * (1 + 1e-9) ? 1 : x[2] >= st->sigma_max * (1 - 1e-9) ? -1 : 0;
-	v.n_peak = peak_samples(n, s, wall, t);
-	v.structured = structured_residual(n, s, wall, x[0], q, v.dof);
-	peak_scales(n, s, wall, &v.smax, &v.bmax);
+	v.n_peak = peak_samples(n, &view, w.wall, t);
+	v.structured = structured_residual(n, &view, w.wall, x[0], q, v.dof);
+	peak_scales(n, &view, w.wall, &v.smax, &v.bmax);
 	/* Standard error of sigma from the full 5-parameter Fisher matrix (the
 	 * normal's uncertainty included), scaled by the reduced chi2; k_d held
 	 * when it sits on its bound. */
 	v.sigma_err = NAN;
 	if (q > 0 && v.dof > 0) {
-		double M[SPD_MAX][SPD_MAX], g[5];
-		chi2_at(n, s, wall, x[0], q, t, pred);
-		lm_normal_matrix(job, s, px, n0, t1, t2, nrm, x, wall, Sall, pred, J, M, g);
-		double var = spd_inverse_diag(5, M, use, 2);
+		double var = spd_inverse_diag(5, ls.M, use, 2);
 		v.sigma_err = var >= 0 ? sqrt(var * chi2 / v.dof) : NAN;
 	}
 	o->normal[0] = (float)nrm[0];
@@ -489,5 +690,5 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	o->normal[2] = (float)nrm[2];
 	o->bound = v.bound;
 	pixel_finish(o, sigma_verdict(st, &v, x[2]), x[0], x[1], x[2], v.sigma_err,
-		     residual_rel(n, s, x[0], q), v.dof > 0 ? chi2 / v.dof : NAN);
+		     residual_rel(n, &view, x[0], q), v.dof > 0 ? chi2 / v.dof : NAN);
 }
