@@ -302,7 +302,8 @@ static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t
 			px.n[1] = 0;
 			px.n[2] = 1;
 			light_vectors(&job->L, px.P, s);
-			model_bases(n, &px, st->eta_n, st->eta_k, s);
+			if (!st->fit_normals)   /* the normal fit computes its own */
+				model_bases(n, &px, st->eta_n, st->eta_k, s);
 			int n_usable = gather_signal(job, pix, s, !st->fit_normals, flags, &signal);
 			for (int j = 0; j < n; j++)
 				usable_acc[j] += flags[j];

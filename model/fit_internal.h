@@ -531,8 +531,8 @@ FK_INLINE void pixel_finish(struct pixel_out *o, int status, double kd, double k
 
 
 /* The joint fit of normal, k_d, k_s and sigma of one pixel
- * (model/fit_normals.c); the scratch holds the gathered samples and the
- * bases of the nominal normal. */
+ * (model/fit_normals.c); the scratch holds the light vectors and the
+ * gathered samples (no bases: it computes those for its own normals). */
 void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
 			    int n_usable, struct pixel_out *o);
 

@@ -33,11 +33,11 @@ FK_INLINE double nv_of(const double n[3], const double v[3])
 }
 
 /* What does not depend on the normal, per sample: the unit half vector,
- * v.h, cam E and cam E F / 4 (F at l.h). Padded to 4 like the scratch
+ * 2 / (v.h), cam E and cam E F / 4 (F at l.h). Padded to 4 like the scratch
  * (pads have E = 0, so both products are 0 there). */
 struct nfixed {
 	double hx[NL] AL32, hy[NL] AL32, hz[NL] AL32;
-	double vh[NL] AL32;
+	double two_vh[NL] AL32;
 	double cE[NL] AL32, cEF[NL] AL32;
 };
 
@@ -69,7 +69,7 @@ FK_INLINE void pixel_fixed(int n4, const struct scratch *s, const struct pixel_i
 		f->hx[j] = hx;
 		f->hy[j] = hy;
 		f->hz[j] = hz;
-		f->vh[j] = vx * hx + vy * hy + vz * hz;
+		f->two_vh[j] = 2.0 / (vx * hx + vy * hy + vz * hz);
 		f->cE[j] = cE;
 		f->cEF[j] = 0.25 * cE * fk_fresnel(lh, eta_n, eta_k);
 	}
@@ -91,7 +91,7 @@ FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed
 		double nl = nx * Lx[j] + ny * Ly[j] + nz * Lz[j];
 		double nh = nx * f->hx[j] + ny * f->hy[j] + nz * f->hz[j];
 		double mn = nv < nl ? nv : nl;
-		double g = 2.0 * nh * mn / f->vh[j];
+		double g = nh * mn * f->two_vh[j];
 		g = g < 1.0 ? g : 1.0;
 		g = g > 0.0 ? g : 0.0;
 		double alpha = fk_acos(nh);
@@ -377,7 +377,7 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 		/* B > 0 implies n.h > 0 and n.l > 0: the guards only keep the
 		 * unused lanes finite. */
 		double inh = 1.0 / (spec ? nh : 1.0), inl = 1.0 / (lit ? nl : 1.0);
-		double gv = 2 * nh * nv / f->vh[j], gl = 2 * nh * nl / f->vh[j];
+		double gv = nh * nv * f->two_vh[j], gl = nh * nl * f->two_vh[j];
 		int on_v = (gv < 1) & (gv <= gl), on_l = !on_v & (gl < 1);
 		double dg0 = on_v ? hd0 * inh + vd0 : on_l ? hd0 * inh + ld0 * inl : 0.0;
 		double dg1 = on_v ? hd1 * inh + vd1 : on_l ? hd1 * inh + ld1 * inl : 0.0;
@@ -464,9 +464,7 @@ FK_INLINE void held_params(const struct lm_state *st, const struct facet_fit_set
  * sqrt(LM_PRED_TOL) standard errors of the minimum), when chi^2 stops
  * decreasing, or after LM_MAX_ITER steps. On return M and g are those of
  * the final x, and ek holds exp(-a t) there. */
-#ifndef LM_PRED_TOL
-#define LM_PRED_TOL 1e-8
-#endif
+#define LM_PRED_TOL 1e-5
 FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const struct nfixed *f,
 		      const struct pixel_in *px, const struct tilt *tf, const double *w,
 		      const double *S, struct lm_state *st, double J[5][NL])
