@@ -611,44 +611,60 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	memcpy(w.S, s->S, sizeof(double) * (size_t)n4);
 	pixel_fixed(n4, s, px, st->eta_n, st->eta_k, &w.fx);
 
-	/* Two starting normals: photometric stereo (good when some LEDs are
-	 * far from every specular direction; +z where it fails) and the half
-	 * vector of the brightest samples (good when the lobe dominates). The
-	 * one whose planar fit explains the data better starts the joint fit;
-	 * the other one only where that fit ends badly. */
+	/* Two starting normals: the half vector of the brightest samples (good
+	 * when the lobe dominates) and photometric stereo (good when some LEDs
+	 * are far from every specular direction; +z where it fails). The
+	 * planar search runs at the second only where the one at the first
+	 * leaves chi^2 above the noise level; the better of the two starts
+	 * the joint fit, and the other one is fitted too where that ends
+	 * badly (GOOD_CHI2_RED, sigma on a bound). */
 	double cand2[3];
 	if (photometric_normal(n, s, px->cam, cand) < 0)
 		memcpy(cand, (const double[3]){ 0, 0, 1 }, sizeof(cand));
-	int ok = start_at(job, s, px, &w, cand, 0, 1, &tf, &ls, &chi2_diff) == 0;
-	int ok2 = peak_half_vector(n, s, &w.fx, cand2) == 0 &&
-		  start_at(job, s, px, &w, cand2, 2, 1, &tf2, &ls2, &chi2_diff) == 0;
-	if (ok2 && (!ok || ls2.chi2 < ls.chi2)) {
-		struct lm_state tl = ls;
-		struct tilt tt = tf;
-		ls = ls2;
-		tf = tf2;
-		ls2 = tl;
-		tf2 = tt;
-		ok2 = ok;
-		ok = 1;
+	int have_pk = peak_half_vector(n, s, &w.fx, cand2) == 0;
+	const double *first = have_pk ? cand2 : cand, *second = have_pk ? cand : NULL;
+	const int dof = n_usable - 5;
+	const double good = GOOD_CHI2_RED * (dof > 0 ? dof : 1);
+	int ok = start_at(job, s, px, &w, first, 0, 1, &tf, &ls, &chi2_diff) == 0;
+	int ok2 = 0, started2 = 0;
+	if (second && !(ok && ls.chi2 <= good)) {
+		started2 = 1;
+		ok2 = start_at(job, s, px, &w, second, 2, 1, &tf2, &ls2, &chi2_diff) == 0;
+		if (ok2 && (!ok || ls2.chi2 < ls.chi2)) {
+			struct lm_state tl = ls;
+			struct tilt tt = tf;
+			ls = ls2;
+			tf = tf2;
+			ls2 = tl;
+			tf2 = tt;
+			ok2 = ok;
+			ok = 1;
+		}
 	}
 	if (ok) {
 		lm_run(job, s, &w.fx, px, &tf, w.wall, w.S, &ls, w.J);
-		int dof = n_usable - 5;
-		int bad = !(ls.chi2 <= GOOD_CHI2_RED * (dof > 0 ? dof : 1)) ||
+		int bad = !(ls.chi2 <= good) ||
 			  (ls.x[1] > 0 && (ls.x[2] <= st->sigma_min || ls.x[2] >= st->sigma_max));
-		if (bad && ok2) {
-			/* ls2's start is in its own slot; its trial slot is the one
-			 * neither start holds now. */
-			int free_slot = 3 - (int)(ls.cur - w.bases) - (int)(ls2.cur - w.bases);
-			ls2.trial = &w.bases[free_slot];
-			ls2.pred_trial = w.pred[free_slot];
-			lm_run(job, s, &w.fx, px, &tf2, w.wall, w.S, &ls2, w.J);
-			if (ls2.chi2 < ls.chi2) {
-				ls = ls2;
-				tf = tf2;
+		if (bad && second) {
+			int keep = (int)(ls.cur - w.bases);
+			if (!started2) {
+				ok2 = start_at(job, s, px, &w, second, keep == 0 ? 1 : 0, 2, &tf2, &ls2,
+					       &chi2_diff) == 0;
+			} else if (ok2) {
+				/* ls2's start is in its own slot; its trial slot is the
+				 * one neither start holds now. */
+				int free_slot = 3 - keep - (int)(ls2.cur - w.bases);
+				ls2.trial = &w.bases[free_slot];
+				ls2.pred_trial = w.pred[free_slot];
 			}
-			fk_exp_all(n4, ls.cur->a, 1.0 / (ls.x[2] * ls.x[2]), s->ek);
+			if (ok2) {
+				lm_run(job, s, &w.fx, px, &tf2, w.wall, w.S, &ls2, w.J);
+				if (ls2.chi2 < ls.chi2) {
+					ls = ls2;
+					tf = tf2;
+				}
+				fk_exp_all(n4, ls.cur->a, 1.0 / (ls.x[2] * ls.x[2]), s->ek);
+			}
 		}
 	}
 	if (!ok) {

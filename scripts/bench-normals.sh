@@ -56,7 +56,7 @@ print("bench: normals96: %dx%d, %d lights, sphere radius %d px, %d masked pixels
 EOF
 
 "$facet" render -c "$work/planar.conf" -o "$work/set" --sphere 7.2 --sigma-deg 2.5 --kd 400000 \
-	--ks 8000000 --noise --seed 7 --truth >/dev/null
+	--ks 8000000 --noise --seed 7 --truth >/dev/null 2>"$work/render.log"
 
 /usr/bin/python3 - "$facet" "$work" "$runs" <<'EOF'
 import os, resource, shutil, subprocess, sys, time, json
