@@ -228,6 +228,15 @@ static int photometric_normal(int n, const struct scratch *s, double cam, double
 	return 0;
 }
 
+/* The photometric normal, or +z where photometric stereo fails. */
+static void photometric_or_z(int n, const struct scratch *s, double cam, double nout[3])
+{
+	if (photometric_normal(n, s, cam, nout) < 0) {
+		nout[0] = nout[1] = 0;
+		nout[2] = 1;
+	}
+}
+
 /* Normal estimate from the specular peak: the intensity-weighted half
  * vector of the three samples brightest relative to their irradiance. */
 static int peak_half_vector(int n, const struct scratch *s, const struct nfixed *f, double nout[3])
@@ -613,15 +622,15 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 
 	/* Two starting normals: the half vector of the brightest samples (good
 	 * when the lobe dominates) and photometric stereo (good when some LEDs
-	 * are far from every specular direction; +z where it fails). The
-	 * planar search runs at the second only where the one at the first
-	 * leaves chi^2 above the noise level; the better of the two starts
-	 * the joint fit, and the other one is fitted too where that ends
-	 * badly (GOOD_CHI2_RED, sigma on a bound). */
+	 * are far from every specular direction; +z where it fails), computed
+	 * only where needed. The planar search runs at the second only where
+	 * the one at the first leaves chi^2 above the noise level; the better
+	 * of the two starts the joint fit, and the other one is fitted too
+	 * where that ends badly (GOOD_CHI2_RED, sigma on a bound). */
 	double cand2[3];
-	if (photometric_normal(n, s, px->cam, cand) < 0)
-		memcpy(cand, (const double[3]){ 0, 0, 1 }, sizeof(cand));
 	int have_pk = peak_half_vector(n, s, &w.fx, cand2) == 0;
+	if (!have_pk)
+		photometric_or_z(n, s, px->cam, cand);
 	const double *first = have_pk ? cand2 : cand, *second = have_pk ? cand : NULL;
 	const int dof = n_usable - 5;
 	const double good = GOOD_CHI2_RED * (dof > 0 ? dof : 1);
@@ -629,6 +638,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	int ok2 = 0, started2 = 0;
 	if (second && !(ok && ls.chi2 <= good)) {
 		started2 = 1;
+		photometric_or_z(n, s, px->cam, cand);
 		ok2 = start_at(job, s, px, &w, second, 2, 1, &tf2, &ls2, &chi2_diff) == 0;
 		if (ok2 && (!ok || ls2.chi2 < ls.chi2)) {
 			struct lm_state tl = ls;
@@ -648,6 +658,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 		if (bad && second) {
 			int keep = (int)(ls.cur - w.bases);
 			if (!started2) {
+				photometric_or_z(n, s, px->cam, cand);
 				ok2 = start_at(job, s, px, &w, second, keep == 0 ? 1 : 0, 2, &tf2, &ls2,
 					       &chi2_diff) == 0;
 			} else if (ok2) {
