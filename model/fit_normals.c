@@ -599,6 +599,17 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	return 0;
 }
 
+static inline void swap_starts(struct lm_state *a, struct tilt *ta, struct lm_state *b,
+			       struct tilt *tb)
+{
+	struct lm_state t = *a;
+	struct tilt tt = *ta;
+	*a = *b;
+	*b = t;
+	*ta = *tb;
+	*tb = tt;
+}
+
 /* A joint fit that ends with chi^2 above the noise level (reduced chi^2
  * above this) or with sigma on a bound is repeated from the other start. */
 #define GOOD_CHI2_RED 1.0
@@ -641,12 +652,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 		photometric_or_z(n, s, px->cam, cand);
 		ok2 = start_at(job, s, px, &w, second, 2, 1, &tf2, &ls2, &chi2_diff) == 0;
 		if (ok2 && (!ok || ls2.chi2 < ls.chi2)) {
-			struct lm_state tl = ls;
-			struct tilt tt = tf;
-			ls = ls2;
-			tf = tf2;
-			ls2 = tl;
-			tf2 = tt;
+			swap_starts(&ls, &tf, &ls2, &tf2);
 			ok2 = ok;
 			ok = 1;
 		}
