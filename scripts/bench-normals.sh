@@ -59,18 +59,17 @@ EOF
 	--ks 8000000 --noise --seed 7 --truth >/dev/null 2>"$work/render.log"
 
 /usr/bin/python3 - "$facet" "$work" "$runs" <<'EOF'
-import os, resource, shutil, subprocess, sys, time, json
+import resource, shutil, subprocess, sys, time
 facet, work, runs = sys.argv[1], sys.argv[2], int(sys.argv[3])
 cpu = {"planar": [], "normals": []}
 wall = {"planar": [], "normals": []}
-summary = {}
 for r in range(runs):
     for name in ("planar", "normals"):
         out = "%s/out-%s" % (work, name)
         shutil.rmtree(out, ignore_errors=True)
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.monotonic()
-        p = subprocess.run([facet, "fit", "-q", "--json", "-i", work + "/set", "-o", out,
+        p = subprocess.run([facet, "fit", "-q", "-i", work + "/set", "-o", out,
                             "-c", "%s/%s.conf" % (work, name)], stdout=subprocess.PIPE,
                            stderr=open("%s/fit-%s.log" % (work, name), "w"))
         t1 = time.monotonic()
@@ -79,7 +78,6 @@ for r in range(runs):
             sys.exit("bench: normals96: facet fit (%s) failed" % name)
         cpu[name].append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
         wall[name].append(t1 - t0)
-        summary[name] = p.stdout.decode()
 med = lambda v: sorted(v)[len(v) // 2]
 for name in ("planar", "normals"):
     print("bench: normals96: %-7s whole facet fit process: CPU %.2f s, wall %.2f s (median of %d; CPU runs %s)"
