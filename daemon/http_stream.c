@@ -8,6 +8,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/buf.h"
 #include "daemon/commands.h"
 #include "daemon/http_int.h"
 #include "daemon/log.h"
@@ -50,22 +51,14 @@ static void stream_append(struct http_stream *s, const void *data, size_t n)
 		return;
 	}
 	if (s->len + n > s->cap) {
-		size_t cap = s->cap ? s->cap : 65536;
-		char *p;
 		if (s->off > 0) {
 			memmove(s->buf, s->buf + s->off, s->len - s->off);
 			s->len -= s->off;
 			s->off = 0;
 		}
-		while (cap < s->len + n)
-			cap *= 2;
-		if (cap != s->cap) {
-			if (!(p = realloc(s->buf, cap))) {
-				s->overflow = true;
-				return;
-			}
-			s->buf = p;
-			s->cap = cap;
+		if (facet_buf_reserve(&s->buf, &s->cap, s->len + n, 65536) < 0) {
+			s->overflow = true;
+			return;
 		}
 	}
 	memcpy(s->buf + s->len, data, n);

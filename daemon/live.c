@@ -11,6 +11,7 @@
 #include <png.h>
 #include <turbojpeg.h>
 
+#include "common/buf.h"
 #include "daemon/log.h"
 #include "io/frameset.h"
 #include "io/image.h"
@@ -586,7 +587,7 @@ json_t *facetd_live_stats_json(struct facetd_live *l)
 /* --- snapshot ------------------------------------------------------------- */
 
 struct membuf {
-	unsigned char *p;
+	char *p;
 	size_t len, cap;
 	bool failed;
 };
@@ -597,17 +598,9 @@ static void png_write_mem(png_structp png, png_bytep data, png_size_t n)
 
 	if (m->failed)
 		return;
-	if (m->len + n > m->cap) {
-		size_t cap = m->cap ? m->cap * 2 : 65536;
-		unsigned char *q;
-		while (cap < m->len + n)
-			cap *= 2;
-		if (!(q = realloc(m->p, cap))) {
-			m->failed = true;
-			return;
-		}
-		m->p = q;
-		m->cap = cap;
+	if (facet_buf_reserve(&m->p, &m->cap, m->len + n, 65536) < 0) {
+		m->failed = true;
+		return;
 	}
 	memcpy(m->p + m->len, data, n);
 	m->len += n;
@@ -672,7 +665,7 @@ int facetd_live_snapshot_png(struct facetd_live *l, int light, unsigned char **o
 		free(m.p);
 		return facet_err_set(err, r, "PNG: out of memory");
 	}
-	*out = m.p;
+	*out = (unsigned char *)m.p;
 	*len = m.len;
 	return 0;
 }

@@ -17,6 +17,7 @@
 
 #include "daemon/server.h"
 
+#include "common/buf.h"
 #include "daemon/commands.h"
 #include "daemon/log.h"
 #include "daemon/results.h"
@@ -137,18 +138,9 @@ static int client_send(struct client *c, json_t *reply)
 		free(text);
 		return -ENOBUFS;   /* a client that never reads its replies */
 	}
-	if (c->out_len + n + 1 > c->out_cap) {
-		size_t cap = c->out_cap ? c->out_cap : 4096;
-		char *p;
-		while (cap < c->out_len + n + 1)
-			cap *= 2;
-		p = realloc(c->out, cap);
-		if (!p) {
-			free(text);
-			return -ENOMEM;
-		}
-		c->out = p;
-		c->out_cap = cap;
+	if (facet_buf_reserve(&c->out, &c->out_cap, c->out_len + n + 1, 4096) < 0) {
+		free(text);
+		return -ENOMEM;
 	}
 	memcpy(c->out + c->out_len, text, n);
 	c->out[c->out_len + n] = '\n';

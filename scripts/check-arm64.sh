@@ -10,7 +10,15 @@ top=$(cd "$(dirname "$0")/.." && pwd)
 cd "$top" || exit 1
 A=build-arm64
 MAX_REL=${MAX_REL:-1e-9}
-QEMU="qemu-aarch64 -L /usr/aarch64-linux-gnu"
+# The programs run on Debian's arm64 multiarch runtime (libc6:arm64 and the
+# libraries beside it in /usr/lib/aarch64-linux-gnu), found from "/". Not on
+# the cross toolchain's own sysroot (-L /usr/aarch64-linux-gnu): its glibc
+# (libc6-arm64-cross 2.36-8cross1) never returns from the first
+# pthread_create() under qemu-aarch64 7.2 (the guest spins before clone; a
+# five-line program that starts one thread shows it), which made every
+# threaded test (fit, render, sequencer) and fork() in a threaded test look
+# like a time-out. libc6:arm64 2.36-9+deb12u* runs them.
+QEMU="qemu-aarch64 -L /"
 JOBS=${JOBS:-2}
 
 scripts/install-deps-arm64.sh || { echo "check-arm64: cannot install the arm64 toolchain"; exit 1; }
@@ -34,7 +42,15 @@ done
 log=$(mktemp)
 T=$(mktemp -d)
 trap 'rm -rf "$log" "$T"' EXIT
-FACET_TEST_WRAPPER=$QEMU TESTS="test_" scripts/run-tests.sh "$R" | tee "$log"
+# Each unit program runs through a wrapper that notes its exit status and
+# wall time under qemu, listed after the run.
+printf '%s\n' '#!/bin/sh' 's=$(date +%s.%N)' "$QEMU \"\$@\"" 'rc=$?' \
+	"echo \"\$(basename \"\$1\") \$rc \$s \$(date +%s.%N)\" >>\"$T/times\"" \
+	'exit $rc' >"$R/qemu-timed"
+chmod +x "$R/qemu-timed"
+FACET_TEST_WRAPPER=$R/qemu-timed TESTS="test_" scripts/run-tests.sh "$R" | tee "$log"
+echo "== wall time of each unit program under qemu-aarch64"
+awk '{printf "  %-24s exit %-3d %7.1f s\n", $1, $2, $4 - $3}' "$T/times" 2>/dev/null
 line=$(tail -n 1 "$log")
 pass=$(echo "$line" | awk '{print $1}')
 fail=$(echo "$line" | awk '{print $3}')
@@ -46,7 +62,8 @@ agree() { # tag conf render-args...
 	shift 2
 	if build/facet render -c "$conf" -o "$T/$tag-frames" "$@" >/dev/null &&
 		build/facet fit -i "$T/$tag-frames" -o "$T/$tag-x86" --quiet &&
-		$QEMU "$A/facet" fit -i "$T/$tag-frames" -o "$T/$tag-arm64" --quiet &&
+		/usr/bin/time -f "     arm64 fit under qemu: %e s wall, %U s user" \
+			$QEMU "$A/facet" fit -i "$T/$tag-frames" -o "$T/$tag-arm64" --quiet &&
 		build/tests/tool_mapdiff "$T/$tag-x86" "$T/$tag-arm64" "$MAX_REL" >"$T/out" 2>&1; then
 		pass=$((pass + 1)); echo "ok   $tag"
 	else
