@@ -48,7 +48,13 @@ printf '%s\n' '#!/bin/sh' 's=$(date +%s.%N)' "$QEMU \"\$@\"" 'rc=$?' \
 	"echo \"\$(basename \"\$1\") \$rc \$s \$(date +%s.%N)\" >>\"$T/times\"" \
 	'exit $rc' >"$R/qemu-timed"
 chmod +x "$R/qemu-timed"
-FACET_TEST_WRAPPER=$R/qemu-timed TESTS="test_" scripts/run-tests.sh "$R" | tee "$log"
+# FACET_TEST_EMULATED: tests leave out CPU-time targets of the real target
+# machine (the emulator's time says nothing of it); every result is judged.
+# The fit under qemu runs ~20x slower than native (test_fit_render: ~10 s
+# of CPU natively): a 30-minute guard against a hang, not a time target.
+FACET_TEST_EMULATED=1 FACET_TEST_TIMEOUT=${FACET_TEST_TIMEOUT:-1800} \
+	FACET_TEST_WRAPPER=$R/qemu-timed TESTS="test_" \
+	scripts/run-tests.sh "$R" | tee "$log"
 echo "== wall time of each unit program under qemu-aarch64"
 awk '{printf "  %-24s exit %-3d %7.1f s\n", $1, $2, $4 - $3}' "$T/times" 2>/dev/null
 line=$(tail -n 1 "$log")

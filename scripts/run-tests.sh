@@ -4,7 +4,8 @@
 #   build/tests/test_*   cmocka programs (their "[  PASSED  ] n test(s)" lines are counted)
 #   tests/t_*.sh         shell tests; they may print "N passed, N failed" last,
 #                        else exit 0 = 1 passed, 77 = 1 skipped, other = 1 failed
-# FACET_TEST_WRAPPER, when set, runs each test program (e.g. under qemu).
+# FACET_TEST_WRAPPER, when set, runs each test program (e.g. under qemu);
+# FACET_TEST_TIMEOUT (s, default 600) bounds each program.
 # FACET_BUILD is set to the build tree for each run. Set TESTS="pattern ..."
 # to run only the tests whose name contains one of the patterns.
 set -u
@@ -62,7 +63,7 @@ for build in "$@"; do
 		name="$build/$(basename "$t")"
 		selected "$name" || continue
 		log="$log_dir/log"
-		(cd "$top" && timeout 600 ${FACET_TEST_WRAPPER:-} "$t") >"$log" 2>&1
+		(cd "$top" && timeout "${FACET_TEST_TIMEOUT:-600}" ${FACET_TEST_WRAPPER:-} "$t") >"$log" 2>&1
 		count "$name" $? "$log"
 	done
 	for t in "$top"/tests/t_*.sh; do

@@ -379,8 +379,13 @@ static void test_bench_size(void **state)
 	float sv = s->S[(size_t)(L - 1) * s->npix + p];
 	assert_true(sv > (295 * 5 - 1) / 0.005 && sv < (295 * 5 + 31) / 0.005);
 #if !defined(__SANITIZE_ADDRESS__)
-	/* 2 s is the target; CPU time, so a busy shared machine does not fail it */
-	assert_true(cpu < 3.0);
+	/* 2 s is the target; CPU time, so a busy shared machine does not fail it.
+	 * Under an emulator (make check-arm64 sets FACET_TEST_EMULATED) the CPU
+	 * time is the emulator's, not the target's: not judged there. */
+	if (getenv("FACET_TEST_EMULATED"))
+		print_message("emulated: the merge's CPU-time target is not judged\n");
+	else
+		assert_true(cpu < 3.0);
 #endif
 	facet_signals_free(s);
 	facet_frameset_free(fs);
