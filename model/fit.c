@@ -337,9 +337,17 @@ static void *worker(void *arg)
 	size_t rows = (size_t)job->sig->height;
 	size_t rows_per_chunk = CHUNK_PIXELS / (size_t)job->sig->width + 1;
 
+	/* Flush denormals to zero in this thread: the model's tails never need
+	 * them, and both architectures must flush alike, or a pixel whose
+	 * exponentials underflow gets a different answer on each. */
 #if defined(__x86_64__)
-	/* Flush denormals to zero in this thread: the model's tails never need them. */
-	_mm_setcsr(_mm_getcsr() | 0x8040);
+	_mm_setcsr(_mm_getcsr() | 0x8040);     /* MXCSR FTZ | DAZ */
+#elif defined(__aarch64__)
+	{
+		unsigned long fpcr;
+		__asm__ volatile("mrs %0, fpcr" : "=r"(fpcr));
+		__asm__ volatile("msr fpcr, %0" : : "r"(fpcr | (1ul << 24)));   /* FPCR.FZ */
+	}
 #endif
 	if (!usable || scratch_init(&s, job->L.n) < 0) {
 		free(usable);
