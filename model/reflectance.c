@@ -173,16 +173,22 @@ static int geom_setup(const double l[3], const double v[3], const double n[3],
 	return 0;
 }
 
+/* The parameters checked, then the geometry: what every evaluation needs. */
+static int checked_setup(const double l[3], const double v[3], const double n[3], double E,
+			 double cam, const struct facet_ts_params *p, struct geom *g)
+{
+	if (!params_valid(p, E, cam))
+		return -EINVAL;
+	return geom_setup(l, v, n, p, g);
+}
+
 int facet_ts_eval(const double l[3], const double v[3], const double n[3],
 		  double E, double cam, const struct facet_ts_params *p,
 		  struct facet_ts_terms *out)
 {
 	struct geom g;
-	int r;
+	int r = checked_setup(l, v, n, E, cam, p, &g);
 
-	if (!params_valid(p, E, cam))
-		return -EINVAL;
-	r = geom_setup(l, v, n, p, &g);
 	if (r < 0)
 		return r;
 	out->F = g.F;
@@ -242,11 +248,8 @@ int facet_ts_grad(const double l[3], const double v[3], const double n[3],
 {
 	struct geom g;
 	double spec_unit, s;
-	int r;
+	int r = checked_setup(l, v, n, E, cam, p, &g);
 
-	if (!params_valid(p, E, cam))
-		return -EINVAL;
-	r = geom_setup(l, v, n, p, &g);
 	if (r < 0)
 		return r;
 	dp[0] = dp[1] = dp[2] = 0.0;
