@@ -67,7 +67,8 @@ def need(what, hits):
 start = need("start: MESSAGE_ID, FACET_SAMPLE=JS1, stage record",
              find(MESSAGE_ID="c7fe04420812485ea0f1854ba3fa007d", FACET_SAMPLE="JS1", FACET_STAGE="record"))
 mid = start[0]["FACET_MEASUREMENT"] if start else None
-for st in ("merge", "fit", "write"):
+# The merge runs during the recording (frames go straight into it).
+for st in ("fit", "write"):
     need("stage %s with FACET_MEASUREMENT=%s" % (st, mid),
          find(MESSAGE_ID="36d570f838dd47638a9a5c5787e4a56c", FACET_MEASUREMENT=mid, FACET_STAGE=st))
 fin = need("finish: MESSAGE_ID, FACET_RESULT=<result dir>",
