@@ -373,20 +373,13 @@ struct merge_sink {
 	size_t npix;
 };
 
-static int light_index(const struct facet_config *cfg, const char *id)
-{
-	for (int j = 0; id && j < cfg->n_lights; j++)
-		if (!strcmp(cfg->lights[j].id, id))
-			return j;
-	return -1;
-}
-
 /* The sequencer's label (light_id, exposure) decides where the frame goes. */
 static int frame_to_merger(void *user, const char *light_id, double exposure_us, double gain_db,
 			   int64_t timestamp_ns, const struct facet_frame *f, struct facet_err *err)
 {
 	struct merge_sink *ms = user;
-	int j = light_index(ms->cfg, light_id), e = facet_exposure_index(ms->cfg, exposure_us), r;
+	int j = facet_config_light_index(ms->cfg, light_id);
+	int e = facet_exposure_index(ms->cfg, exposure_us), r;
 	char what[FACET_ID_MAX + 64];
 
 	if ((light_id && j < 0) || e < 0)

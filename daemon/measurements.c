@@ -45,7 +45,7 @@ static int open_number(struct facet_archive *a, const char *outdir, const char *
 	if (!a)
 		return facet_err_set(err, -ENOENT, "no archive: measurements are named by their "
 				     "result directory");
-	int r = facet_archive_show(a, id, &m, err);
+	int r = facet_archive_get(a, id, &m, err);
 
 	if (r == -ENOENT)
 		return facet_err_set(err, -ENOENT, "no measurement %llu", id);

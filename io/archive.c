@@ -318,21 +318,22 @@ static json_t *text_or_null(sqlite3_stmt *st, int col)
 }
 
 /* The pixel counts of the stored summary, for lists that show them. */
-static void add_counts(json_t *o, sqlite3_stmt *st)
+static void add_counts(json_t *o, const json_t *summary)
 {
 	static const char *const keys[] = { "fitted", "sigma_defined" };
-	const char *text = (const char *)sqlite3_column_text(st, 9);
-	json_t *summary = text ? json_loads(text, 0, NULL) : NULL, *v;
+	json_t *v;
 
 	for (size_t i = 0; i < sizeof(keys) / sizeof(keys[0]); i++) {
 		v = json_object_get(summary, keys[i]);
 		json_object_set(o, keys[i], json_is_integer(v) ? v : json_null());
 	}
-	json_decref(summary);
 }
 
-static json_t *row_json(sqlite3_stmt *st)
+/* One row; with_summary adds the stored summary object itself. */
+static json_t *row_json(sqlite3_stmt *st, bool with_summary)
 {
+	const char *text = (const char *)sqlite3_column_text(st, 9);
+	json_t *summary;
 	int64_t t0 = sqlite3_column_int64(st, 3), t1 = sqlite3_column_int64(st, 4);
 	char started[40], finished[40];
 	json_t *o;
@@ -351,7 +352,12 @@ static json_t *row_json(sqlite3_stmt *st)
 	json_object_set_new(o, "path", text_or_null(st, 5));
 	json_object_set_new(o, "pruned", json_boolean(sqlite3_column_int(st, 8)));
 	json_object_set_new(o, "error", text_or_null(st, 6));
-	add_counts(o, st);
+	summary = text ? json_loads(text, 0, NULL) : NULL;
+	add_counts(o, summary);
+	if (with_summary)
+		json_object_set_new(o, "summary", summary ? summary : json_object());
+	else
+		json_decref(summary);
 	return o;
 }
 
@@ -376,7 +382,7 @@ int facet_archive_history(struct facet_archive *a, const struct facet_archive_qu
 	sqlite3_bind_int64(st, 2, q ? q->since_unix_ms : 0);
 	sqlite3_bind_int(st, 3, limit > FACET_ARCHIVE_MAX_LIMIT ? FACET_ARCHIVE_MAX_LIMIT : limit);
 	while ((rc = sqlite3_step(st)) == SQLITE_ROW)
-		json_array_append_new(list, row_json(st));
+		json_array_append_new(list, row_json(st, false));
 	sqlite3_finalize(st);
 	if (rc != SQLITE_DONE) {
 		json_decref(list);
@@ -442,10 +448,11 @@ static void add_files(json_t *o)
 		json_object_set_new(o, "report", rep);
 }
 
-int facet_archive_show(struct facet_archive *a, uint64_t id, json_t **out, struct facet_err *err)
+static int find_row(struct facet_archive *a, uint64_t id, bool with_summary, json_t **out,
+		    struct facet_err *err)
 {
 	sqlite3_stmt *st = NULL;
-	json_t *o = NULL, *summary;
+	json_t *o = NULL;
 	int rc;
 
 	*out = NULL;
@@ -454,20 +461,30 @@ int facet_archive_show(struct facet_archive *a, uint64_t id, json_t **out, struc
 		return db_err(a, -EIO, "show", err);
 	sqlite3_bind_int64(st, 1, (sqlite3_int64)id);
 	rc = sqlite3_step(st);
-	if (rc == SQLITE_ROW) {
-		o = row_json(st);
-		summary = json_loads((const char *)sqlite3_column_text(st, 9), 0, NULL);
-		json_object_set_new(o, "summary", summary ? summary : json_object());
-	}
+	if (rc == SQLITE_ROW)
+		o = row_json(st, with_summary);
 	sqlite3_finalize(st);
 	if (rc == SQLITE_DONE)
 		return facet_err_set(err, -ENOENT, "no measurement %llu in %s",
 				     (unsigned long long)id, a->path);
 	if (!o)
 		return facet_err_set(err, -EIO, "%s: show: %s", a->path, sqlite3_errstr(rc));
-	add_files(o);
 	*out = o;
 	return 0;
+}
+
+int facet_archive_get(struct facet_archive *a, uint64_t id, json_t **out, struct facet_err *err)
+{
+	return find_row(a, id, false, out, err);
+}
+
+int facet_archive_show(struct facet_archive *a, uint64_t id, json_t **out, struct facet_err *err)
+{
+	int r = find_row(a, id, true, out, err);
+
+	if (r == 0)
+		add_files(*out);
+	return r;
 }
 
 /* ---- times ------------------------------------------------------------- */

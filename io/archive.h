@@ -75,6 +75,10 @@ struct facet_archive_query {
 int facet_archive_history(struct facet_archive *a, const struct facet_archive_query *q,
 			  json_t **out, struct facet_err *err);
 
+/* One row as in history (no files are read). -ENOENT when there is no
+ * such id. */
+int facet_archive_get(struct facet_archive *a, uint64_t id, json_t **out, struct facet_err *err);
+
 /* One row as in history plus "summary" and, when the result directory
  * still exists, "files" (names in it) and "report" (its report.json).
  * -ENOENT when there is no such id. */
