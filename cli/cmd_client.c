@@ -363,8 +363,13 @@ static json_t *wait_measurement(const struct client *c, int fd, int *status)
 			break;
 		follow_status(c, &sfd, &sb, 0);
 	}
+	if (r == 1 && (reply = take_reply(&b)) &&
+	    json_is_true(json_object_get(json_object_get(reply, "result"), "ok")))
+		/* The last stage may be shorter than the poll interval; a measurement
+		 * that answered ok has written its result. */
+		facet_progress("write", 1, 1, 1.0);
 	facet_progress_end();
-	if (r == 1 && !(reply = take_reply(&b)))
+	if (r == 1 && !reply)
 		*status = facet_fail(FACET_EXIT_FAILURE, "unreadable reply from facetd at %s", c->path);
 	else if (r < 0)
 		*status = facet_fail(FACET_EXIT_UNREACHABLE, "facetd at %s: %s", c->path,
