@@ -248,7 +248,11 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	r = facet_merge_frameset_masked(fs, cfg, mask, &sig, progress_bridge, &pc, err);
 	if (r < 0)
 		goto out;
-	r = fit_and_write(sig, mask, cfg, frameset_dir, out_dir, &pc, started,
+	/* The signals store exactly the mask's pixels (their pix list): the
+	 * frame-sized mask is not needed by the fit. */
+	free(mask);
+	mask = NULL;
+	r = fit_and_write(sig, NULL, cfg, frameset_dir, out_dir, &pc, started,
 			  1e-9 * (double)facet_mono_ns() - t0, summary, err);
 	sig = NULL;
 out:

@@ -38,8 +38,10 @@ struct sink {
 	float *dst;
 	int want_w, want_h;
 	const char *size_source;      /* "expected" / "manifest says" */
-	/* image mode */
+	/* image mode; reuse: img may hold a buffer of a previous read, kept
+	 * when the new image has its size and sample type */
 	struct facet_image *img;
+	bool reuse;
 	int w, h;
 	enum facet_sample_type type;
 };
@@ -79,6 +81,11 @@ static int sink_begin(struct sink *s, int w, int h, int channels, enum facet_sam
 				     s->size_source, s->want_w, s->want_h);
 	if (s->dst)
 		return 0;
+	if (s->reuse && s->img->data && s->img->width == w && s->img->height == h &&
+	    s->img->channels == 1 && s->img->type == type)
+		return 0;
+	if (s->reuse)
+		facet_image_free(s->img);
 	s->img->data = malloc((size_t)w * (size_t)h * sample_size(type));
 	if (!s->img->data)
 		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
@@ -755,6 +762,15 @@ int facet_image_read_fd(int fd, const char *path, int w, int h, const char *size
 	struct sink s = { .path = path, .err = err, .fd = fd, .img = img, .want_w = w,
 			  .want_h = h, .size_source = size_source ? size_source : "expected" };
 	return read_image(&s, decode_fd);
+}
+
+int facet_image_read_reuse_fd(int fd, const char *path, int w, int h, const char *size_source,
+			      struct facet_image *img, struct facet_err *err)
+{
+	struct sink s = { .path = path, .err = err, .fd = fd, .img = img, .reuse = true,
+			  .want_w = w, .want_h = h,
+			  .size_source = size_source ? size_source : "expected" };
+	return decode_fd(&s);
 }
 
 int facet_image_read_f32_fd(int fd, const char *path, int w, int h, float *dst,

@@ -50,6 +50,13 @@ int facet_image_read_fd(int fd, const char *path, int w, int h, const char *size
 			struct facet_image *img, struct facet_err *err);
 int facet_image_read_f32_fd(int fd, const char *path, int w, int h, float *dst,
 			    const char *size_source, struct facet_err *err);
+/* Same as facet_image_read_fd in the file's native sample type, but img
+ * may hold the buffer of a previous read (or be zeroed): it is reused when
+ * the new image has the same size and type, else replaced; img keeps a
+ * buffer (freed by facet_image_free) also on failure. One buffer per
+ * decoding thread, no allocation (nor page faults) per frame. */
+int facet_image_read_reuse_fd(int fd, const char *path, int w, int h, const char *size_source,
+			      struct facet_image *img, struct facet_err *err);
 
 /* Every reader refuses what is not a regular file (FIFO, device,
  * directory: never blocks) and files above this size. */

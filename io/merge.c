@@ -2,8 +2,10 @@
  *
  * Peak memory: S (float) + used (1 byte) per light for the stored (masked)
  * pixels, the dark means and, for the light in progress, one sum and one
- * saturation flag per exposure and a double per stored pixel; plus the
- * pixel index (4 bytes a pixel) and one decoded frame per decoding thread.
+ * saturation flag per exposure per stored pixel; plus the list of stored
+ * pixels (4 bytes each) and one decoded frame per decoding thread, in the
+ * frame's own sample type (16-bit frames: 2 bytes a pixel), reused for
+ * every frame that thread decodes.
  * Arithmetic is the full-frame merge's, pixel by pixel in the same order,
  * so storing fewer pixels changes no stored bit. */
 #include "io/merge.h"
@@ -24,8 +26,8 @@ struct facet_merger {
 	char name[FACET_PATH_MAX];
 	int width;
 	size_t npix, n;                         /* pixels, stored pixels */
-	uint32_t *pix;                          /* [n] stored -> frame pixel; NULL = identity */
-	uint32_t *index;                        /* [npix] frame pixel -> stored; NULL = identity */
+	uint32_t *pix;                          /* [n] stored -> frame pixel; NULL = identity
+						 * (the signals' pix: freed with them) */
 	double maxdn, saturation;
 	int fpe, n_exp, bit_depth;
 	float *dark[FACET_MAX_EXPOSURES];       /* mean dark DN, NULL = black_level */
@@ -35,7 +37,6 @@ struct facet_merger {
 	int k[FACET_MAX_EXPOSURES];             /* its frames so far per exposure */
 	float *esum[FACET_MAX_EXPOSURES];       /* sum over one exposure's frames of DN - dark */
 	uint8_t *esat[FACET_MAX_EXPOSURES];     /* any of them saturated */
-	double *num;                            /* sum over the usable exposures */
 	uint8_t *done;                          /* [n_lights] */
 	int n_done;
 	struct facet_signals *s;
@@ -86,15 +87,13 @@ static int build_index(struct facet_merger *m, const uint8_t *mask)
 		return 0;
 	}
 	m->pix = malloc((n ? n : 1) * sizeof(*m->pix));
-	m->index = malloc(m->npix * sizeof(*m->index));
-	if (!m->pix || !m->index)
+	m->s->pix = m->pix;
+	if (!m->pix)
 		return -ENOMEM;
 	m->n = 0;
-	for (size_t p = 0; p < m->npix; p++) {
-		m->index[p] = mask[p] ? (uint32_t)m->n : UINT32_MAX;
+	for (size_t p = 0; p < m->npix; p++)
 		if (mask[p])
 			m->pix[m->n++] = (uint32_t)p;
-	}
 	return 0;
 }
 
@@ -109,11 +108,10 @@ static int merger_alloc(struct facet_merger *m)
 		if (!m->esum[e] || !m->esat[e])
 			return -ENOMEM;
 	}
-	m->num = malloc(n * sizeof(double));
 	m->done = calloc((size_t)m->cfg->n_lights, 1);
 	s->S = malloc(total * sizeof(float));
 	s->used = malloc(total);
-	return m->num && m->done && s->S && s->used ? 0 : -ENOMEM;
+	return m->done && s->S && s->used ? 0 : -ENOMEM;
 }
 
 int facet_merger_new(const struct facet_config *cfg, const char *name, int width, int height,
@@ -161,7 +159,6 @@ int facet_merger_new(const struct facet_config *cfg, const char *name, int width
 	m->s->height = height;
 	m->s->n_lights = cfg->n_lights;
 	m->s->npix = m->npix;
-	m->s->index = m->index;
 	m->s->stride = m->n;
 	*out = m;
 	return 0;
@@ -176,13 +173,8 @@ void facet_merger_free(struct facet_merger *m)
 		free(m->esum[e]);
 		free(m->esat[e]);
 	}
-	free(m->num);
 	free(m->done);
-	free(m->pix);
-	if (m->s)
-		m->s->index = NULL;      /* still ours: freed below */
-	free(m->index);
-	facet_signals_free(m->s);
+	facet_signals_free(m->s);     /* with pix, unless finish handed them over */
 	free(m);
 }
 
@@ -229,6 +221,36 @@ static int check_u16(const struct facet_merger *m, const uint16_t *restrict px, 
 	return 0;
 }
 
+/* Every DN of a decoded frame within the bit depth (8-bit samples always
+ * are: the bit depth of a frame set is at least its files' depth, or the
+ * sample is above it and checked). */
+static int check_u8(const struct facet_merger *m, const uint8_t *restrict px, const char *what,
+		    struct facet_err *err)
+{
+	const size_t n = m->npix;
+	const uint8_t max = m->maxdn >= 255 ? 255 : (uint8_t)m->maxdn;
+	size_t bad = 0;
+
+	if (max == 255)
+		return 0;
+	for (size_t p = 0; p < n; p++)
+		bad += px[p] > max;
+	for (size_t p = 0; bad && p < n; p++)
+		if (px[p] > max)
+			return range_error(m, px[p], p, what, err);
+	return 0;
+}
+
+static int check_image(const struct facet_merger *m, const struct facet_image *img,
+		       const char *what, struct facet_err *err)
+{
+	if (img->type == FACET_SAMPLE_F32)
+		return check_f32(m, img->data, what, err);
+	if (img->type == FACET_SAMPLE_U16)
+		return check_u16(m, img->data, what, err);
+	return check_u8(m, img->data, what, err);
+}
+
 /* The per-frame kernels, for float and 16-bit frames: stored pixel q of a
  * frame is px[pix[q]] (px[q] without an index), as the float the
  * full-frame merge uses. Everything is read into locals first (the build
@@ -260,6 +282,7 @@ static int check_u16(const struct facet_merger *m, const uint16_t *restrict px, 
 
 DEFINE_KERNELS(float, f32)
 DEFINE_KERNELS(uint16_t, u16)
+DEFINE_KERNELS(uint8_t, u8)
 
 static void close_darks(struct facet_merger *m)
 {
@@ -281,30 +304,35 @@ static int short_error(const struct facet_merger *m, int j, struct facet_err *er
 }
 
 /* All frames of the current light are in: S and used of that light. An
- * exposure with any saturated frame at a pixel is dropped whole there. */
+ * exposure with any saturated frame at a pixel is dropped whole there.
+ * One pass per pixel over the exposures (in order, as a double: the
+ * full-frame merge's sum), no scratch array. */
 static void finish_light(struct facet_merger *m)
 {
 	const size_t n = m->n, off = (size_t)m->cur * n;
 	float *restrict S = m->s->S + off;
 	uint8_t *restrict used = m->s->used + off;
-	double *restrict num = m->num;
 	const double *restrict T = m->T;
+	const float *es[FACET_MAX_EXPOSURES];
+	const uint8_t *et[FACET_MAX_EXPOSURES];
+	const int n_exp = m->n_exp;
 
-	memset(num, 0, n * sizeof(*num));
-	memset(used, 0, n);
-	for (int e = 0; e < m->n_exp; e++) {
-		const float *restrict es = m->esum[e];
-		const uint8_t *restrict et = m->esat[e];
-		const uint8_t bit = (uint8_t)(1u << e);
-		for (size_t q = 0; q < n; q++) {
-			if (et[q])
-				continue;
-			num[q] += es[q];
-			used[q] |= bit;
-		}
+	for (int e = 0; e < n_exp; e++) {
+		es[e] = m->esum[e];
+		et[e] = m->esat[e];
 	}
-	for (size_t q = 0; q < n; q++)
-		S[q] = used[q] ? (float)(num[q] / T[used[q]]) : NAN;
+	for (size_t q = 0; q < n; q++) {
+		double num = 0;
+		unsigned u = 0;
+		for (int e = 0; e < n_exp; e++) {
+			if (et[e][q])
+				continue;
+			num += es[e][q];
+			u |= 1u << e;
+		}
+		used[q] = (uint8_t)u;
+		S[q] = u ? (float)(num / T[u]) : NAN;
+	}
 	m->done[m->cur] = 1;
 	m->n_done++;
 	m->cur = -1;
@@ -353,26 +381,30 @@ static void after_lit(struct facet_merger *m, int e)
 		finish_light(m);
 }
 
-/* A checked frame, float (f) or 16-bit (u). */
-static int add_frame(struct facet_merger *m, int light, int e, const float *f, const uint16_t *u,
-		     struct facet_err *err)
+/* A checked frame of samples of the given type. */
+static int add_frame(struct facet_merger *m, int light, int e, enum facet_sample_type type,
+		     const void *px, struct facet_err *err)
 {
 	int r = route(m, light, e, err);
 
 	if (r <= 0)
 		return r;
 	if (light < 0) {
-		if (f)
-			dark_f32(m, e, f);
+		if (type == FACET_SAMPLE_F32)
+			dark_f32(m, e, px);
+		else if (type == FACET_SAMPLE_U16)
+			dark_u16(m, e, px);
 		else
-			dark_u16(m, e, u);
+			dark_u8(m, e, px);
 		m->n_dark[e]++;
 		return 0;
 	}
-	if (f)
-		lit_f32(m, e, m->k[e], f);
+	if (type == FACET_SAMPLE_F32)
+		lit_f32(m, e, m->k[e], px);
+	else if (type == FACET_SAMPLE_U16)
+		lit_u16(m, e, m->k[e], px);
 	else
-		lit_u16(m, e, m->k[e], u);
+		lit_u8(m, e, m->k[e], px);
 	after_lit(m, e);
 	return 0;
 }
@@ -382,7 +414,7 @@ int facet_merger_add_f32(struct facet_merger *m, int light, int exposure, const 
 {
 	int r = check_f32(m, px, what, err);
 
-	return r < 0 ? r : add_frame(m, light, exposure, px, NULL, err);
+	return r < 0 ? r : add_frame(m, light, exposure, FACET_SAMPLE_F32, px, err);
 }
 
 int facet_merger_add_u16(struct facet_merger *m, int light, int exposure, const uint16_t *px,
@@ -390,7 +422,7 @@ int facet_merger_add_u16(struct facet_merger *m, int light, int exposure, const 
 {
 	int r = check_u16(m, px, what, err);
 
-	return r < 0 ? r : add_frame(m, light, exposure, NULL, px, err);
+	return r < 0 ? r : add_frame(m, light, exposure, FACET_SAMPLE_U16, px, err);
 }
 
 int facet_merger_finish(struct facet_merger *m, struct facet_signals **out, struct facet_err *err)
@@ -403,8 +435,7 @@ int facet_merger_finish(struct facet_merger *m, struct facet_signals **out, stru
 			return short_error(m, j, err);
 	signals_init(m, m->s);
 	*out = m->s;
-	m->s = NULL;
-	m->index = NULL;        /* now the signals' */
+	m->s = NULL;            /* with pix */
 	return 0;
 }
 
@@ -475,21 +506,26 @@ static int make_plan(const struct facet_frameset *fs, const struct facet_config 
 	return 0;
 }
 
-/* Decodes item i into buf and checks it (in parallel); returns the result. */
-static int decode_item(struct pool *p, size_t i, float *buf, char *path, size_t size,
+/* Decodes item i into img (the thread's buffer, reused when the frame has
+ * its size and type) and checks it (in parallel); returns the result. */
+static int decode_item(struct pool *p, size_t i, struct facet_image *img, char *path, size_t size,
 		       struct facet_err *err)
 {
 	const struct plan_item *it = &p->items[i];
-	int r;
+	int r, fd;
 
-	if (facet_frameset_path(p->fs->dir, p->fs->frames[it->frame].file, path, size) < 0)
-		return facet_err_set(err, -ENAMETOOLONG, "%s: path too long", p->fs->dir);
-	r = facet_frameset_read_frame_f32(p->fs, it->frame, buf, err);   /* openat, no symlinks */
-	return r < 0 ? r : check_f32(p->m, buf, path, err);
+	/* openat on the set's directory, no symlinks */
+	fd = facet_frameset_open_file(p->fs, p->fs->frames[it->frame].file, path, size, err);
+	if (fd < 0)
+		return fd;
+	r = facet_image_read_reuse_fd(fd, path, p->fs->width, p->fs->height, "manifest says", img, err);
+	close(fd);
+	return r < 0 ? r : check_image(p->m, img, path, err);
 }
 
 /* Adds item i in its turn (serially, in plan order); the first error wins. */
-static void add_item(struct pool *p, size_t i, const float *buf, int r, const struct facet_err *e)
+static void add_item(struct pool *p, size_t i, const struct facet_image *img, int r,
+		     const struct facet_err *e)
 {
 	const struct plan_item *it = &p->items[i];
 
@@ -498,7 +534,7 @@ static void add_item(struct pool *p, size_t i, const float *buf, int r, const st
 		pthread_cond_wait(&p->cv, &p->lock);
 	if (p->r == 0) {
 		if (r == 0)
-			r = add_frame(p->m, it->light, it->exp, buf, NULL, p->err);
+			r = add_frame(p->m, it->light, it->exp, img->type, img->data, p->err);
 		else
 			*p->err = *e;
 		if (r == 0 && it->last && p->progress &&
@@ -516,7 +552,7 @@ static void add_item(struct pool *p, size_t i, const float *buf, int r, const st
 
 struct pool_thread {
 	struct pool *p;
-	float *buf;
+	struct facet_image img;       /* this thread's frame buffer */
 };
 
 static void *pool_worker(void *arg)
@@ -533,8 +569,8 @@ static void *pool_worker(void *arg)
 		if (i >= p->n_items)
 			return NULL;
 		if (!atomic_load(&p->failed))
-			r = decode_item(p, i, t->buf, path, sizeof(path), &e);
-		add_item(p, i, t->buf, r, &e);
+			r = decode_item(p, i, &t->img, path, sizeof(path), &e);
+		add_item(p, i, &t->img, r, &e);
 	}
 }
 
@@ -554,22 +590,16 @@ static int run_pool(struct pool *p)
 	pthread_t tid[FACET_MERGE_MAX_THREADS];
 	int n = pool_threads(p->n_items), started = 0;
 
-	for (int i = 0; i < n; i++) {
-		t[i] = (struct pool_thread){ p, malloc(p->m->npix * sizeof(float)) };
-		if (!t[i].buf) {
-			n = i;
-			break;
-		}
-	}
-	if (n == 0)
-		return facet_err_set(p->err, -ENOMEM, "out of memory for a frame");
+	/* Buffers are allocated by the first decode of each thread. */
+	for (int i = 0; i < n; i++)
+		t[i] = (struct pool_thread){ .p = p };
 	for (int i = 1; i < n && pthread_create(&tid[i], NULL, pool_worker, &t[i]) == 0; i++)
 		started++;
 	pool_worker(&t[0]);
 	for (int i = 1; i <= started; i++)
 		pthread_join(tid[i], NULL);
 	for (int i = 0; i < n; i++)
-		free(t[i].buf);
+		facet_image_free(&t[i].img);
 	return p->r;
 }
 
@@ -615,7 +645,7 @@ void facet_signals_free(struct facet_signals *s)
 		return;
 	free(s->S);
 	free(s->used);
-	free((void *)s->index);
+	free((void *)s->pix);
 	free(s);
 }
 

@@ -23,6 +23,7 @@
 #include "io/preview.h"
 #include "io/image.h"
 #include "io/jsonfile.h"
+#include "model/fit.h"
 #include "model/reflectance.h"
 
 #define RAD2DEG (180.0 / 3.14159265358979323846)
@@ -66,28 +67,61 @@ static float select_kth(float *a, size_t n, size_t k)
 }
 
 /* Linear interpolation between order statistics (numpy's default):
- * position q (n - 1). a is reordered. */
-static double percentile(float *a, size_t n, double q)
+ * position q (n - 1) of a[0..n), searched in a[lo..hi) only: the caller
+ * guarantees that the position lies there, that every value of a[0..lo)
+ * is <= and every value of a[hi..n) >= those in between, and that a[hi]
+ * (hi < n) is the smallest of a[hi..n) (a previous selection), so the
+ * order statistics are those of the whole array. a[lo..hi) is reordered. */
+static double percentile_in(float *a, size_t n, size_t lo, size_t hi, double q)
 {
 	double pos = q * (double)(n - 1);
 	size_t k = (size_t)pos;
-	double f = pos - (double)k, v = select_kth(a, n, k), next;
+	double f = pos - (double)k, v = select_kth(a + lo, hi - lo, k - lo), next;
 
 	if (f <= 0 || k + 1 >= n)
 		return v;
-	/* after selection, a[k+1..n) holds the values >= a[k]: take their minimum */
-	next = a[k + 1];
-	for (size_t i = k + 2; i < n; i++)
+	/* after selection, a[k+1..hi) holds the values >= a[k] and a[hi..n)
+	 * only larger ones, a[hi] the smallest: the minimum of a[k+1..hi), or a[hi] */
+	next = k + 1 < hi ? a[k + 1] : a[hi];
+	for (size_t i = k + 2; i < hi; i++)
 		if (a[i] < next)
 			next = a[i];
 	return v + f * (next - v);
+}
+
+/* Mean, std and the three percentiles of the m finite values a[0..m)
+ * (reordered): the median first, then p05 below it and p95 above it, so
+ * the three selections touch about 2 m values instead of 3 m. */
+static void stat_of_finite(float *a, size_t m, struct facet_stat *out)
+{
+	double sum = 0, ss = 0, mean;
+	size_t k50;
+
+	out->mean = out->median = out->std = out->p05 = out->p95 = NAN;
+	if (m == 0)
+		return;
+	for (size_t i = 0; i < m; i++)
+		sum += a[i];
+	mean = sum / (double)m;
+	for (size_t i = 0; i < m; i++)
+		ss += (a[i] - mean) * (a[i] - mean);
+	out->mean = mean;
+	out->std = sqrt(ss / (double)m); /* of the map itself: population form */
+	out->median = percentile_in(a, m, 0, m, 0.5);
+	k50 = (size_t)(0.5 * (double)(m - 1));
+	/* a[0..k50) <= a[k50] <= a[k50+1..m) now: p05 lies below k50 and p95
+	 * above it, except in tiny sets (searched whole); position k50 is
+	 * never moved, so the two searches do not disturb each other. */
+	out->p05 = (size_t)(0.05 * (double)(m - 1)) < k50 ? percentile_in(a, m, 0, k50, 0.05) :
+		   percentile_in(a, m, 0, m, 0.05);
+	out->p95 = (size_t)(0.95 * (double)(m - 1)) > k50 ? percentile_in(a, m, k50 + 1, m, 0.95) :
+		   percentile_in(a, m, 0, m, 0.95);
 }
 
 void facet_stat_compute(const float *v, size_t n, struct facet_stat *out)
 {
 	float *a = malloc((n ? n : 1) * sizeof(float));
 	size_t m = 0;
-	double sum = 0, ss = 0, mean;
 
 	out->mean = out->median = out->std = out->p05 = out->p95 = NAN;
 	if (!a)
@@ -95,18 +129,7 @@ void facet_stat_compute(const float *v, size_t n, struct facet_stat *out)
 	for (size_t i = 0; i < n; i++)
 		if (isfinite(v[i]))
 			a[m++] = v[i];
-	if (m > 0) {
-		for (size_t i = 0; i < m; i++)
-			sum += a[i];
-		mean = sum / (double)m;
-		for (size_t i = 0; i < m; i++)
-			ss += (a[i] - mean) * (a[i] - mean);
-		out->mean = mean;
-		out->std = sqrt(ss / (double)m); /* of the map itself: population form */
-		out->median = percentile(a, m, 0.5);
-		out->p05 = percentile(a, m, 0.05);
-		out->p95 = percentile(a, m, 0.95);
-	}
+	stat_of_finite(a, m, out);
 	free(a);
 }
 
@@ -185,17 +208,33 @@ static int write_map(const struct map_ctx *c, const struct map_spec *ms, const f
 	return r;
 }
 
+/* The maps are full-frame files (NaN outside the stored pixels): each is
+ * scattered into one frame buffer, reused from map to map. */
 static int write_maps(const struct map_ctx *c, const struct facet_fit_maps *m, struct facet_err *err)
 {
-	int w = m->width, h = m->height, r;
+	const float *src[] = { m->sigma, m->sigma_err, m->kd, m->ks, m->residual, m->normal };
+	size_t npix = (size_t)m->width * (size_t)m->height;
+	float *frame = NULL;
+	int r = 0;
 
-	if ((r = write_map(c, &map_specs[0], m->sigma, w, h, 1, err)) < 0 ||
-	    (r = write_map(c, &map_specs[1], m->sigma_err, w, h, 1, err)) < 0 ||
-	    (r = write_map(c, &map_specs[2], m->kd, w, h, 1, err)) < 0 ||
-	    (r = write_map(c, &map_specs[3], m->ks, w, h, 1, err)) < 0 ||
-	    (r = write_map(c, &map_specs[4], m->residual, w, h, 1, err)) < 0)
-		return r;
-	return m->normal ? write_map(c, &map_specs[5], m->normal, w, h, 3, err) : 0;
+	for (int i = 0; i < 6 && r == 0; i++) {
+		int ch = i == 5 ? 3 : 1;
+		const float *data = src[i];
+		if (i == 5 && !data)
+			break;
+		if (m->pix && data) {
+			if (i == 0 || ch == 3) {
+				free(frame);
+				if (!(frame = malloc(npix * (size_t)ch * sizeof(float))))
+					return facet_err_set(err, -ENOMEM, "%s: out of memory", c->dir);
+			}
+			facet_fit_maps_scatter(m, data, ch, 0, npix, frame);
+			data = frame;
+		}
+		r = write_map(c, &map_specs[i], data, m->width, m->height, ch, err);
+	}
+	free(frame);
+	return r;
 }
 
 /* ---- report.json --------------------------------------------------------- */
@@ -246,10 +285,16 @@ static int is_fitted(uint8_t st)
 /* Values of one quantity over one set of pixels into buf; returns the count. */
 enum quantity { Q_SIGMA_DEG, Q_BETA_RMS_DEG, Q_SDQ, Q_KS, Q_KD, Q_RESIDUAL, Q_COUNT };
 
+static size_t stored(const struct facet_fit_maps *m)
+{
+	return m->pix ? m->n : (size_t)m->width * (size_t)m->height;
+}
+
 static size_t gather(const struct facet_fit_maps *m, enum quantity q, float *buf)
 {
-	size_t npix = (size_t)m->width * (size_t)m->height, n = 0;
+	size_t npix = stored(m), n = 0;
 
+	/* stored pixels in frame order: the full-frame order of the sums */
 	for (size_t p = 0; p < npix; p++) {
 		uint8_t st = m->status[p];
 		double s = m->sigma[p];
@@ -281,7 +326,7 @@ static size_t gather(const struct facet_fit_maps *m, enum quantity q, float *buf
 
 int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_stats *out)
 {
-	size_t npix = (size_t)m->width * (size_t)m->height;
+	size_t npix = stored(m);
 	float *buf = malloc((npix ? npix : 1) * sizeof(float));
 	struct facet_stat *dst[Q_COUNT] = { &out->sigma_deg, &out->beta_rms_deg, &out->sdq,
 					    &out->ks, &out->kd, &out->residual_rel };
@@ -293,8 +338,12 @@ int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_sta
 	if (!buf)
 		return -ENOMEM;
 	for (int q = 0; q < Q_COUNT; q++) {
-		size_t n = gather(m, (enum quantity)q, buf);
-		facet_stat_compute(buf, n, dst[q]);
+		size_t n = gather(m, (enum quantity)q, buf), k = 0;
+		/* the values of a finite-only stat set, in place */
+		for (size_t i = 0; i < n; i++)
+			if (isfinite(buf[i]))
+				buf[k++] = buf[i];
+		stat_of_finite(buf, k, dst[q]);
 		if (q == Q_SIGMA_DEG)
 			out->n_sigma = n;
 		if (q == Q_KD)
@@ -533,7 +582,7 @@ static int write_preview(const char *path, const struct facet_config *cfg,
 		.sample_id = info->sample_id && *info->sample_id ? info->sample_id : cfg->sample.id,
 		.bench = bench, .time_unix_ns = info->finished_unix_ns,
 		.pixel_mm = facet_pixel_size_mm(cfg), .n_pixels = m->n_pixels, .kd = m->kd,
-		.lo_deg = NAN, .hi_deg = NAN,
+		.lo_deg = NAN, .hi_deg = NAN, .pix = m->pix, .n_stored = m->n,
 	};
 
 	facet_preview_bench(cfg, bench, sizeof(bench));

@@ -166,28 +166,39 @@ static void text(cairo_t *cr, double x, double y, const char *s)
 
 /* The map as a w x h RGB24 image: viridis, grey where not fitted, light
  * grey where fitted but sigma undefined. */
-static cairo_surface_t *map_surface(const float *sigma, const float *kd, int w, int h, double lo,
-				    double hi)
+static uint32_t map_colour(const float *sigma, const float *kd, size_t i, double lo, double hi)
+{
+	double deg = sigma[i] * RAD2DEG;
+	uint8_t c[3];
+
+	if (isfinite(deg))
+		facet_viridis((deg - lo) / (hi - lo), c);
+	else
+		memcpy(c, kd && isfinite(kd[i]) ? undefined_rgb : facet_nan_grey, 3);
+	return (uint32_t)c[0] << 16 | (uint32_t)c[1] << 8 | c[2];
+}
+
+/* pix: sigma and kd hold n values at those frame pixels (module header). */
+static cairo_surface_t *map_surface(const float *sigma, const float *kd, const uint32_t *pix,
+				    size_t n, int w, int h, double lo, double hi)
 {
 	cairo_surface_t *s = cairo_image_surface_create(CAIRO_FORMAT_RGB24, w, h);
 	int stride = cairo_image_surface_get_stride(s);
 	unsigned char *data = cairo_image_surface_get_data(s);
-	uint8_t c[3];
+	const uint32_t grey = (uint32_t)facet_nan_grey[0] << 16 | (uint32_t)facet_nan_grey[1] << 8 |
+			      facet_nan_grey[2];
 
 	if (cairo_surface_status(s) != CAIRO_STATUS_SUCCESS)
 		return s;
 	cairo_surface_flush(s);
 	for (int y = 0; y < h; y++) {
 		uint32_t *row = (uint32_t *)(void *)(data + (size_t)y * (size_t)stride);
-		for (int x = 0; x < w; x++) {
-			size_t i = (size_t)y * (size_t)w + (size_t)x;
-			double deg = sigma[i] * RAD2DEG;
-			if (isfinite(deg))
-				facet_viridis((deg - lo) / (hi - lo), c);
-			else
-				memcpy(c, kd && isfinite(kd[i]) ? undefined_rgb : facet_nan_grey, 3);
-			row[x] = (uint32_t)c[0] << 16 | (uint32_t)c[1] << 8 | c[2];
-		}
+		for (int x = 0; x < w; x++)
+			row[x] = pix ? grey : map_colour(sigma, kd, (size_t)y * (size_t)w + (size_t)x, lo, hi);
+	}
+	for (size_t i = 0; pix && i < n; i++) {
+		uint32_t *row = (uint32_t *)(void *)(data + (size_t)(pix[i] / (uint32_t)w) * (size_t)stride);
+		row[pix[i] % (uint32_t)w] = map_colour(sigma, kd, i, lo, hi);
 	}
 	cairo_surface_mark_dirty(s);
 	return s;
@@ -415,14 +426,15 @@ static int draw_all(const char *path, const float *sigma, int w, int h,
 	cairo_t *cr = cairo_create(probe);
 	int r = 0;
 
-	count(sigma, in->kd, (size_t)w * (size_t)h, in->n_pixels, &cnt);
+	count(sigma, in->kd, in->pix ? in->n_stored : (size_t)w * (size_t)h,
+	      in->n_pixels ? in->n_pixels : (size_t)w * (size_t)h, &cnt);
 	title_lines(in, title, sub);
 	stats_lines(&cnt, s1, s2);
 	plan(cr, &L, w, h, title, sub, s1, s2);
 	cairo_destroy(cr);
 	cairo_surface_destroy(probe);
 	canvas = cairo_image_surface_create(CAIRO_FORMAT_RGB24, L.W, L.H);
-	map = map_surface(sigma, in->kd, w, h, lo, hi);
+	map = map_surface(sigma, in->kd, in->pix, in->n_stored, w, h, lo, hi);
 	cr = cairo_create(canvas);
 	if (cairo_status(cr) != CAIRO_STATUS_SUCCESS || cairo_surface_status(map) != CAIRO_STATUS_SUCCESS) {
 		r = facet_err_set(err, -ENOMEM, "%s: cannot draw a %dx%d preview", path, L.W, L.H);
@@ -471,7 +483,7 @@ int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 		return facet_err_set(err, -EINVAL, "%s: bad preview size %dx%d", path, w, h);
 	pthread_once(&once, register_release);
 	if (!isfinite(lo) || !isfinite(hi) || !(hi > lo))
-		auto_range(sigma_rad, (size_t)w * (size_t)h, &lo, &hi);
+		auto_range(sigma_rad, in->pix ? in->n_stored : (size_t)w * (size_t)h, &lo, &hi);
 	return draw_all(path, sigma_rad, w, h, in, lo, hi, err);
 }
 

@@ -19,9 +19,15 @@ struct facet_preview_info {
 	size_t n_pixels;             /* pixels considered (ROI and mask); 0: w * h */
 	const float *kd;             /* finite where fitted; NULL: every NaN sigma "not fitted" */
 	double lo_deg, hi_deg;       /* colour range; NAN: p02..p98 of the map */
+	/* Stored pixels only (struct facet_fit_maps): sigma_rad and kd hold
+	 * n_stored values, at frame pixels pix[] (ascending), every other
+	 * pixel not fitted. NULL: w x h values. */
+	const uint32_t *pix;
+	size_t n_stored;
 };
 
-/* Writes path (PNG). sigma_rad: w x h, radians, NaN where undefined. */
+/* Writes path (PNG). sigma_rad: w x h (or info->n_stored) values, radians,
+ * NaN where undefined. */
 int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 			 const struct facet_preview_info *info, struct facet_err *err);
 

@@ -265,19 +265,22 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 		     residual_rel(n, s, pr.kd, pr.q), v.dof > 0 ? pr.chi2 / v.dof : NAN);
 }
 
+/* Stored pixels i0..i1 of the maps (frame pixel maps->pix[i], or i). The
+ * signals are read through job->sig, a view whose column i is stored
+ * pixel i (model/fit.c facet_fit_run). */
 FACET_FIT_CLONES
-static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t row1,
+static void fit_rows(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,
 		     int *usable_acc, size_t *counts)
 {
 	const struct facet_fit_setup *st = job->setup;
-	const struct facet_signals *sig = job->sig;
 	struct facet_fit_maps *maps = job->maps;
+	const size_t width = (size_t)maps->width;
 	const int n = job->L.n;
 	int flags[FACET_FIT_MAX_LIGHTS];
 
-	for (size_t y = row0; y < row1; y++) {
-		for (size_t x = 0; x < (size_t)sig->width; x++) {
-			size_t pix = y * (size_t)sig->width + x;
+	for (size_t i = i0; i < i1; i++) {
+		{
+			size_t pix = maps->pix ? maps->pix[i] : i, x = pix % width, y = pix / width;
 			struct pixel_out o;
 			struct facet_pixel_geom g;
 			struct pixel_in px;
@@ -297,7 +300,7 @@ static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t
 			light_vectors(&job->L, px.P, s);
 			if (!st->fit_normals)   /* the normal fit computes its own */
 				model_bases(n, &px, st->eta_n, st->eta_k, s);
-			int n_usable = gather_signal(job, pix, s, !st->fit_normals, flags, &signal);
+			int n_usable = gather_signal(job, i, s, !st->fit_normals, flags, &signal);
 			for (int j = 0; j < n; j++)
 				usable_acc[j] += flags[j];
 			if (n_usable < st->min_samples)
@@ -311,17 +314,17 @@ static void fit_rows(struct fit_job *job, struct scratch *s, size_t row0, size_t
 store:
 			counts[o.status]++;
 			counts[FACET_PX_STATUS_COUNT] += o.status == FACET_PX_AT_BOUND && o.bound > 0;
-			maps->status[pix] = (uint8_t)o.status;
-			maps->sigma[pix] = o.sigma;
-			maps->sigma_err[pix] = o.sigma_err;
-			maps->kd[pix] = o.kd;
-			maps->ks[pix] = o.ks;
-			maps->residual[pix] = o.residual;
-			maps->chi2_red[pix] = o.chi2_red;
+			maps->status[i] = (uint8_t)o.status;
+			maps->sigma[i] = o.sigma;
+			maps->sigma_err[i] = o.sigma_err;
+			maps->kd[i] = o.kd;
+			maps->ks[i] = o.ks;
+			maps->residual[i] = o.residual;
+			maps->chi2_red[i] = o.chi2_red;
 			if (maps->normal) {
-				maps->normal[3 * pix + 0] = o.normal[0];
-				maps->normal[3 * pix + 1] = o.normal[1];
-				maps->normal[3 * pix + 2] = o.normal[2];
+				maps->normal[3 * i + 0] = o.normal[0];
+				maps->normal[3 * i + 1] = o.normal[1];
+				maps->normal[3 * i + 2] = o.normal[2];
 			}
 		}
 	}
@@ -334,8 +337,7 @@ static void *worker(void *arg)
 	struct scratch s;
 	int *usable = calloc((size_t)job->L.n, sizeof(int));
 	size_t counts[FACET_PX_STATUS_COUNT + 1] = { 0 };
-	size_t rows = (size_t)job->sig->height;
-	size_t rows_per_chunk = CHUNK_PIXELS / (size_t)job->sig->width + 1;
+	const size_t total = job->total;
 
 	/* Flush denormals to zero in this thread: the model's tails never need
 	 * them, and both architectures must flush alike, or a pixel whose
@@ -355,13 +357,13 @@ static void *worker(void *arg)
 		return NULL;
 	}
 	for (;;) {
-		size_t row0 = atomic_fetch_add(&job->next_row, rows_per_chunk);
-		if (row0 >= rows || atomic_load(&job->cancelled))
+		/* next_row counts stored pixels, CHUNK_PIXELS at a time */
+		size_t i0 = atomic_fetch_add(&job->next_row, CHUNK_PIXELS);
+		if (i0 >= total || atomic_load(&job->cancelled))
 			break;
-		size_t row1 = row0 + rows_per_chunk < rows ? row0 + rows_per_chunk : rows;
-		fit_rows(job, &s, row0, row1, usable, counts);
-		size_t done = atomic_fetch_add(&job->done, (row1 - row0) * (size_t)job->sig->width) +
-			      (row1 - row0) * (size_t)job->sig->width;
+		size_t i1 = i0 + CHUNK_PIXELS < total ? i0 + CHUNK_PIXELS : total;
+		fit_rows(job, &s, i0, i1, usable, counts);
+		size_t done = atomic_fetch_add(&job->done, i1 - i0) + (i1 - i0);
 		if (st->progress && st->progress(done, job->total, st->user))
 			atomic_store(&job->cancelled, 1);
 	}
@@ -390,18 +392,58 @@ void facet_fit_maps_free(struct facet_fit_maps *m)
 	free(m->chi2_red);
 	free(m->status);
 	free(m->normal);
+	free((void *)m->pix);
 	free(m->usable_per_light);
 	free(m);
 }
 
-static struct facet_fit_maps *maps_new(int w, int h, int n_lights, bool normals)
+void facet_fit_maps_scatter(const struct facet_fit_maps *m, const float *values, int channels,
+			    size_t p0, size_t count, float *out)
 {
-	size_t npix = (size_t)w * (size_t)h;
+	const size_t c = (size_t)channels, end = p0 + count;
+
+	if (!m->pix) {
+		memcpy(out, values + p0 * c, count * c * sizeof(float));
+		return;
+	}
+	for (size_t k = 0; k < count * c; k++)
+		out[k] = NAN;
+	/* first stored pixel at or after p0 (pix ascending) */
+	size_t lo = 0, hi = m->n;
+	while (lo < hi) {
+		size_t mid = lo + (hi - lo) / 2;
+		if (m->pix[mid] < p0)
+			lo = mid + 1;
+		else
+			hi = mid;
+	}
+	for (size_t i = lo; i < m->n && m->pix[i] < end; i++)
+		memcpy(out + (m->pix[i] - p0) * c, values + i * c, c * sizeof(float));
+}
+
+/* Maps over the pixels the signals store: pix copied (the signals are
+ * freed before the maps are written), npix values each. */
+static struct facet_fit_maps *maps_new(const struct facet_signals *sig, bool normals)
+{
+	size_t npix = sig->pix ? sig->stride : sig->npix;
 	struct facet_fit_maps *m = calloc(1, sizeof(*m));
+	uint32_t *pix = NULL;
+	int n_lights = sig->n_lights;
 	if (!m)
 		return NULL;
-	m->width = w;
-	m->height = h;
+	m->width = sig->width;
+	m->height = sig->height;
+	m->n = npix;
+	if (sig->pix) {
+		pix = malloc((npix ? npix : 1) * sizeof(*pix));
+		if (!pix) {
+			free(m);
+			return NULL;
+		}
+		memcpy(pix, sig->pix, npix * sizeof(*pix));
+		m->pix = pix;
+	}
+	npix = npix ? npix : 1;
 	m->sigma = malloc(npix * sizeof(float));
 	m->sigma_err = malloc(npix * sizeof(float));
 	m->kd = malloc(npix * sizeof(float));
@@ -452,9 +494,16 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 	    !(setup->max_second_lobe_f > 0))
 		return -EINVAL;
 	memset(&job, 0, sizeof(job));
+	/* The fit reads stored pixel i at column i: a view of the signals
+	 * with no pix (gather_signal's full-frame layout of stride columns). */
+	struct facet_signals view = *sig;
+	if (sig->pix) {
+		view.pix = view.index = NULL;
+		view.npix = sig->stride;
+	}
 	job.setup = setup;
-	job.sig = sig;
-	job.total = sig->npix;
+	job.sig = &view;
+	job.total = view.npix;
 	if (build_grid(&job) < 0)
 		return -EINVAL;
 	for (int m = 0; m < 256; m++) {
@@ -467,7 +516,7 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 	}
 	if ((r = light_soa_init(&job.L, setup->lights, setup->n_lights)) < 0)
 		return r;
-	job.maps = maps_new(sig->width, sig->height, sig->n_lights, setup->fit_normals);
+	job.maps = maps_new(sig, setup->fit_normals);
 	job.usable = job.maps ? job.maps->usable_per_light : NULL;
 	if (!job.maps) {
 		light_soa_free(&job.L);
@@ -512,8 +561,8 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 	for (int i = FACET_PX_NO_LOBE; i <= FACET_PX_SIGMA_DEFINED; i++)
 		m->n_fitted += m->n_status[i];
 	m->n_pixels = 0;
-	for (size_t p = 0; p < sig->npix; p++)
-		if (!setup->pixel_mask || setup->pixel_mask[p])
+	for (size_t i = 0; i < m->n; i++)
+		if (!setup->pixel_mask || setup->pixel_mask[m->pix ? m->pix[i] : i])
 			m->n_pixels++;
 	m->max_chi2_red = setup->max_chi2_red;
 	m->max_second_lobe_f = setup->max_second_lobe_f;

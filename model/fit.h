@@ -53,4 +53,11 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 
 void facet_fit_maps_free(struct facet_fit_maps *m);
 
+/* Frame pixels p0 .. p0 + count of one map (values: m->sigma, m->kd, ...;
+ * channels values per pixel, 3 for m->normal) into out (count * channels
+ * floats), NaN where no pixel is stored: the full-frame rows a TIFF strip
+ * or a whole frame needs (model/fit_types.h). */
+void facet_fit_maps_scatter(const struct facet_fit_maps *m, const float *values, int channels,
+			    size_t p0, size_t count, float *out);
+
 #endif

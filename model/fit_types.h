@@ -26,11 +26,15 @@ struct facet_signals {
 	size_t npix;                    /* width * height */
 	float *S;                       /* [n_lights][npix] (or [n_lights][stride]), DN/s, NaN = unusable */
 	uint8_t *used;                  /* same layout */
-	/* Masked storage: when index is not NULL only the pixels of the fit
-	 * mask are stored, sample (j, p) at [j * stride + index[p]]
-	 * (index[p] = UINT32_MAX outside the mask); NULL: full frames. */
-	const uint32_t *index;          /* [npix] or NULL */
-	size_t stride;                  /* stored pixels per light when index != NULL */
+	/* Masked storage: when pix is not NULL only the pixels of the fit
+	 * mask are stored, pix[q] (ascending) being the frame pixel of stored
+	 * pixel q, its sample of light j at [j * stride + q]; NULL: full
+	 * frames. 4 bytes per stored pixel, nothing per frame pixel. */
+	const uint32_t *pix;            /* [stride] or NULL */
+	size_t stride;                  /* stored pixels per light when pix != NULL */
+	/* Always NULL in signals io/merge.c hands out; the fit reads stored
+	 * samples through a view of its own (model/fit.c). */
+	const uint32_t *index;
 	double exposure_s[FACET_FIT_MAX_EXPOSURES];
 	int n_exposures;
 	int frames_per_exposure;
@@ -54,8 +58,14 @@ enum facet_pixel_status {
 	FACET_PX_STATUS_COUNT
 };
 
+/* The maps cover the pixels the signals store: with masked signals only
+ * those (n values per map, at frame pixels pix[0..n), ascending), else
+ * every pixel of the frame (pix NULL, n = width * height). Full-frame
+ * rows come from facet_fit_maps_scatter() (model/fit.h). */
 struct facet_fit_maps {
 	int width, height;
+	size_t n;            /* stored pixels (ignored when pix is NULL: width * height) */
+	const uint32_t *pix; /* [n] frame pixel of each stored pixel, or NULL */
 	/* Finite exactly at sigma-defined pixels (SPEC §6): */
 	float *sigma;        /* radians */
 	float *sigma_err;    /* standard error of sigma, radians */
@@ -64,8 +74,8 @@ struct facet_fit_maps {
 	float *kd;           /* DN/s units of the signal */
 	float *residual;     /* residual_rel of SPEC §6 */
 	float *chi2_red;     /* reduced chi^2 under the noise + model-error weights */
-	float *normal;       /* 3 * npix when fit_normals, else NULL */
-	uint8_t *status;     /* enum facet_pixel_status per pixel */
+	float *normal;       /* 3 * n when fit_normals, else NULL */
+	uint8_t *status;     /* enum facet_pixel_status per stored pixel */
 	size_t n_pixels;     /* pixels considered (inside ROI and mask) */
 	size_t n_fitted;
 	size_t n_sigma_defined;

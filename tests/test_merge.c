@@ -380,21 +380,21 @@ static void assert_same_samples(const struct facet_signals *full, const struct f
 {
 	size_t stored = 0;
 
+	assert_null(s->index);
 	for (size_t p = 0; p < full->npix; p++) {
 		if (!mask || mask[p]) {
-			size_t c = s->index ? s->index[p] : p;
-			assert_int_equal(c, stored);
+			size_t c = stored;
+			if (s->pix)
+				assert_int_equal(s->pix[c], p);
 			stored++;
 			for (int j = 0; j < full->n_lights; j++) {
-				size_t a = (size_t)j * full->npix + p, b = (size_t)j * (s->index ? s->stride : s->npix) + c;
+				size_t a = (size_t)j * full->npix + p, b = (size_t)j * (s->pix ? s->stride : s->npix) + c;
 				assert_int_equal(full->used[a], s->used[b]);
 				assert_memory_equal(&full->S[a], &s->S[b], sizeof(float));
 			}
-		} else {
-			assert_int_equal(s->index[p], UINT32_MAX);
 		}
 	}
-	if (s->index)
+	if (s->pix)
 		assert_int_equal(s->stride, stored);
 	assert_true(full->read_var_dn2 == s->read_var_dn2);
 	assert_int_equal(full->n_exposures, s->n_exposures);
@@ -414,7 +414,7 @@ static void test_masked_equals_full(void **state)
 
 	assert_int_equal(facet_frameset_read(write_mixed("mixed", ms), &fs, &err), 0);
 	assert_int_equal(facet_merge_frameset(fs, cfg, &full, NULL, NULL, &err), 0);
-	assert_null(full->index);
+	assert_null(full->pix);
 	for (size_t i = 0; i < 3 * full->npix; i++) {
 		nan += full->used[i] == 0;
 		partial += full->used[i] == 1;
@@ -422,14 +422,14 @@ static void test_masked_equals_full(void **state)
 	assert_true(nan > 0 && partial > 0);   /* saturation is exercised */
 	mixed_mask(mask);
 	assert_int_equal(facet_merge_frameset_masked(fs, cfg, mask, &s, NULL, NULL, &err), 0);
-	assert_non_null(s->index);
+	assert_non_null(s->pix);
 	assert_true(s->stride < s->npix / 2 + 100);
 	assert_same_samples(full, s, mask);
 	facet_signals_free(s);
 	/* An all-set mask stores full frames. */
 	memset(mask, 1, sizeof(mask));
 	assert_int_equal(facet_merge_frameset_masked(fs, cfg, mask, &s, NULL, NULL, &err), 0);
-	assert_null(s->index);
+	assert_null(s->pix);
 	assert_same_samples(full, s, NULL);
 	facet_signals_free(s);
 	facet_signals_free(full);

@@ -418,10 +418,10 @@ static void assert_signals_equal(const struct facet_signals *full, const struct 
 	size_t checked = 0;
 
 	assert_int_equal(full->n_lights, got->n_lights);
-	for (size_t p = 0; p < full->npix; p++) {
-		if (got->index && got->index[p] == UINT32_MAX)
+	for (size_t p = 0, q = 0; p < full->npix; p++) {
+		if (got->pix && (q >= got->stride || got->pix[q] != p))
 			continue;
-		size_t c = got->index ? got->index[p] : p, st = got->index ? got->stride : got->npix;
+		size_t c = got->pix ? q++ : p, st = got->pix ? got->stride : got->npix;
 		for (int j = 0; j < full->n_lights; j++) {
 			assert_int_equal(full->used[(size_t)j * full->npix + p], got->used[(size_t)j * st + c]);
 			assert_memory_equal(&full->S[(size_t)j * full->npix + p], &got->S[(size_t)j * st + c],
@@ -449,7 +449,7 @@ static void test_record_merged_equals_source(void **state)
 	/* save_frames = false: nothing written anywhere. */
 	if (record_merged(e, opts, NULL, true, NULL, &s, &err) < 0)
 		fail_msg("record: %s", err.msg);
-	assert_non_null(s->index);
+	assert_non_null(s->pix);
 	assert_signals_equal(full, s);
 	facet_signals_free(s);
 	assert_int_equal(stat(e->out, &st), -1);
