@@ -208,6 +208,26 @@ int facet_pipeline_fit_signals(struct facet_signals *sig, const uint8_t *mask,
 			     merge_seconds, summary, err);
 }
 
+/* The masked merge of fs. The frame-sized mask is freed (*mask = NULL) as
+ * soon as the merger has its list of stored pixels, before any frame is
+ * decoded; the signals store exactly the mask's pixels, so the fit needs
+ * no mask. */
+static int merge(const struct facet_frameset *fs, const struct facet_config *cfg, uint8_t **mask,
+		 struct facet_signals **sig, struct progress_ctx *pc, struct facet_err *err)
+{
+	struct facet_merger *m = NULL;
+	int r = facet_merger_new(cfg, fs->dir, fs->width, fs->height, fs->bit_depth, *mask, &m, err);
+
+	free(*mask);
+	*mask = NULL;
+	if (r == 0)
+		r = facet_merger_add_frameset(m, fs, progress_bridge, pc, err);
+	if (r == 0)
+		r = facet_merger_finish(m, sig, err);
+	facet_merger_free(m);
+	return r;
+}
+
 int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config *cfg_in,
 			    const char *out_dir, const struct facet_pipeline_opts *opts_in,
 			    struct facet_pipeline_summary *summary, struct facet_err *err)
@@ -245,13 +265,9 @@ int facet_pipeline_fit_into(const char *frameset_dir, const struct facet_config 
 	r = facet_pixel_mask_load(cfg, fs->width, fs->height, &mask, err);
 	if (r < 0)
 		goto out;
-	r = facet_merge_frameset_masked(fs, cfg, mask, &sig, progress_bridge, &pc, err);
+	r = merge(fs, cfg, &mask, &sig, &pc, err);
 	if (r < 0)
 		goto out;
-	/* The signals store exactly the mask's pixels (their pix list): the
-	 * frame-sized mask is not needed by the fit. */
-	free(mask);
-	mask = NULL;
 	r = fit_and_write(sig, NULL, cfg, frameset_dir, out_dir, &pc, started,
 			  1e-9 * (double)facet_mono_ns() - t0, summary, err);
 	sig = NULL;

@@ -603,32 +603,45 @@ static int run_pool(struct pool *p)
 	return p->r;
 }
 
+int facet_merger_add_frameset(struct facet_merger *m, const struct facet_frameset *fs,
+			      facet_progress_fn progress, void *user, struct facet_err *err)
+{
+	struct pool p = { .fs = fs, .m = m, .err = err, .progress = progress, .user = user };
+	struct plan_item *items = NULL;
+	int r;
+
+	if (fs->width != m->width || (size_t)fs->height * (size_t)fs->width != m->npix)
+		return facet_err_set(err, -EINVAL, "%s: %dx%d frames, the merge is of %dx%d", fs->dir,
+				     fs->width, fs->height, m->width, (int)(m->npix / (size_t)m->width));
+	if ((r = make_plan(fs, m->cfg, m->fpe, &items, &p.n_items, err)) < 0)
+		return r;
+	p.items = items;
+	pthread_mutex_init(&p.lock, NULL);
+	pthread_cond_init(&p.cv, NULL);
+	r = run_pool(&p);
+	pthread_cond_destroy(&p.cv);
+	pthread_mutex_destroy(&p.lock);
+	free(items);
+	return r;
+}
+
 int facet_merge_frameset_masked(const struct facet_frameset *fs, const struct facet_config *cfg,
 				const uint8_t *mask, struct facet_signals **out,
 				facet_progress_fn progress, void *user, struct facet_err *err)
 {
-	struct pool p = { .fs = fs, .err = err, .progress = progress, .user = user };
-	struct plan_item *items = NULL;
-	int r, fpe = cfg->camera.frames_per_exposure > 0 ? cfg->camera.frames_per_exposure : 1;
+	struct facet_merger *m;
+	int r;
 
 	*out = NULL;
 	if ((r = facet_frameset_check_config(fs, cfg, err)) < 0)
 		return r;
-	if ((r = facet_merger_new(cfg, fs->dir, fs->width, fs->height, fs->bit_depth, mask, &p.m,
+	if ((r = facet_merger_new(cfg, fs->dir, fs->width, fs->height, fs->bit_depth, mask, &m,
 				  err)) < 0)
 		return r;
-	if ((r = make_plan(fs, cfg, fpe, &items, &p.n_items, err)) == 0) {
-		p.items = items;
-		pthread_mutex_init(&p.lock, NULL);
-		pthread_cond_init(&p.cv, NULL);
-		r = run_pool(&p);
-		pthread_cond_destroy(&p.cv);
-		pthread_mutex_destroy(&p.lock);
-	}
+	r = facet_merger_add_frameset(m, fs, progress, user, err);
 	if (r == 0)
-		r = facet_merger_finish(p.m, out, err);
-	free(items);
-	facet_merger_free(p.m);
+		r = facet_merger_finish(m, out, err);
+	facet_merger_free(m);
 	return r;
 }
 

@@ -60,6 +60,12 @@ int facet_merger_add_u16(struct facet_merger *m, int light, int exposure, const 
 			 const char *what, struct facet_err *err);
 int facet_merger_add_f32(struct facet_merger *m, int light, int exposure, const float *px,
 			 const char *what, struct facet_err *err);
+/* Adds every frame of fs (checked against the configuration beforehand:
+ * facet_frameset_check_config), decoded in parallel as
+ * facet_merge_frameset_masked does; the mask given to facet_merger_new may
+ * be freed before (only the merger's list of stored pixels is kept). */
+int facet_merger_add_frameset(struct facet_merger *m, const struct facet_frameset *fs,
+			      facet_progress_fn progress, void *user, struct facet_err *err);
 /* Lights completed so far. */
 int facet_merger_lights_done(const struct facet_merger *m);
 /* Checks that every light is complete and hands the signals over. */

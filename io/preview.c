@@ -391,29 +391,31 @@ static void draw_text_blocks(cairo_t *cr, const struct layout *L, const char *ti
 	text(cr, L->pad, y + 1.3 * L->fs, s2);
 }
 
+/* The canvas's RGB24 pixels packed into RGB bytes in place (the canvas is
+ * not drawn on again): byte 3 (y w + x) never lies past the pixel it is
+ * read from at y stride + 4 x, so a forward pass is safe and no second
+ * canvas-sized buffer is needed. */
 static int write_surface(const char *path, cairo_surface_t *s, struct facet_err *err)
 {
 	int w = cairo_image_surface_get_width(s), h = cairo_image_surface_get_height(s);
 	int stride = cairo_image_surface_get_stride(s);
-	const unsigned char *data = cairo_image_surface_get_data(s);
-	uint8_t *out = malloc((size_t)w * (size_t)h * 3);
-	int r;
+	unsigned char *data = cairo_image_surface_get_data(s);
 
-	if (!out)
+	if (!data)
 		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
 	cairo_surface_flush(s);
 	for (int y = 0; y < h; y++) {
-		const uint32_t *row = (const uint32_t *)(const void *)(data + (size_t)y * (size_t)stride);
+		const unsigned char *row = data + (size_t)y * (size_t)stride;
+		uint8_t *out = data + (size_t)y * (size_t)w * 3;
 		for (int x = 0; x < w; x++) {
-			uint8_t *p = out + 3 * ((size_t)y * (size_t)w + (size_t)x);
-			p[0] = (uint8_t)(row[x] >> 16);
-			p[1] = (uint8_t)(row[x] >> 8);
-			p[2] = (uint8_t)row[x];
+			uint32_t px;
+			memcpy(&px, row + 4 * (size_t)x, 4);
+			out[3 * x + 0] = (uint8_t)(px >> 16);
+			out[3 * x + 1] = (uint8_t)(px >> 8);
+			out[3 * x + 2] = (uint8_t)px;
 		}
 	}
-	r = facet_image_write_png_rgb(path, w, h, out, err);
-	free(out);
-	return r;
+	return facet_image_write_png_rgb(path, w, h, data, err);
 }
 
 static int draw_all(const char *path, const float *sigma, int w, int h,

@@ -11,6 +11,11 @@
  *    of pixels for the numpy reference (tests/ref/fit_numpy.py), with the
  *    C fit's sigma for those pixels, so the two can be compared on the same
  *    data.
+ * 4. peak RSS with a 5% disc mask, at 640x480 and on a 2448x2048 (5 Mpx)
+ *    set of the same bench at finer pixels (rendered once into WORKDIR/big,
+ *    reused while a set of that size is there), against the masked
+ *    samples + two frames (16-bit): whole process, above the start-up
+ *    and above a 1-pixel mask (docs/architecture.md, "Memory of a fit").
  * Prints "bench: ..." lines; scripts/bench.sh adds the numpy comparison.
  *
  * usage: bench_fit --dump-all CONFIG SET RESULT OUT
@@ -28,6 +33,7 @@
 #include <unistd.h>
 
 #include "config/config.h"
+#include "common/clock.h"
 #include "common/fsutil.h"
 #include "core/pipeline.h"
 #include "core/render.h"
@@ -261,47 +267,176 @@ static int idle_thunk(void *p)
 	return 0;
 }
 
-static int bench_masked(const char *conf, const char *set, const char *work, int w, int h,
-			size_t n_frames)
+/* A w x h mask PNG: a centred disc of frac of the frame (frac 0: the one
+ * centre pixel). Returns the pixels set, 0 on failure. */
+static size_t write_disc_mask(const char *path, int w, int h, double frac)
 {
-	char mask[4200], out[4200];
 	size_t npix = (size_t)w * (size_t)h, on = 0;
-	uint8_t *px = malloc(npix);
-	double r2 = 0.05 * (double)npix / M_PI;
+	uint8_t *px = calloc(npix, 1);
+	double r2 = frac * (double)npix / M_PI;
 	struct facet_err err = { "" };
+
+	if (!px)
+		return 0;
+	for (size_t p = 0; frac > 0 && p < npix; p++) {
+		double dx = (double)(p % (size_t)w) - w / 2.0, dy = (double)(p / (size_t)w) - h / 2.0;
+		px[p] = dx * dx + dy * dy <= r2 ? 255 : 0;
+	}
+	if (frac <= 0)
+		px[(size_t)(h / 2) * (size_t)w + (size_t)(w / 2)] = 255;
+	for (size_t p = 0; p < npix; p++)
+		on += px[p] != 0;
+	struct facet_image img = { .width = w, .height = h, .channels = 1, .type = FACET_SAMPLE_U8, .data = px };
+	int r = facet_image_write_png(path, &img, &err);
+	free(px);
+	return r < 0 ? 0 : on;
+}
+
+/* Peak RSS (KiB) of a planar pipeline fit of set with the configuration
+ * conf and [sample] mask (NULL: the configuration's), or -1. */
+static long masked_fit_rss(const char *conf, const char *set, const char *out, const char *mask)
+{
 	struct facet_pipeline_summary sum;
 	int fds[2];
 
-	if (!px || snprintf(mask, sizeof(mask), "%s/mask5.png", work) < 0 ||
-	    snprintf(out, sizeof(out), "%s/masked", work) < 0)
-		return -1;
-	for (size_t p = 0; p < npix; p++) {
-		double dx = (double)(p % (size_t)w) - w / 2.0, dy = (double)(p / (size_t)w) - h / 2.0;
-		px[p] = dx * dx + dy * dy <= r2 ? 255 : 0;
-		on += px[p] != 0;
-	}
-	struct facet_image img = { .width = w, .height = h, .channels = 1, .type = FACET_SAMPLE_U8, .data = px };
-	int r = facet_image_write_png(mask, &img, &err);
-	free(px);
-	if (r < 0 || pipe(fds) < 0)
+	if (pipe(fds) < 0)
 		return -1;
 	facet_rmtree(out);
 	struct fit_args fa = { conf, set, out, false, fds[1] };
 	fit_mask = mask;
-	long base = run_child(idle_thunk, NULL, NULL), rss = run_child(fit_thunk, &fa, NULL);
+	long rss = run_child(fit_thunk, &fa, NULL);
 	fit_mask = NULL;
 	close(fds[1]);
 	ssize_t n = read(fds[0], &sum, sizeof(sum));
 	close(fds[0]);
-	if (rss < 0 || base < 0 || n != (ssize_t)sizeof(sum))
+	return n == (ssize_t)sizeof(sum) ? rss : -1;
+}
+
+/* label: "masked" (640x480) or "masked5M". start_kib: the start-up RSS
+ * (the same pipeline on a 64x48 set: every library page a fit touches,
+ * next to no data), or 0: an idle child only. */
+static int bench_masked(const char *label, const char *conf, const char *set, const char *work,
+			int w, int h, size_t n_frames, long start_kib)
+{
+	char mask[4200], mask1[4200], out[4200];
+	size_t npix = (size_t)w * (size_t)h, on;
+
+	if (snprintf(mask, sizeof(mask), "%s/mask5.png", work) < 0 ||
+	    snprintf(mask1, sizeof(mask1), "%s/mask1px.png", work) < 0 ||
+	    snprintf(out, sizeof(out), "%s/masked", work) < 0)
+		return -1;
+	if (!(on = write_disc_mask(mask, w, h, 0.05)) || !write_disc_mask(mask1, w, h, 0))
+		return -1;
+	long base = run_child(idle_thunk, NULL, NULL), rss = masked_fit_rss(conf, set, out, mask);
+	long rss1 = start_kib > 0 ? masked_fit_rss(conf, set, out, mask1) : 0;
+	if (rss < 0 || rss1 < 0 || base < 0)
 		return -1;
 	double need = (double)(n_frames * on * 2 + 2 * npix * 2);
-	printf("bench: masked   %zu pixels (%.1f%% mask): peak RSS %.1f MiB = %.2f x (the masked samples "
-	       "+ two frames, %.1f MiB as 16-bit); %.1f MiB above an idle child (%.1f MiB) = %.2f x\n",
-	       on, 100.0 * (double)on / (double)npix, (double)rss / 1024.0,
+	printf("bench: %-8s %dx%d, %zu pixels (%.1f%% mask): peak RSS %.1f MiB = %.2f x (the masked "
+	       "samples + two frames, %.1f MiB as 16-bit); %.1f MiB above an idle child (%.1f MiB) = %.2f x\n",
+	       label, w, h, on, 100.0 * (double)on / (double)npix, (double)rss / 1024.0,
 	       (double)rss * 1024.0 / need, need / 1048576.0, (double)(rss - base) / 1024.0,
 	       (double)base / 1024.0, (double)(rss - base) * 1024.0 / need);
+	if (start_kib > 0)
+		printf("bench: %-8s %.1f MiB above the start-up (%.1f MiB: the same fit of a 64x48 set) = %.2f x; "
+		       "%.1f MiB above the same frames with a 1-pixel mask (%.1f MiB) = %.2f x\n",
+		       label, (double)(rss - start_kib) / 1024.0, (double)start_kib / 1024.0,
+		       (double)(rss - start_kib) * 1024.0 / need, (double)(rss - rss1) / 1024.0,
+		       (double)rss1 / 1024.0, (double)(rss - rss1) * 1024.0 / need);
 	return 0;
+}
+
+/* conf's bench at another resolution (same geometry: the focal length in
+ * pixels scales with the width), rendered into dir/set. */
+struct scaled_args {
+	const char *conf, *dir;
+	int w, h;
+};
+
+static int render_scaled_child(void *p)
+{
+	struct scaled_args *a = p;
+	struct facet_config *cfg = load_cfg(a->conf);
+	struct facet_render_opts ro;
+	struct facet_err err = { "" };
+	char set[4300];
+
+	if (!cfg || snprintf(set, sizeof(set), "%s/set", a->dir) < 0)
+		return 1;
+	double k = (double)a->w / cfg->camera.width;
+	cfg->camera.fx *= k;
+	cfg->camera.fy *= k;
+	cfg->camera.width = a->w;
+	cfg->camera.height = a->h;
+	cfg->camera.cx = (a->w - 1) / 2.0;
+	cfg->camera.cy = (a->h - 1) / 2.0;
+	facet_render_opts_defaults(&ro);
+	ro.sigma_deg = 6;
+	ro.kd = 400000;
+	ro.ks = 8000000;
+	ro.noise = true;
+	ro.ambient_dn = 40;
+	ro.seed = 11;
+	facet_rmtree(set);
+	if (facet_render_frameset(cfg, set, &ro, &err) < 0) {
+		fprintf(stderr, "bench: render %dx%d: %s\n", a->w, a->h, err.msg);
+		return 1;
+	}
+	facet_config_free(cfg);
+	return 0;
+}
+
+/* Renders dir/set unless a set of that size is already there (the 5 Mpx
+ * render takes a while: kept and reused); *n_frames gets its frames. */
+static int scaled_set(const char *conf, const char *dir, int w, int h, size_t *n_frames)
+{
+	struct scaled_args a = { conf, dir, w, h };
+	struct facet_frameset *fs = NULL;
+	struct facet_err err = { "" };
+	char set[4300];
+
+	if (snprintf(set, sizeof(set), "%s/set", dir) < 0)
+		return -1;
+	mkdir(dir, 0755);
+	if (facet_frameset_read(set, &fs, &err) == 0 && fs->width == w && fs->height == h) {
+		*n_frames = fs->n_frames;
+		facet_frameset_free(fs);
+		return 0;
+	}
+	facet_frameset_free(fs);
+	fs = NULL;
+	double t0 = (double)facet_mono_ns();
+	if (run_child(render_scaled_child, &a, NULL) < 0 || facet_frameset_read(set, &fs, &err) < 0)
+		return -1;
+	if ((size_t)w * (size_t)h > 1000000)
+		printf("bench: rendered the %dx%d set once in %.0f s (kept in %s)\n", w, h,
+		       1e-9 * ((double)facet_mono_ns() - t0), dir);
+	*n_frames = fs->n_frames;
+	facet_frameset_free(fs);
+	return 0;
+}
+
+/* The 5 Mpx masked case, where the data and not the libraries dominate. */
+static int bench_masked_big(const char *conf, const char *work)
+{
+	char tiny[4200], big[4200], tiny_set[4300], big_set[4300], tiny_conf[4400], big_conf[4400],
+		out[4300];
+	size_t n_tiny, n_big;
+
+	if (snprintf(tiny, sizeof(tiny), "%s/tiny", work) < 0 ||
+	    snprintf(big, sizeof(big), "%s/big", work) < 0)
+		return -1;
+	if (scaled_set(conf, tiny, 64, 48, &n_tiny) < 0 || scaled_set(conf, big, 2448, 2048, &n_big) < 0)
+		return -1;
+	snprintf(tiny_set, sizeof(tiny_set), "%s/set", tiny);
+	snprintf(big_set, sizeof(big_set), "%s/set", big);
+	snprintf(tiny_conf, sizeof(tiny_conf), "%s/facet.conf", tiny_set);
+	snprintf(big_conf, sizeof(big_conf), "%s/facet.conf", big_set);
+	snprintf(out, sizeof(out), "%s/out", tiny);
+	long start = masked_fit_rss(tiny_conf, tiny_set, out, NULL);
+	if (start < 0)
+		return -1;
+	return bench_masked("masked5M", big_conf, big_set, big, 2448, 2048, n_big, start);
 }
 
 int main(int argc, char **argv)
@@ -346,7 +481,8 @@ int main(int argc, char **argv)
 		fprintf(stderr, "bench: fit failed\n");
 		return 1;
 	}
-	if (bench_masked(argv[1], set, argv[2], w, h, n_frames) < 0) {
+	if (bench_masked("masked", argv[1], set, argv[2], w, h, n_frames, 0) < 0 ||
+	    bench_masked_big(argv[1], argv[2]) < 0) {
 		fprintf(stderr, "bench: masked fit failed\n");
 		return 1;
 	}

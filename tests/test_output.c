@@ -103,6 +103,40 @@ static void test_stats_random(void **state)
 	free(sorted);
 }
 
+/* numpy's linear interpolation at q, read off a sorted copy. */
+static double sorted_percentile(const float *sorted, size_t n, double q)
+{
+	double pos = q * (double)(n - 1);
+	size_t k = (size_t)pos;
+	double f = pos - (double)k, v = sorted[k];
+	return f <= 0 || k + 1 >= n ? v : v + f * ((double)sorted[k + 1] - v);
+}
+
+/* Every size from 1 to 300 (tiny sets where p05 or p95 share the median's
+ * position, interpolated positions, heavy ties): the three percentiles,
+ * found by one median selection and two searches on either side of it,
+ * equal those of a sorted copy exactly. */
+static void test_stats_every_size(void **state)
+{
+	(void)state;
+	float v[300], sorted[300];
+	uint32_t rng = 11;
+	struct facet_stat s;
+
+	for (size_t n = 1; n <= 300; n++) {
+		for (size_t i = 0; i < n; i++) {
+			rng = rng * 1664525u + 1013904223u;
+			v[i] = (float)(rng >> 20) * (n % 3 == 0 ? 1.0f : 0.001f);   /* ties when n % 3 */
+			sorted[i] = v[i];
+		}
+		qsort(sorted, n, sizeof(float), cmpf);
+		facet_stat_compute(v, n, &s);
+		assert_true(s.median == sorted_percentile(sorted, n, 0.5));
+		assert_true(s.p05 == sorted_percentile(sorted, n, 0.05));
+		assert_true(s.p95 == sorted_percentile(sorted, n, 0.95));
+	}
+}
+
 /* beta_rms by direct numeric integration (Simpson), independent of model/. */
 static double beta_rms_numeric(double sigma)
 {
@@ -341,6 +375,7 @@ int main(void)
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_stats_known),
 		cmocka_unit_test(test_stats_random),
+		cmocka_unit_test(test_stats_every_size),
 		cmocka_unit_test(test_report),
 		cmocka_unit_test(test_report_edge_cases),
 	};
