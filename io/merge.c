@@ -17,6 +17,7 @@
 #include <stdbool.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <unistd.h>
 
 #include "io/image.h"
@@ -97,6 +98,27 @@ static int build_index(struct facet_merger *m, const uint8_t *mask)
 	return 0;
 }
 
+/* The signals: written once, front to back, a light at a time. On 2 MiB
+ * pages where the kernel offers them to who asks (transparent huge pages,
+ * "madvise"): filling the 15 MB of a 320x240 frame's 40 lights then takes
+ * a few page faults instead of one per 4 KiB, which cost a tenth of the
+ * CPU of such a fit. Only whole 2 MiB pages inside the array are asked
+ * for, so the resident size stays that of the bytes written. */
+static void *signal_alloc(size_t bytes)
+{
+	const size_t huge = (size_t)2 << 20;
+	void *p;
+
+	if (bytes < 2 * huge)
+		return malloc(bytes);
+	p = aligned_alloc(huge, (bytes + huge - 1) / huge * huge);
+#ifdef MADV_HUGEPAGE
+	if (p)
+		madvise(p, bytes / huge * huge, MADV_HUGEPAGE);
+#endif
+	return p;
+}
+
 static int merger_alloc(struct facet_merger *m)
 {
 	size_t n = m->n ? m->n : 1, total = (size_t)m->cfg->n_lights * n;
@@ -109,8 +131,8 @@ static int merger_alloc(struct facet_merger *m)
 			return -ENOMEM;
 	}
 	m->done = calloc((size_t)m->cfg->n_lights, 1);
-	s->S = malloc(total * sizeof(float));
-	s->used = malloc(total);
+	s->S = signal_alloc(total * sizeof(float));
+	s->used = signal_alloc(total);
 	return m->done && s->S && s->used ? 0 : -ENOMEM;
 }
 
@@ -251,32 +273,58 @@ static int check_image(const struct facet_merger *m, const struct facet_image *i
 	return check_u8(m, img->data, what, err);
 }
 
-/* The per-frame kernels, for float and 16-bit frames: stored pixel q of a
- * frame is px[pix[q]] (px[q] without an index), as the float the
- * full-frame merge uses. Everything is read into locals first (the build
- * has -fno-strict-aliasing: a byte store would otherwise reload them). */
+/* The per-frame kernels, for float, 16-bit and 8-bit frames: stored pixel
+ * q of a frame is px[pix[q]] (px[q] without a pixel list), as the float
+ * the full-frame merge uses. Everything is read into locals first (the
+ * build has -fno-strict-aliasing: a byte store would otherwise reload
+ * them). The loop body is instantiated for each combination of pixel list
+ * or not, dark means or black level, first frame or not (constants the
+ * compiler folds), so the full-frame loops vectorise. */
 #define DEFINE_KERNELS(T, SUFFIX)                                                                 \
+	static inline __attribute__((always_inline)) void dark_body_##SUFFIX(                     \
+		size_t n, const uint32_t *restrict pix, float *restrict d, const T *restrict px,  \
+		bool has_pix)                                                                     \
+	{                                                                                         \
+		for (size_t q = 0; q < n; q++)                                                    \
+			d[q] += (float)px[has_pix ? pix[q] : q];                                  \
+	}                                                                                         \
 	static void dark_##SUFFIX(const struct facet_merger *m, int e, const T *restrict px)   \
 	{                                                                                         \
-		const size_t n = m->n;                                                            \
-		const uint32_t *restrict pix = m->pix;                                            \
-		float *restrict d = m->dark[e];                                                   \
-		for (size_t q = 0; q < n; q++)                                                    \
-			d[q] += (float)px[pix ? pix[q] : q];                                      \
+		if (m->pix)                                                                       \
+			dark_body_##SUFFIX(m->n, m->pix, m->dark[e], px, true);                   \
+		else                                                                              \
+			dark_body_##SUFFIX(m->n, NULL, m->dark[e], px, false);                    \
+	}                                                                                         \
+	static inline __attribute__((always_inline)) void lit_body_##SUFFIX(                      \
+		size_t n, const uint32_t *restrict pix, const float *restrict dk, float black,    \
+		float sat, float *restrict es, uint8_t *restrict et, const T *restrict px,        \
+		bool has_pix, bool has_dark, bool first)                                          \
+	{                                                                                         \
+		for (size_t q = 0; q < n; q++) {                                                  \
+			float v = (float)px[has_pix ? pix[q] : q];                                \
+			float d = v - (has_dark ? dk[q] : black);                                 \
+			es[q] = first ? d : es[q] + d;                                            \
+			et[q] = (uint8_t)((first ? 0 : et[q]) | (v >= sat));                      \
+		}                                                                                 \
 	}                                                                                         \
 	static void lit_##SUFFIX(const struct facet_merger *m, int e, int k, const T *restrict px) \
 	{                                                                                         \
 		const size_t n = m->n;                                                            \
-		const uint32_t *restrict pix = m->pix;                                            \
-		const float *restrict dk = m->dark[e];                                            \
+		const uint32_t *pix = m->pix;                                                     \
+		const float *dk = m->dark[e];                                                     \
 		const float black = (float)m->cfg->camera.black_level, sat = (float)m->saturation; \
-		float *restrict es = m->esum[e];                                                  \
-		uint8_t *restrict et = m->esat[e];                                                \
-		for (size_t q = 0; q < n; q++) {                                                  \
-			float v = (float)px[pix ? pix[q] : q];                                    \
-			float d = v - (dk ? dk[q] : black);                                       \
-			es[q] = k ? es[q] + d : d;                                                \
-			et[q] = (uint8_t)((k ? et[q] : 0) | (v >= sat));                          \
+		float *es = m->esum[e];                                                           \
+		uint8_t *et = m->esat[e];                                                         \
+		const int variant = (pix ? 4 : 0) | (dk ? 2 : 0) | (k == 0);                     \
+		switch (variant) {                                                                \
+		case 0: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, false, false, false); break; \
+		case 1: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, false, false, true); break; \
+		case 2: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, false, true, false); break; \
+		case 3: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, false, true, true); break; \
+		case 4: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, true, false, false); break; \
+		case 5: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, true, false, true); break; \
+		case 6: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, true, true, false); break; \
+		default: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, true, true, true); break; \
 		}                                                                                 \
 	}
 
