@@ -42,7 +42,9 @@ struct facet_signals;
 /* The fit and outputs of signals already merged (facet_merger_finish),
  * for the daemon's measurement path: sig is taken (freed once the fit is
  * done, before the outputs are written); mask as facet_pixel_mask_load
- * gives it; frameset = the kept frame set for report.json, or NULL. */
+ * gives it, or NULL: the pixels the signals store (a masked merge stores
+ * exactly its mask's); frameset = the kept frame set for report.json, or
+ * NULL. */
 int facet_pipeline_fit_signals(struct facet_signals *sig, const uint8_t *mask,
 			       const struct facet_config *cfg, const char *frameset,
 			       const char *out_dir, const struct facet_pipeline_opts *opts,

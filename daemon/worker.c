@@ -237,6 +237,10 @@ static int measure_into(struct facetd_worker *w, const char *sample, struct face
 	if (r == 0)
 		r = facet_merger_new(cfg, "recording", cc->width, cc->height, cc->bit_depth, mask,
 				     &merger, err);
+	/* The merger keeps the list of the mask's pixels and the signals store
+	 * exactly those: the frame-sized mask is not held while recording. */
+	free(mask);
+	mask = NULL;
 	if (r < 0)
 		goto out;
 	r = facet_rig_record_merged(w->rig, merger, kept, &hooks, &counters, err);
@@ -249,7 +253,7 @@ static int measure_into(struct facetd_worker *w, const char *sample, struct face
 		goto out;
 	if (facet_acq_counters_json(&counters, acq_json, sizeof(acq_json)) == 0)
 		opts.acquisition_json = acq_json;
-	r = facet_pipeline_fit_signals(sig, mask, cfg, kept, tmp->path, &opts, started, 0.0,
+	r = facet_pipeline_fit_signals(sig, NULL, cfg, kept, tmp->path, &opts, started, 0.0,
 				       &res->summary, err);
 	sig = NULL;     /* taken */
 	if (r == 0 && atomic_load(&w->abort_flag))
@@ -261,7 +265,6 @@ static int measure_into(struct facetd_worker *w, const char *sample, struct face
 out:
 	facet_signals_free(sig);
 	facet_merger_free(merger);
-	free(mask);
 	return r;
 }
 

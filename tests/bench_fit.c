@@ -312,9 +312,8 @@ static long masked_fit_rss(const char *conf, const char *set, const char *out, c
 	return n == (ssize_t)sizeof(sum) ? rss : -1;
 }
 
-/* label: "masked" (640x480) or "masked5M". start_kib: the start-up RSS
- * (the same pipeline on a 64x48 set: every library page a fit touches,
- * next to no data), or 0: an idle child only. */
+/* label: "masked" (640x480) or "masked5M"; start_kib: the start-up RSS
+ * (startup_rss). */
 static int bench_masked(const char *label, const char *conf, const char *set, const char *work,
 			int w, int h, size_t n_frames, long start_kib)
 {
@@ -328,7 +327,7 @@ static int bench_masked(const char *label, const char *conf, const char *set, co
 	if (!(on = write_disc_mask(mask, w, h, 0.05)) || !write_disc_mask(mask1, w, h, 0))
 		return -1;
 	long base = run_child(idle_thunk, NULL, NULL), rss = masked_fit_rss(conf, set, out, mask);
-	long rss1 = start_kib > 0 ? masked_fit_rss(conf, set, out, mask1) : 0;
+	long rss1 = masked_fit_rss(conf, set, out, mask1);
 	if (rss < 0 || rss1 < 0 || base < 0)
 		return -1;
 	double need = (double)(n_frames * on * 2 + 2 * npix * 2);
@@ -337,12 +336,11 @@ static int bench_masked(const char *label, const char *conf, const char *set, co
 	       label, w, h, on, 100.0 * (double)on / (double)npix, (double)rss / 1024.0,
 	       (double)rss * 1024.0 / need, need / 1048576.0, (double)(rss - base) / 1024.0,
 	       (double)base / 1024.0, (double)(rss - base) * 1024.0 / need);
-	if (start_kib > 0)
-		printf("bench: %-8s %.1f MiB above the start-up (%.1f MiB: the same fit of a 64x48 set) = %.2f x; "
-		       "%.1f MiB above the same frames with a 1-pixel mask (%.1f MiB) = %.2f x\n",
-		       label, (double)(rss - start_kib) / 1024.0, (double)start_kib / 1024.0,
-		       (double)(rss - start_kib) * 1024.0 / need, (double)(rss - rss1) / 1024.0,
-		       (double)rss1 / 1024.0, (double)(rss - rss1) * 1024.0 / need);
+	printf("bench: %-8s %.1f MiB above the start-up (%.1f MiB: the same fit of a 64x48 set) = %.2f x; "
+	       "%.1f MiB above the same frames with a 1-pixel mask (%.1f MiB) = %.2f x\n",
+	       label, (double)(rss - start_kib) / 1024.0, (double)start_kib / 1024.0,
+	       (double)(rss - start_kib) * 1024.0 / need, (double)(rss - rss1) / 1024.0,
+	       (double)rss1 / 1024.0, (double)(rss - rss1) * 1024.0 / need);
 	return 0;
 }
 
@@ -416,27 +414,32 @@ static int scaled_set(const char *conf, const char *dir, int w, int h, size_t *n
 	return 0;
 }
 
-/* The 5 Mpx masked case, where the data and not the libraries dominate. */
-static int bench_masked_big(const char *conf, const char *work)
+/* The start-up RSS: the same pipeline on a 64x48 set of the bench (every
+ * library page a fit touches, next to no data); -1 on failure. */
+static long startup_rss(const char *conf, const char *work)
 {
-	char tiny[4200], big[4200], tiny_set[4300], big_set[4300], tiny_conf[4400], big_conf[4400],
-		out[4300];
-	size_t n_tiny, n_big;
+	char tiny[4200], set[4300], tconf[4400], out[4300];
+	size_t n;
 
-	if (snprintf(tiny, sizeof(tiny), "%s/tiny", work) < 0 ||
-	    snprintf(big, sizeof(big), "%s/big", work) < 0)
+	if (snprintf(tiny, sizeof(tiny), "%s/tiny", work) < 0 || scaled_set(conf, tiny, 64, 48, &n) < 0)
 		return -1;
-	if (scaled_set(conf, tiny, 64, 48, &n_tiny) < 0 || scaled_set(conf, big, 2448, 2048, &n_big) < 0)
-		return -1;
-	snprintf(tiny_set, sizeof(tiny_set), "%s/set", tiny);
-	snprintf(big_set, sizeof(big_set), "%s/set", big);
-	snprintf(tiny_conf, sizeof(tiny_conf), "%s/facet.conf", tiny_set);
-	snprintf(big_conf, sizeof(big_conf), "%s/facet.conf", big_set);
+	snprintf(set, sizeof(set), "%s/set", tiny);
+	snprintf(tconf, sizeof(tconf), "%s/facet.conf", set);
 	snprintf(out, sizeof(out), "%s/out", tiny);
-	long start = masked_fit_rss(tiny_conf, tiny_set, out, NULL);
-	if (start < 0)
+	return masked_fit_rss(tconf, set, out, NULL);
+}
+
+/* The 5 Mpx masked case, where the data and not the libraries dominate. */
+static int bench_masked_big(const char *conf, const char *work, long start)
+{
+	char big[4200], set[4300], bconf[4400];
+	size_t n;
+
+	if (snprintf(big, sizeof(big), "%s/big", work) < 0 || scaled_set(conf, big, 2448, 2048, &n) < 0)
 		return -1;
-	return bench_masked("masked5M", big_conf, big_set, big, 2448, 2048, n_big, start);
+	snprintf(set, sizeof(set), "%s/set", big);
+	snprintf(bconf, sizeof(bconf), "%s/facet.conf", set);
+	return bench_masked("masked5M", bconf, set, big, 2448, 2048, n, start);
 }
 
 int main(int argc, char **argv)
@@ -481,8 +484,9 @@ int main(int argc, char **argv)
 		fprintf(stderr, "bench: fit failed\n");
 		return 1;
 	}
-	if (bench_masked("masked", argv[1], set, argv[2], w, h, n_frames, 0) < 0 ||
-	    bench_masked_big(argv[1], argv[2]) < 0) {
+	long start = startup_rss(argv[1], argv[2]);
+	if (start < 0 || bench_masked("masked", argv[1], set, argv[2], w, h, n_frames, start) < 0 ||
+	    bench_masked_big(argv[1], argv[2], start) < 0) {
 		fprintf(stderr, "bench: masked fit failed\n");
 		return 1;
 	}
