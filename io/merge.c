@@ -228,40 +228,28 @@ static int check_f32(const struct facet_merger *m, const float *restrict px, con
 	return 0;
 }
 
-static int check_u16(const struct facet_merger *m, const uint16_t *restrict px, const char *what,
-		     struct facet_err *err)
-{
-	const size_t n = m->npix;
-	const uint16_t max = (uint16_t)m->maxdn;
-	size_t bad = 0;
+/* Integer frames: a sample above the bit depth's maximum is an error (an
+ * 8-bit sample never is at 8 bits or more). */
+#define DEFINE_CHECK(T, SUFFIX)                                                                   \
+	static int check_##SUFFIX(const struct facet_merger *m, const T *restrict px,             \
+				  const char *what, struct facet_err *err)                       \
+	{                                                                                         \
+		const size_t n = m->npix;                                                         \
+		const double top = (double)(T)~(T)0;                                              \
+		const T max = (T)(m->maxdn < top ? m->maxdn : top);                               \
+		size_t bad = 0;                                                                   \
+		if (m->maxdn >= top)                                                              \
+			return 0;                                                                 \
+		for (size_t p = 0; p < n; p++)                                                    \
+			bad += px[p] > max;                                                       \
+		for (size_t p = 0; bad && p < n; p++)                                             \
+			if (px[p] > max)                                                          \
+				return range_error(m, px[p], p, what, err);                       \
+		return 0;                                                                         \
+	}
 
-	for (size_t p = 0; p < n; p++)
-		bad += px[p] > max;
-	for (size_t p = 0; bad && p < n; p++)
-		if (px[p] > max)
-			return range_error(m, px[p], p, what, err);
-	return 0;
-}
-
-/* Every DN of a decoded frame within the bit depth (8-bit samples always
- * are: the bit depth of a frame set is at least its files' depth, or the
- * sample is above it and checked). */
-static int check_u8(const struct facet_merger *m, const uint8_t *restrict px, const char *what,
-		    struct facet_err *err)
-{
-	const size_t n = m->npix;
-	const uint8_t max = m->maxdn >= 255 ? 255 : (uint8_t)m->maxdn;
-	size_t bad = 0;
-
-	if (max == 255)
-		return 0;
-	for (size_t p = 0; p < n; p++)
-		bad += px[p] > max;
-	for (size_t p = 0; bad && p < n; p++)
-		if (px[p] > max)
-			return range_error(m, px[p], p, what, err);
-	return 0;
-}
+DEFINE_CHECK(uint16_t, u16)
+DEFINE_CHECK(uint8_t, u8)
 
 static int check_image(const struct facet_merger *m, const struct facet_image *img,
 		       const char *what, struct facet_err *err)

@@ -61,6 +61,17 @@ static struct facet_config *load_cfg(const char *path)
 	return cfg;
 }
 
+/* The bench's surface and noise: k_d, k_s, shot + read noise, ambient. */
+static void bench_render_opts(struct facet_render_opts *ro, uint64_t seed)
+{
+	facet_render_opts_defaults(ro);
+	ro->kd = 400000;
+	ro->ks = 8000000;
+	ro->noise = true;
+	ro->ambient_dn = 40;
+	ro->seed = seed;
+}
+
 static int render_child(const char *conf, const char *set)
 {
 	struct facet_config *cfg = load_cfg(conf);
@@ -69,14 +80,9 @@ static int render_child(const char *conf, const char *set)
 	static const double regions[] = { 3, 6, 10, 16 };
 	if (!cfg)
 		return 1;
-	facet_render_opts_defaults(&ro);
+	bench_render_opts(&ro, 7);
 	ro.region_sigma_deg = regions;
 	ro.n_regions = 4;
-	ro.kd = 400000;
-	ro.ks = 8000000;
-	ro.noise = true;
-	ro.ambient_dn = 40;
-	ro.seed = 7;
 	ro.write_truth = true;
 	if (facet_render_frameset(cfg, set, &ro, &err) < 0) {
 		fprintf(stderr, "bench: render: %s\n", err.msg);
@@ -368,13 +374,8 @@ static int render_scaled_child(void *p)
 	cfg->camera.height = a->h;
 	cfg->camera.cx = (a->w - 1) / 2.0;
 	cfg->camera.cy = (a->h - 1) / 2.0;
-	facet_render_opts_defaults(&ro);
+	bench_render_opts(&ro, 11);
 	ro.sigma_deg = 6;
-	ro.kd = 400000;
-	ro.ks = 8000000;
-	ro.noise = true;
-	ro.ambient_dn = 40;
-	ro.seed = 11;
 	facet_rmtree(set);
 	if (facet_render_frameset(cfg, set, &ro, &err) < 0) {
 		fprintf(stderr, "bench: render %dx%d: %s\n", a->w, a->h, err.msg);

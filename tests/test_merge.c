@@ -216,6 +216,67 @@ static void expect_merge_error(const char *dir, const struct facet_config *cfg, 
 	facet_frameset_free(fs);
 }
 
+/* 8-bit frames are merged as they are decoded (one byte a sample, no
+ * conversion): by hand, darks 10 and 20, one frame per exposure:
+ *   p0: ((110 - 10) + (220 - 20)) / (0.001 + 0.004) = 60000, both exposures
+ *   p1: 4000 us at 255 >= saturation 250, dropped: (60 - 10) / 0.001 = 50000
+ * and masked = full; at bit_depth 6 a sample of 100 is refused. */
+static void test_8bit_frames(void **state)
+{
+	(void)state;
+	static const uint16_t dk1[2] = { 10, 10 }, dk2[2] = { 20, 20 };
+	static const uint16_t l1[2] = { 110, 60 }, l2[2] = { 220, 255 };
+	static const uint8_t mask[2] = { 0, 1 };
+	struct facet_config *cfg = mkcfg(2, 1, 1, 1, true);
+	struct facet_frameset_writer *w;
+	struct facet_frameset *fs;
+	struct facet_signals *s, *sm;
+	struct facet_err err = { "" };
+	const char *dir = tpath("eight", NULL);
+
+	cfg->camera.bit_depth = 8;
+	cfg->camera.saturation = 250;
+	assert_int_equal(facet_frameset_writer_new(dir, 2, 1, 8, &w, &err), 0);
+	add(w, NULL, 1000, dk1);
+	add(w, NULL, 4000, dk2);
+	add(w, "L1", 1000, l1);
+	add(w, "L1", 4000, l2);
+	assert_int_equal(facet_frameset_writer_finish(w, &err), 0);
+	facet_frameset_writer_free(w);
+	s = merge_dir(dir, cfg);
+	assert_rel(s->S[0], 60000);
+	assert_rel(s->S[1], 50000);
+	assert_int_equal(s->used[0], 3);
+	assert_int_equal(s->used[1], 1);
+	assert_int_equal(facet_frameset_read(dir, &fs, &err), 0);
+	assert_int_equal(facet_merge_frameset_masked(fs, cfg, mask, &sm, NULL, NULL, &err), 0);
+	assert_int_equal(sm->stride, 1);
+	assert_int_equal(sm->pix[0], 1);
+	assert_memory_equal(&sm->S[0], &s->S[1], sizeof(float));
+	assert_int_equal(sm->used[0], 1);
+	facet_signals_free(sm);
+	facet_signals_free(s);
+	facet_frameset_free(fs);
+
+	/* The same files as a 6-bit set: 110 is above 63. */
+	cfg->camera.bit_depth = 6;
+	cfg->camera.saturation = 0;
+	dir = tpath("six", NULL);
+	static const uint16_t z[2] = { 1, 1 };
+	assert_int_equal(facet_frameset_writer_new(dir, 2, 1, 6, &w, &err), 0);
+	add(w, NULL, 1000, z);
+	add(w, NULL, 4000, z);
+	add(w, "L1", 1000, z);
+	add(w, "L1", 4000, z);
+	assert_int_equal(facet_frameset_writer_finish(w, &err), 0);
+	facet_frameset_writer_free(w);
+	uint8_t hot[2] = { 1, 100 };
+	struct facet_image img = { .width = 2, .height = 1, .channels = 1, .type = FACET_SAMPLE_U8, .data = hot };
+	assert_int_equal(facet_image_write_png(tpath("six", "L1-e4000-0.png"), &img, &err), 0);
+	expect_merge_error(dir, cfg, "six/L1-e4000-0.png: DN 100 at (1, 0) outside 0..63 (bit_depth 6)");
+	freecfg(cfg);
+}
+
 static void test_merge_errors(void **state)
 {
 	(void)state;
@@ -579,6 +640,7 @@ int main(void)
 		cmocka_unit_test(test_dark_saturation_hdr),
 		cmocka_unit_test(test_black_level_single_frame),
 		cmocka_unit_test(test_other_formats),
+		cmocka_unit_test(test_8bit_frames),
 		cmocka_unit_test(test_merge_errors),
 		cmocka_unit_test(test_progress_and_cancel),
 		cmocka_unit_test(test_pixel_mask),
