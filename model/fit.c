@@ -265,9 +265,9 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 		     residual_rel(n, s, pr.kd, pr.q), v.dof > 0 ? pr.chi2 / v.dof : NAN);
 }
 
-/* Stored pixels i0..i1 of the maps (frame pixel maps->pix[i], or i). The
- * signals are read through job->sig, a view whose column i is stored
- * pixel i (model/fit.c facet_fit_run). */
+/* Stored pixels [i0, i1) of the maps (frame pixel maps->pix[i], or i).
+ * The signals are read through job->sig, a view whose column i is stored
+ * pixel i (facet_fit_run). */
 FACET_FIT_CLONES
 static void fit_rows(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,
 		     int *usable_acc, size_t *counts)
@@ -279,7 +279,7 @@ static void fit_rows(struct fit_job *job, struct scratch *s, size_t i0, size_t i
 	int flags[FACET_FIT_MAX_LIGHTS];
 
 	for (size_t i = i0; i < i1; i++) {
-		{
+		{	/* stored pixel i */
 			size_t pix = maps->pix ? maps->pix[i] : i, x = pix % width, y = pix / width;
 			struct pixel_out o;
 			struct facet_pixel_geom g;
