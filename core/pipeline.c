@@ -58,20 +58,22 @@ static int load_frameset_config(const char *frameset_dir, struct facet_config **
 	return r;
 }
 
-/* The summary carries the same statistics as report.json: one routine. */
-static void summarise(const struct facet_fit_maps *m, struct facet_pipeline_summary *s)
+/* The summary carries the same statistics as report.json: one routine,
+ * run once (st goes on to report.json). Returns its result. */
+static int summarise(const struct facet_fit_maps *m, struct facet_pipeline_summary *s,
+		     struct facet_fit_stats *st)
 {
-	struct facet_fit_stats st;
+	int r = facet_fit_stats_compute(m, st);
 
-	facet_fit_stats_compute(m, &st);
 	s->pixels = m->n_pixels;
 	s->fitted = m->n_fitted;
 	s->sigma_defined = m->n_sigma_defined;
-	s->sigma_deg = st.sigma_deg;
-	s->sdq = st.sdq;
-	s->kd = st.kd;
-	s->ks = st.ks;
-	s->residual_rel = st.residual_rel;
+	s->sigma_deg = st->sigma_deg;
+	s->sdq = st->sdq;
+	s->kd = st->kd;
+	s->ks = st->ks;
+	s->residual_rel = st->residual_rel;
+	return r;
 }
 
 /* Warnings that a metrologist should see in report.json; each says what
@@ -157,7 +159,8 @@ static int fit_and_write(struct facet_signals *sig, const uint8_t *mask,
 		goto out;
 	}
 	t2 = 1e-9 * (double)facet_mono_ns();
-	summarise(maps, summary);
+	struct facet_fit_stats stats;
+	int stats_ok = summarise(maps, summary, &stats) == 0;
 	summary->merge_seconds = merge_s;
 	summary->fit_seconds = t2 - t1;
 
@@ -175,6 +178,7 @@ static int fit_and_write(struct facet_signals *sig, const uint8_t *mask,
 		.camera = opts->camera,
 		.warnings = warn_ptr,
 		.n_warnings = nw,
+		.stats = stats_ok ? &stats : NULL,
 	};
 	pc->stage = "write";
 	if (progress_bridge(0, 1, pc)) {

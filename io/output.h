@@ -25,6 +25,9 @@ struct facet_report_info {
 	const char *acquisition_json;  /* a JSON object text, inserted as "acquisition" */
 	const char *const *warnings;
 	size_t n_warnings;
+	/* facet_fit_stats_compute() of the maps when the caller has them
+	 * already (the pipeline's summary), else NULL: computed here. */
+	const struct facet_fit_stats *stats;
 };
 
 /* Statistics over finite values (NaN skipped); n = 0 gives NaNs. */
