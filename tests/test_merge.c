@@ -216,6 +216,23 @@ static void expect_merge_error(const char *dir, const struct facet_config *cfg, 
 	facet_frameset_free(fs);
 }
 
+/* A 2x1 set at bit_depth bits: one dark and one lit frame of L1 at 1000
+ * and at 4000 us. */
+static void write_2x1(const char *dir, int bits, const uint16_t *dk1, const uint16_t *dk2,
+		      const uint16_t *l1, const uint16_t *l2)
+{
+	struct facet_frameset_writer *w;
+	struct facet_err err = { "" };
+
+	assert_int_equal(facet_frameset_writer_new(dir, 2, 1, bits, &w, &err), 0);
+	add(w, NULL, 1000, dk1);
+	add(w, NULL, 4000, dk2);
+	add(w, "L1", 1000, l1);
+	add(w, "L1", 4000, l2);
+	assert_int_equal(facet_frameset_writer_finish(w, &err), 0);
+	facet_frameset_writer_free(w);
+}
+
 /* 8-bit frames are merged as they are decoded (one byte a sample, no
  * conversion): by hand, darks 10 and 20, one frame per exposure:
  *   p0: ((110 - 10) + (220 - 20)) / (0.001 + 0.004) = 60000, both exposures
@@ -228,7 +245,6 @@ static void test_8bit_frames(void **state)
 	static const uint16_t l1[2] = { 110, 60 }, l2[2] = { 220, 255 };
 	static const uint8_t mask[2] = { 0, 1 };
 	struct facet_config *cfg = mkcfg(2, 1, 1, 1, true);
-	struct facet_frameset_writer *w;
 	struct facet_frameset *fs;
 	struct facet_signals *s, *sm;
 	struct facet_err err = { "" };
@@ -236,13 +252,7 @@ static void test_8bit_frames(void **state)
 
 	cfg->camera.bit_depth = 8;
 	cfg->camera.saturation = 250;
-	assert_int_equal(facet_frameset_writer_new(dir, 2, 1, 8, &w, &err), 0);
-	add(w, NULL, 1000, dk1);
-	add(w, NULL, 4000, dk2);
-	add(w, "L1", 1000, l1);
-	add(w, "L1", 4000, l2);
-	assert_int_equal(facet_frameset_writer_finish(w, &err), 0);
-	facet_frameset_writer_free(w);
+	write_2x1(dir, 8, dk1, dk2, l1, l2);
 	s = merge_dir(dir, cfg);
 	assert_rel(s->S[0], 60000);
 	assert_rel(s->S[1], 50000);
@@ -263,13 +273,7 @@ static void test_8bit_frames(void **state)
 	cfg->camera.saturation = 0;
 	dir = tpath("six", NULL);
 	static const uint16_t z[2] = { 1, 1 };
-	assert_int_equal(facet_frameset_writer_new(dir, 2, 1, 6, &w, &err), 0);
-	add(w, NULL, 1000, z);
-	add(w, NULL, 4000, z);
-	add(w, "L1", 1000, z);
-	add(w, "L1", 4000, z);
-	assert_int_equal(facet_frameset_writer_finish(w, &err), 0);
-	facet_frameset_writer_free(w);
+	write_2x1(dir, 6, z, z, z, z);
 	uint8_t hot[2] = { 1, 100 };
 	struct facet_image img = { .width = 2, .height = 1, .channels = 1, .type = FACET_SAMPLE_U8, .data = hot };
 	assert_int_equal(facet_image_write_png(tpath("six", "L1-e4000-0.png"), &img, &err), 0);
