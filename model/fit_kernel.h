@@ -74,6 +74,35 @@ FK_INLINE double fk_acos(double x)
 	return x < 0 ? 3.141592653589793 - r : r;
 }
 
+/* acos(x) for x in [-1, 1], the same reductions as fk_acos() with fdlibm's
+ * rational approximation of asin on [0, 0.5] (asin z = z + z R(z^2),
+ * R = P5/Q4) instead of the series: two short Horner chains and one
+ * division, so about a third of the latency. |error| < 6e-16 rad, and
+ * relative near x = 1 (tests/test_fit.c). */
+FK_INLINE double fk_acos_rat(double x)
+{
+	double ax = x < 0 ? -x : x;
+	double big = ax >= 0.5 ? 1.0 : 0.0;
+	double zz = 0.5 * (1.0 - ax);
+	double z = big != 0.0 ? sqrt(zz > 0 ? zz : 0.0) : ax;
+	double z2 = big != 0.0 ? zz : ax * ax;
+	double p = z2 * (1.66666666666666657415e-01 +
+		   z2 * (-3.25565818622400915405e-01 +
+		   z2 * (2.01212532134862925881e-01 +
+		   z2 * (-4.00555345006794114027e-02 +
+		   z2 * (7.91534994289814532176e-04 +
+		   z2 * 3.47933107596021167570e-05)))));
+	double q = 1.0 + z2 * (-2.40339491173441421878e+00 +
+			 z2 * (2.02094576023350569471e+00 +
+			 z2 * (-6.88283971605453293030e-01 +
+			 z2 * 7.70381505559019352791e-02)));
+	double as = z + z * (p / q);               /* asin(z) */
+	double r_big = 2.0 * as;                   /* acos(ax), ax >= 0.5 */
+	double r_mid = 1.5707963267948966 - as;    /* acos(ax), ax < 0.5 */
+	double r = big != 0.0 ? r_big : r_mid;
+	return x < 0 ? 3.141592653589793 - r : r;
+}
+
 /* Sums over samples for one value of t = 1/sigma^2, with E_j = B_j e_j:
  *   AE = sum w A E, EE = sum w E^2, SE = sum w S E,
  *   aAE = sum w a A E, aEE = sum w a E^2, aSE = sum w a S E

@@ -42,10 +42,10 @@ struct nfixed {
 };
 
 /* The model bases of one normal: A, B, a as model_bases() defines them,
- * and n.l, n.h for the Jacobian. */
+ * and n.l, n.h, alpha for the Jacobian. */
 struct nbases {
 	double A[NL] AL32, B[NL] AL32, a[NL] AL32;
-	double nl[NL] AL32, nh[NL] AL32;
+	double nl[NL] AL32, nh[NL] AL32, al[NL] AL32;
 	double n[3], nv;
 };
 
@@ -94,8 +94,9 @@ FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed
 		double g = nh * mn * f->two_vh[j];
 		g = g < 1.0 ? g : 1.0;
 		g = g > 0.0 ? g : 0.0;
-		double alpha = fk_acos(nh);
+		double alpha = fk_acos_rat(nh);
 		double lit = nl > 0 ? 1.0 : 0.0;
+		b->al[j] = alpha;
 		b->a[j] = 0.5 * alpha * alpha;
 		b->A[j] = lit * f->cE[j] * nl;
 		b->B[j] = lit * f->cEF[j] * g * inv_nv;
@@ -390,7 +391,7 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 		int on_v = (gv < 1) & (gv <= gl), on_l = !on_v & (gl < 1);
 		double dg0 = on_v ? hd0 * inh + vd0 : on_l ? hd0 * inh + ld0 * inl : 0.0;
 		double dg1 = on_v ? hd1 * inh + vd1 : on_l ? hd1 * inh + ld1 * inl : 0.0;
-		double alpha = sqrt(2 * b->a[j]), s2 = 1 - nh * nh;
+		double alpha = b->al[j], s2 = 1 - nh * nh;
 		double sa = sqrt(s2 > 0 ? s2 : 0.0);
 		double tr = t * (sa > 1e-12 ? alpha / sa : 1.0);
 		double sp = q * Be, kdE = kd * f->cE[j];

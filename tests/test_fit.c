@@ -52,6 +52,21 @@ static void test_acos_kernel(void **state)
 	assert_true(fk_acos(1.0) == 0.0);
 }
 
+static void test_acos_rat_kernel(void **state)
+{
+	(void)state;
+	double worst = 0;
+	for (double x = -1.0; x <= 1.0; x += 1.0 / 4096) {
+		double d = fabs(fk_acos_rat(x) - acos(x));
+		worst = d > worst ? d : worst;
+	}
+	for (double a = 1e-6; a < 0.5; a *= 1.1)
+		assert_true(fabs(fk_acos_rat(cos(a)) - acos(cos(a))) <= 1e-15 + 1e-12 * a);
+	assert_true(worst < 1e-15);
+	assert_true(fk_acos_rat(1.0) == 0.0);
+	assert_true(fabs(fk_acos_rat(-1.0) - M_PI) <= 1e-15);
+}
+
 static void test_fresnel_kernel_matches_model(void **state)
 {
 	(void)state;
@@ -423,6 +438,7 @@ int main(void)
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_exp_kernel),
 		cmocka_unit_test(test_acos_kernel),
+		cmocka_unit_test(test_acos_rat_kernel),
 		cmocka_unit_test(test_fresnel_kernel_matches_model),
 		cmocka_unit_test(test_planar_noise_free),
 		cmocka_unit_test(test_standard_error_is_honest),
