@@ -138,86 +138,131 @@ static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 	t2[2] = n[0] * t1[1] - n[1] * t1[0];
 }
 
-/* The k-th smallest of x[0..m) (x is reordered), Hoare's selection. */
-static double select_kth(double *x, int m, int k)
+/* x[i] <-> x[j] where c, without a branch. */
+FK_INLINE void swap_if(double *x, int i, int j, int c)
+{
+	double a = x[i], b = x[j];
+	x[i] = c ? b : a;
+	x[j] = c ? a : b;
+}
+
+/* The k-th smallest of x[0..m) (x is reordered): quickselect around the
+ * median of three with branch-free partitions (the data decide each
+ * comparison, so a branch would be mispredicted half the time), first
+ * "< p", then "== p" in the rest, so every round removes the pivot's
+ * copies and the loop ends; insertion sort below 8 elements. */
+FK_INLINE double select_kth(double *x, int m, int k)
 {
 	int lo = 0, hi = m - 1;
-	while (lo < hi) {
-		double p = x[lo + (hi - lo) / 2];
-		int i = lo, j = hi;
-		while (i <= j) {
-			while (x[i] < p)
-				i++;
-			while (x[j] > p)
-				j--;
-			if (i <= j) {
-				double t = x[i];
-				x[i++] = x[j];
-				x[j--] = t;
-			}
+	while (hi - lo >= 8) {
+		int mid = lo + (hi - lo) / 2;
+		double a = x[lo], b = x[mid], c = x[hi];
+		double p = fmax(fmin(a, b), fmin(fmax(a, b), c));
+		int i = lo;
+		for (int j = lo; j <= hi; j++) {
+			int lt = x[j] < p;
+			swap_if(x, i, j, lt);
+			i += lt;
 		}
-		if (k <= j)
-			hi = j;
-		else if (k >= i)
-			lo = i;
-		else
-			break;
+		if (k < i) {
+			hi = i - 1;
+			continue;
+		}
+		int e = i;
+		for (int j = i; j <= hi; j++) {
+			int eq = x[j] == p;
+			swap_if(x, e, j, eq);
+			e += eq;
+		}
+		if (k < e)
+			return p;
+		lo = e;
+	}
+	for (int i = lo + 1; i <= hi; i++) {
+		double v = x[i];
+		int j = i - 1;
+		while (j >= lo && x[j] > v) {
+			x[j + 1] = x[j];
+			j--;
+		}
+		x[j + 1] = v;
 	}
 	return x[k];
 }
 
-/* Photometric stereo with trimming. */
-static int photometric_normal(int n, const struct scratch *s, double cam, double nout[3])
+/* A lane mask as 0.0 / 1.0. */
+FK_INLINE fk_v4d mask01(__typeof__((fk_v4d){ 0 } < (fk_v4d){ 0 }) m)
 {
-	unsigned char keep[NL];
-	double y[NL], res[NL], absres[NL];
-	double b[3] = { 0, 0, 1 };
-	int m = 0;
+	const fk_v4d one = { 1, 1, 1, 1 };
+	return (fk_v4d)(m & (__typeof__(m))one);
+}
 
-	for (int j = 0; j < n; j++) {
-		keep[j] = s->w[j] > 0 && s->S[j] > 0 && s->E[j] > 0;
-		y[j] = keep[j] ? s->S[j] / (cam * s->E[j]) : 0;
-		m += keep[j];
+/* Photometric stereo with trimming, in 4-lane loops over the padded
+ * samples (pads have w = 0 and are never kept). keep[] is 1.0 for the
+ * samples in the fit. */
+FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, double nout[3])
+{
+	const int n4 = (n + 3) & ~3;
+	const fk_v4d zero = { 0 };
+	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL];
+	double b[3] = { 0, 0, 1 };
+	fk_v4d cnt = { 0 };
+
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d S4 = fk_load(s->S + j), E4 = fk_load(s->E + j);
+		__typeof__(zero < zero) k = (fk_load(s->w + j) > zero) & (S4 > zero) & (E4 > zero);
+		fk_v4d den = (fk_v4d)((k & (__typeof__(k))(cam * E4)) |
+				      (~k & (__typeof__(k))(zero + 1.0)));
+		fk_v4d k01 = mask01(k);
+		*(fk_v4d *)__builtin_assume_aligned(keep + j, 32) = k01;
+		*(fk_v4d *)__builtin_assume_aligned(y + j, 32) = k01 * (S4 / den);
+		cnt += k01;
 	}
+	int m = (int)fk_hsum(cnt);
 	for (int round = 0; round < 4; round++) {
-		double M[SPD_MAX][SPD_MAX] = { { 0 } }, r[3] = { 0 };
+		double M[SPD_MAX][SPD_MAX];
+		struct gram3 g = { 0 };
+		fk_v4d r0 = { 0 }, r1 = { 0 }, r2 = { 0 };
 		if (m < 3)
 			return -1;
-		for (int j = 0; j < n; j++) {
-			if (!keep[j])
-				continue;
-			const double l3[3] = { s->lx[j], s->ly[j], s->lz[j] };
-			for (int a = 0; a < 3; a++) {
-				r[a] += l3[a] * y[j];
-				for (int c = 0; c <= a; c++)
-					M[a][c] += l3[a] * l3[c];
-			}
+		for (int j = 0; j < n4; j += 4) {
+			fk_v4d k4 = fk_load(keep + j), ky = k4 * fk_load(y + j);
+			fk_v4d lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
+			gram3_add(&g, k4, lx, ly, lz);
+			r0 += ky * lx;
+			r1 += ky * ly;
+			r2 += ky * lz;
 		}
+		gram3_sum(&g, M);
+		const double r[3] = { fk_hsum(r0), fk_hsum(r1), fk_hsum(r2) };
 		if (spd_solve(3, M, r, b) < 0)
 			return -1;
 		/* Leave out the samples far above the Lambertian prediction
 		 * (specular) and the ones the current normal says are unlit. */
 		int q = 0;
-		for (int j = 0; j < n; j++) {
-			if (!keep[j])
-				continue;
-			res[j] = y[j] - (b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j]);
-			absres[q++] = fabs(res[j]);
+		for (int j = 0; j < n4; j += 4) {
+			fk_v4d pred = b[0] * fk_load(s->lx + j) + b[1] * fk_load(s->ly + j) +
+				      b[2] * fk_load(s->lz + j);
+			*(fk_v4d *)__builtin_assume_aligned(res + j, 32) = fk_load(y + j) - pred;
 		}
-		double mad = q ? select_kth(absres, q, q / 2) : 0;
+		for (int j = 0; j < n; j++) {
+			absres[q] = fabs(res[j]);
+			q += keep[j] != 0;
+		}
+		double mad = select_kth(absres, q, q / 2);
 		double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
-		int changed = 0;
-		for (int j = 0; j < n; j++) {
-			if (!keep[j])
-				continue;
-			double pred = b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j];
-			if (res[j] > 3.0 * mad + 1e-6 * bl || pred <= 0.02 * bl) {
-				keep[j] = 0;
-				m--;
-				changed = 1;
-			}
+		const double rmax = 3.0 * mad + 1e-6 * bl, pmin = 0.02 * bl;
+		fk_v4d dropped = { 0 };
+		for (int j = 0; j < n4; j += 4) {
+			fk_v4d lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
+			fk_v4d pred = b[0] * lx + b[1] * ly + b[2] * lz, k4 = fk_load(keep + j);
+			fk_v4d drop = k4 * mask01((fk_load(res + j) > rmax) | (pred <= pmin));
+			*(fk_v4d *)__builtin_assume_aligned(keep + j, 32) = k4 - drop;
+			dropped += drop;
 		}
-		if (!changed)
+		int nd = (int)fk_hsum(dropped);
+		m -= nd;
+		if (!nd)
 			break;
 	}
 	double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
@@ -229,7 +274,9 @@ static int photometric_normal(int n, const struct scratch *s, double cam, double
 	return 0;
 }
 
-/* The photometric normal, or +z where photometric stereo fails. */
+/* The photometric normal, or +z where photometric stereo fails (out of
+ * line: it is called from three places, once per pixel at most). */
+FACET_FIT_CLONES __attribute__((noinline))
 static void photometric_or_z(int n, const struct scratch *s, double cam, double nout[3])
 {
 	if (photometric_normal(n, s, cam, nout) < 0) {
@@ -562,6 +609,68 @@ struct nwork {
 	struct nbases bases[3];
 };
 
+/* The start of the joint fit at a fixed normal: (k_d, q, t) at the best
+ * point of the planar fit's grid in t (docs/fit.md), moved to the vertex
+ * of the parabola in ln t through it and its neighbours where that lowers
+ * chi^2. Levenberg–Marquardt refines sigma with the normal, so the
+ * planar fit's root search would be spent twice. */
+FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
+			    struct planar_result *out)
+{
+	const int n4 = (job->L.n + 3) & ~3, ng = job->n_grid;
+	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
+	double *restrict e = v->ek;
+	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
+		vSS += wS * fk_load(S + j);
+		vSA += wS * Aj;
+		vAA += fk_load(w + j) * Aj * Aj;
+	}
+	const double SS = fk_hsum(vSS), SA = fk_hsum(vSA), AA = fk_hsum(vAA);
+	double chi[MAX_GRID];
+	struct fk_solution sol, best = { 0 };
+	int kb = 0;
+	for (int k = 0; k < ng; k++) {
+		struct fk_sums sums;
+		/* exp(-a t_k) = exp(-a t_{k-1})^2 on the doubling grid. */
+		if (k == 0 || job->grid_t[k] != 2.0 * job->grid_t[k - 1])
+			fk_exp_all(n4, v->a, job->grid_t[k], e);
+		else
+			for (int j = 0; j < n4; j += 4) {
+				fk_v4d ej = fk_load(e + j);
+				*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej * ej;
+			}
+		fk_accumulate_chi(n4, A, v->B, w, S, e, &sums);
+		fk_nnls2(SS, SA, AA, &sums, &sol);
+		chi[k] = sol.chi2;
+		if (k == 0 || sol.chi2 < best.chi2) {
+			best = sol;
+			kb = k;
+		}
+	}
+	out->t = job->grid_t[kb];
+	if (kb > 0 && kb < ng - 1) {
+		/* Vertex in u = ln t through (u_k, chi_k), k = kb-1, kb, kb+1. */
+		double u0 = log(job->grid_t[kb - 1]), u1 = log(job->grid_t[kb]);
+		double u2 = log(job->grid_t[kb + 1]);
+		double d0 = (chi[kb] - chi[kb - 1]) / (u1 - u0), d1 = (chi[kb + 1] - chi[kb]) / (u2 - u1);
+		double curv = (d1 - d0) / (u2 - u0);
+		if (curv > 0) {
+			double u = 0.5 * (u0 + u1) - d0 / (2.0 * curv);
+			double t = exp(fmin(fmax(u, u0), u2));
+			eval_t(n4, v, t, SS, SA, AA, e, &sol);
+			if (sol.chi2 < best.chi2) {
+				best = sol;
+				out->t = t;
+			}
+		}
+	}
+	out->kd = best.kd;
+	out->q = best.q;
+	out->chi2 = best.chi2;
+}
+
 /* The planar search at normal n0 and the joint fit's start from there,
  * into st (bases and predictions in slots slot0, slot1 of w). *chi2_diff
  * takes the diffuse-only chi^2 at n0. Returns -1 when n0 faces away from
@@ -582,7 +691,7 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	for (int j = 0; j < n4; j++)
 		w->wlit[j] = b->A[j] > 0 ? w->wall[j] : 0;
 	struct scratch view = scratch_view(s, b, w->wlit);
-	solve_planar(job, &view, &pr);
+	planar_start(job, &view, &pr);
 
 	memcpy(tf->n0, n0, sizeof(tf->n0));
 	tangent_basis(tf->n0, tf->t1, tf->t2);
