@@ -138,56 +138,42 @@ static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 	t2[2] = n[0] * t1[1] - n[1] * t1[0];
 }
 
-/* x[i] <-> x[j] where c, without a branch. */
-FK_INLINE void swap_if(double *x, int i, int j, int c)
-{
-	double a = x[i], b = x[j];
-	x[i] = c ? b : a;
-	x[j] = c ? a : b;
-}
-
-/* The k-th smallest of x[0..m) (x is reordered): quickselect around the
- * median of three with branch-free partitions (the data decide each
- * comparison, so a branch would be mispredicted half the time), first
- * "< p", then "== p" in the rest, so every round removes the pivot's
- * copies and the loop ends; insertion sort below 8 elements. */
+/* The k-th smallest of x[0..m) (x is overwritten): quickselect around
+ * the median of three, each round splitting the values below and above
+ * the pivot into two other buffers without a branch (the data decide each
+ * comparison, so a branch would be mispredicted half the time; in place,
+ * each store would wait for the previous one). The pivot's own copies are
+ * only counted, so every round shrinks the range. */
 FK_INLINE double select_kth(double *x, int m, int k)
 {
-	int lo = 0, hi = m - 1;
-	while (hi - lo >= 8) {
-		int mid = lo + (hi - lo) / 2;
-		double a = x[lo], b = x[mid], c = x[hi];
+	double b1[NL], b2[NL];
+	double *buf[3] = { x, b1, b2 };
+	int src = 0;
+	while (m > 2) {
+		double a = buf[src][0], b = buf[src][m / 2], c = buf[src][m - 1];
 		double p = fmax(fmin(a, b), fmin(fmax(a, b), c));
-		int i = lo;
-		for (int j = lo; j <= hi; j++) {
-			int lt = x[j] < p;
-			swap_if(x, i, j, lt);
-			i += lt;
+		double *v = buf[src], *lt = buf[(src + 1) % 3], *gt = buf[(src + 2) % 3];
+		int nl = 0, ng = 0;
+		for (int j = 0; j < m; j++) {
+			double e = v[j];
+			lt[nl] = e;
+			gt[ng] = e;
+			nl += e < p;
+			ng += e > p;
 		}
-		if (k < i) {
-			hi = i - 1;
-			continue;
-		}
-		int e = i;
-		for (int j = i; j <= hi; j++) {
-			int eq = x[j] == p;
-			swap_if(x, e, j, eq);
-			e += eq;
-		}
-		if (k < e)
+		if (k < nl) {
+			src = (src + 1) % 3;
+			m = nl;
+		} else if (k < m - ng) {
 			return p;
-		lo = e;
-	}
-	for (int i = lo + 1; i <= hi; i++) {
-		double v = x[i];
-		int j = i - 1;
-		while (j >= lo && x[j] > v) {
-			x[j + 1] = x[j];
-			j--;
+		} else {
+			k -= m - ng;
+			src = (src + 2) % 3;
+			m = ng;
 		}
-		x[j + 1] = v;
 	}
-	return x[k];
+	const double *v = buf[src];
+	return m == 1 ? v[0] : k == 0 ? fmin(v[0], v[1]) : fmax(v[0], v[1]);
 }
 
 /* A lane mask as 0.0 / 1.0. */
