@@ -39,6 +39,7 @@ struct nfixed {
 	double hx[NL] AL32, hy[NL] AL32, hz[NL] AL32;
 	double two_vh[NL] AL32;
 	double cE[NL] AL32, cEF[NL] AL32;
+	double smax;                /* brightest usable sample */
 };
 
 /* The model bases of one normal: A, B, a as model_bases() defines them,
@@ -340,18 +341,32 @@ FK_INLINE double diffuse_chi2(int n4, const struct nbases *b, const double *w, c
 	return AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
 }
 
+/* max(m, x) lane by lane. */
+FK_INLINE fk_v4d v4_max(fk_v4d m, fk_v4d x)
+{
+	__typeof__(m < m) gt = x > m;
+	return (fk_v4d)((gt & (__typeof__(gt))x) | (~gt & (__typeof__(gt))m));
+}
+
+/* Largest value of v over the usable samples (w > 0), 0 if none; v >= 0. */
+FK_INLINE double usable_max(int n4, const double *w, const double *v)
+{
+	const fk_v4d zero = { 0 };
+	fk_v4d m = zero;
+	for (int j = 0; j < n4; j += 4) {
+		__typeof__(zero < zero) use = fk_load(w + j) > zero;
+		m = v4_max(m, (fk_v4d)(use & (__typeof__(use))fk_load(v + j)));
+	}
+	return fmax(fmax(m[0], m[1]), fmax(m[2], m[3]));
+}
+
 /* Largest k_s the data can support at sigma (KS_PEAK_RATIO) for the bases
- * b; INFINITY when no usable sample has a specular basis. */
-FK_INLINE double ks_cap(int n, const struct nbases *b, const double *w, const double *S,
+ * b, with smax the brightest usable sample; INFINITY when no usable sample
+ * has a specular basis. */
+FK_INLINE double ks_cap(int n4, const struct nbases *b, const double *w, double smax,
 			double sigma)
 {
-	double smax = 0, bmax = 0;
-	for (int j = 0; j < n; j++) {
-		if (!(w[j] > 0))
-			continue;
-		smax = S[j] > smax ? S[j] : smax;
-		bmax = b->B[j] > bmax ? b->B[j] : bmax;
-	}
+	double bmax = usable_max(n4, w, b->B);
 	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * facet_c_norm(sigma)) : INFINITY;
 }
 
@@ -417,16 +432,18 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 		double hd0 = hx * dn[0][0] + hy * dn[0][1] + hz * dn[0][2];
 		double hd1 = hx * dn[1][0] + hy * dn[1][1] + hz * dn[1][2];
 		int lit = nl > 0, spec = B > 0;
-		/* B > 0 implies n.h > 0 and n.l > 0: the guards only keep the
-		 * unused lanes finite. */
-		double inh = 1.0 / (spec ? nh : 1.0), inl = 1.0 / (lit ? nl : 1.0);
+		/* 1/(n.h), 1/(n.l) and 1/sin(alpha) from one division. B > 0
+		 * implies n.h > 0 and n.l > 0: the guards only keep the unused
+		 * lanes finite (and the product far from underflow). */
+		double s2 = 1 - nh * nh, sa = sqrt(s2 > 0 ? s2 : 0.0);
+		double nhg = spec && nh > 1e-100 ? nh : 1.0, nlg = nl > 1e-100 ? nl : 1.0;
+		double sag = sa > 1e-12 ? sa : 1.0, nhl = nhg * nlg, rinv = 1.0 / (nhl * sag);
+		double inh = nlg * sag * rinv, inl = nhg * sag * rinv;
 		double gv = nh * nv * f->two_vh[j], gl = nh * nl * f->two_vh[j];
 		int on_v = (gv < 1) & (gv <= gl), on_l = !on_v & (gl < 1);
 		double dg0 = on_v ? hd0 * inh + vd0 : on_l ? hd0 * inh + ld0 * inl : 0.0;
 		double dg1 = on_v ? hd1 * inh + vd1 : on_l ? hd1 * inh + ld1 * inl : 0.0;
-		double alpha = b->al[j], s2 = 1 - nh * nh;
-		double sa = sqrt(s2 > 0 ? s2 : 0.0);
-		double tr = t * (sa > 1e-12 ? alpha / sa : 1.0);
+		double tr = t * (sa > 1e-12 ? b->al[j] * (nhl * rinv) : 1.0);
 		double sp = q * Be, kdE = kd * f->cE[j];
 		double jp = kdE * ld0 + (spec ? sp * (dg0 - vd0 + tr * hd0) : 0.0);
 		double jq = kdE * ld1 + (spec ? sp * (dg1 - vd1 + tr * hd1) : 0.0);
@@ -461,6 +478,46 @@ FK_INLINE void normal_matrix(int n4, const double J[5][NL], const double *w, con
 	}
 }
 
+/* x = A^-1 r for a 5x5 symmetric positive-definite A (lower triangle read)
+ * by L D L^T: no square root and one division per column, where the
+ * Cholesky factorisation of spd.h waits on a square root and four
+ * divisions per column. Returns -1 under spd_factor()'s test (a pivot
+ * D_j <= 1e-13 A_jj: D_j is the squared Cholesky pivot). */
+FK_INLINE int ldl5_solve(const double A[SPD_MAX][SPD_MAX], const double r[5], double x[5])
+{
+	double L[5][5], W[5][5], inv[5], y[5];   /* W = L D */
+	for (int j = 0; j < 5; j++) {
+		double d0 = A[j][j], d = d0;
+		if (!(d0 > 0) || !isfinite(d0))
+			return -1;
+		for (int k = 0; k < j; k++)
+			d -= W[j][k] * L[j][k];
+		if (!(d > 1e-13 * d0))
+			return -1;
+		inv[j] = 1.0 / d;
+		for (int i = j + 1; i < 5; i++) {
+			double v = A[i][j];
+			for (int k = 0; k < j; k++)
+				v -= W[i][k] * L[j][k];
+			W[i][j] = v;
+			L[i][j] = v * inv[j];
+		}
+	}
+	for (int i = 0; i < 5; i++) {
+		double v = r[i];
+		for (int k = 0; k < i; k++)
+			v -= L[i][k] * y[k];
+		y[i] = v;
+	}
+	for (int i = 4; i >= 0; i--) {
+		double v = y[i] * inv[i];
+		for (int k = i + 1; k < 5; k++)
+			v -= L[k][i] * x[k];
+		x[i] = v;
+	}
+	return 0;
+}
+
 /* One damped Gauss–Newton step: (M + lambda diag M) dx = g, with the
  * parameters in held[] kept where they are (dx = 0). */
 FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], double lambda,
@@ -473,7 +530,7 @@ FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], doubl
 		A[a][a] = held[a] ? 1 : M[a][a] + lambda * (M[a][a] > 0 ? M[a][a] : 1e-30);
 		r[a] = held[a] ? 0 : g[a];
 	}
-	return spd_solve(5, A, r, dx);
+	return ldl5_solve(A, r, dx);
 }
 
 /* State of the joint fit from one start. */
@@ -554,7 +611,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 			double cap = INFINITY;
 			if (nv_of(nn, px->v) > NV_MIN) {
 				normal_bases(n4, s, f, px->v, nn, st->trial);
-				cap = ks_cap(n, st->trial, w, S, xn[2]);
+				cap = ks_cap(n4, st->trial, w, f->smax, xn[2]);
 				xn[1] = fmin(fmax(xn[1], 0.0), cap);
 				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * facet_c_norm(xn[2]),
 					     1.0 / (xn[2] * xn[2]), st->pred_trial);
@@ -687,7 +744,7 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	st->pred_trial = w->pred[slot1];
 	st->x[0] = pr.kd;
 	st->x[2] = 1.0 / sqrt(pr.t);
-	st->cap = ks_cap(n, b, w->wall, w->S, st->x[2]);
+	st->cap = ks_cap(n4, b, w->wall, w->fx.smax, st->x[2]);
 	st->x[1] = fmin(pr.q / facet_c_norm(st->x[2]), st->cap);
 	st->x[3] = st->x[4] = 0;
 	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * facet_c_norm(st->x[2]),
@@ -726,6 +783,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	memcpy(w.wall, s->w, sizeof(double) * (size_t)n4);
 	memcpy(w.S, s->S, sizeof(double) * (size_t)n4);
 	pixel_fixed(n4, s, px, st->eta_n, st->eta_k, &w.fx);
+	w.fx.smax = usable_max(n4, w.wall, w.S);
 
 	/* Two starting normals: the half vector of the brightest samples (good
 	 * when the lobe dominates) and photometric stereo (good when some LEDs
