@@ -43,10 +43,10 @@ struct nfixed {
 };
 
 /* The model bases of one normal: A, B, a as model_bases() defines them,
- * and n.l, n.h, alpha for the Jacobian. */
+ * n.l, n.h, alpha for the Jacobian, and exp(-a t) at the last chi2_at(). */
 struct nbases {
 	double A[NL] AL32, B[NL] AL32, a[NL] AL32;
-	double nl[NL] AL32, nh[NL] AL32, al[NL] AL32;
+	double nl[NL] AL32, nh[NL] AL32, al[NL] AL32, e[NL] AL32;
 	double n[3], nv;
 };
 
@@ -106,14 +106,16 @@ FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed
 	}
 }
 
-/* A view of the scratch with the bases b and weights w, for the shared
- * kernels of fit_internal.h (planar search, verdict). */
-FK_INLINE struct scratch scratch_view(const struct scratch *s, const struct nbases *b, double *w)
+/* A view of the scratch with the bases b (and their exponentials) and
+ * weights w, for the shared kernels of fit_internal.h (planar search,
+ * verdict). */
+FK_INLINE struct scratch scratch_view(const struct scratch *s, struct nbases *b, double *w)
 {
 	struct scratch v = *s;
-	v.A = (double *)b->A;
-	v.B = (double *)b->B;
-	v.a = (double *)b->a;
+	v.A = b->A;
+	v.B = b->B;
+	v.a = b->a;
+	v.ek = b->e;
 	v.w = w;
 	return v;
 }
@@ -312,15 +314,17 @@ static int peak_half_vector(int n, const struct scratch *s, const struct nfixed 
 	return 0;
 }
 
-/* chi^2 over all gathered samples and the predictions (arrays padded to 4). */
-FK_INLINE double chi2_at(int n4, const struct nbases *b, const double *w, const double *S,
+/* chi^2 over all gathered samples and the predictions (arrays padded to
+ * 4); b->e receives exp(-a t). */
+FK_INLINE double chi2_at(int n4, struct nbases *b, const double *w, const double *S,
 			 double kd, double q, double t, double *pred)
 {
 	fk_v4d chi2 = { 0 };
 	for (int j = 0; j < n4; j += 4) {
-		fk_v4d I = kd * fk_load(b->A + j) +
-			   q * fk_load(b->B + j) * fk_exp_neg4(-fk_load(b->a + j) * t);
+		fk_v4d e = fk_exp_neg4(-fk_load(b->a + j) * t);
+		fk_v4d I = kd * fk_load(b->A + j) + q * fk_load(b->B + j) * e;
 		fk_v4d r = fk_load(S + j) - I;
+		*(fk_v4d *)__builtin_assume_aligned(b->e + j, 32) = e;
 		*(fk_v4d *)__builtin_assume_aligned(pred + j, 32) = I;
 		chi2 += fk_load(w + j) * r * r;
 	}
@@ -394,11 +398,11 @@ struct tilt {
  *   active branch (m = v or l; 0 where G = 1),
  * so dI/dn = k_d cam E l + q B e (d ln B/dn - t da/dn) on lit samples, and
  * dn/dp = (t1 - n (n.t1)) / |n0 + p t1 + q t2|. The branch switches of G
- * and of n.l are not differentiable; the active branch is used. ek
- * receives exp(-a t). */
+ * and of n.l are not differentiable; the active branch is used. b->e
+ * must hold exp(-a t) at x (chi2_at() left it there). */
 FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 			const struct nbases *b, const double v[3], const struct tilt *tf,
-			const double x[5], double *restrict ek, double J[5][NL])
+			const double x[5], double J[5][NL])
 {
 	const double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
 	const double t = 1.0 / (x[2] * x[2]), k2 = c * 2.0 / (x[2] * x[2] * x[2]);
@@ -418,7 +422,7 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 	double *restrict J0 = J[0], *restrict J1 = J[1], *restrict J2 = J[2];
 	double *restrict J3 = J[3], *restrict J4 = J[4];
 
-	fk_exp_all(n4, b->a, t, ek);
+	const double *restrict ek = b->e;
 #pragma GCC ivdep
 	for (int j = 0; j < n4; j++) {
 		double e = ek[j], B = b->B[j], Be = B * e, nl = b->nl[j], nh = b->nh[j];
@@ -563,7 +567,7 @@ FK_INLINE void held_params(const struct lm_state *st, const struct facet_fit_set
  * would lower chi^2 by less than LM_PRED_TOL (x is then within about
  * sqrt(LM_PRED_TOL) standard errors of the minimum), when chi^2 stops
  * decreasing, or after LM_MAX_ITER steps. On return M and g are those of
- * the final x, and ek holds exp(-a t) there. */
+ * the final x, and st->cur->e holds exp(-a t) there. */
 #define LM_PRED_TOL 1e-5
 FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const struct nfixed *f,
 		      const struct pixel_in *px, const struct tilt *tf, const double *w,
@@ -573,7 +577,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 	const struct facet_fit_setup *set = job->setup;
 	double lambda = 1e-3;
 
-	jacobian(n4, s, f, st->cur, px->v, tf, st->x, s->ek, J);
+	jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
 	normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
 		int accepted = 0, held[5];
@@ -634,7 +638,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 		}
 		if (!accepted)
 			return;
-		jacobian(n4, s, f, st->cur, px->v, tf, st->x, s->ek, J);
+		jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
 		normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 		if (accepted < 0)
 			return;
@@ -834,7 +838,6 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 					ls = ls2;
 					tf = tf2;
 				}
-				fk_exp_all(n4, ls.cur->a, 1.0 / (ls.x[2] * ls.x[2]), s->ek);
 			}
 		}
 	}
@@ -843,7 +846,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 		return;
 	}
 
-	/* Outputs at the final normal (ls.cur, s->ek at the final t). */
+	/* Outputs at the final normal (ls.cur, its e at the final t). */
 	const double *x = ls.x, *nrm = ls.cur->n;
 	double chi2 = ls.chi2;
 	struct scratch view = scratch_view(s, ls.cur, w.wall);
