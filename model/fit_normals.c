@@ -276,14 +276,25 @@ static void photometric_or_z(int n, const struct scratch *s, double cam, double 
 
 /* Normal estimate from the specular peak: the intensity-weighted half
  * vector of the three samples brightest relative to their irradiance. */
-static int peak_half_vector(int n, const struct scratch *s, const struct nfixed *f, double nout[3])
+FK_INLINE int peak_half_vector(int n, const struct scratch *s, const struct nfixed *f, double nout[3])
 {
+	const int n4 = (n + 3) & ~3;
+	const fk_v4d zero = { 0 };
 	int top[3] = { -1, -1, -1 };
-	double val[3] = { -INFINITY, -INFINITY, -INFINITY };
+	double val[3] = { -INFINITY, -INFINITY, -INFINITY }, ys[NL] AL32;
+	/* S / E where usable, -inf elsewhere (never among the top three). */
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d E4 = fk_load(s->E + j);
+		__typeof__(zero < zero) use = (fk_load(s->w + j) > zero) & (E4 > zero);
+		fk_v4d den = (fk_v4d)((use & (__typeof__(use))E4) | (~use & (__typeof__(use))(zero + 1.0)));
+		fk_v4d y = fk_load(s->S + j) / den;
+		*(fk_v4d *)__builtin_assume_aligned(ys + j, 32) =
+			(fk_v4d)((use & (__typeof__(use))y) | (~use & (__typeof__(use))(zero - INFINITY)));
+	}
 	for (int j = 0; j < n; j++) {
-		if (!(s->w[j] > 0 && s->E[j] > 0))
+		double y = ys[j];
+		if (!(y > val[2]))
 			continue;
-		double y = s->S[j] / s->E[j];
 		for (int k = 0; k < 3; k++)
 			if (y > val[k]) {
 				for (int m = 2; m > k; m--) {
