@@ -5,8 +5,9 @@
  *    that are diffuse-dominated. Specular samples are the ones far above
  *    the Lambertian prediction, so the fit is repeated a few times, each
  *    time leaving out the samples with the largest positive residuals.
- * 2. The planar variable-projection search with that normal gives k_d,
- *    k_s and sigma.
+ * 2. The planar fit's grid in t with that normal (and the vertex of the
+ *    parabola through its best point) gives the start's k_d, k_s and
+ *    sigma; Levenberg–Marquardt refines them with the normal.
  * 3. Levenberg–Marquardt on (k_d, k_s, sigma, two tilts of the normal).
  *    Samples with n.l <= 0 stay in the fit with I = 0: a dark sample is
  *    evidence about the normal too.
@@ -14,8 +15,10 @@
  * Speed: the half vectors, v.h and the Fresnel factor do not depend on the
  * normal and are computed once per pixel (struct nfixed); a trial normal
  * costs one vectorised pass for its bases (struct nbases, two of them, so
- * a refused step restores nothing); the Jacobian, the normal matrix and
- * chi^2 are 4-lane loops. */
+ * a refused step restores nothing), with acos by a rational kernel
+ * (fk_acos_rat); chi^2 keeps its exponentials for the Jacobian at the same
+ * point; the Jacobian, the normal matrix, chi^2 and photometric stereo
+ * are 4-lane loops, and the 5x5 steps are L D L^T solves. */
 
 #include "model/fit_internal.h"
 
@@ -711,15 +714,17 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
 		}
 	}
 	out->t = job->grid_t[kb];
-	if (kb > 0 && kb < ng - 1) {
-		/* Vertex in u = ln t through (u_k, chi_k), k = kb-1, kb, kb+1. */
-		double u0 = log(job->grid_t[kb - 1]), u1 = log(job->grid_t[kb]);
-		double u2 = log(job->grid_t[kb + 1]);
-		double d0 = (chi[kb] - chi[kb - 1]) / (u1 - u0), d1 = (chi[kb + 1] - chi[kb]) / (u2 - u1);
-		double curv = (d1 - d0) / (u2 - u0);
+	if (kb > 0 && kb < ng - 1 && job->grid_t[kb + 1] == 2.0 * job->grid_t[kb] &&
+	    job->grid_t[kb] == 2.0 * job->grid_t[kb - 1]) {
+		/* Vertex in u = log2 t through (u_k, chi_k), k = kb-1, kb, kb+1
+		 * (evenly spaced), at u_kb + s; t = t_kb 2^s by the call-free
+		 * exp, so no libm result enters the fit here. */
+		double curv = chi[kb - 1] - 2.0 * chi[kb] + chi[kb + 1];
 		if (curv > 0) {
-			double u = 0.5 * (u0 + u1) - d0 / (2.0 * curv);
-			double t = exp(fmin(fmax(u, u0), u2));
+			double sh = fmin(fmax(0.5 * (chi[kb - 1] - chi[kb + 1]) / curv, -1.0), 1.0);
+			double x = 0.6931471805599453 * (sh > 0 ? sh - 1.0 : sh);
+			fk_v4d e2 = fk_exp_neg4((fk_v4d){ x, x, x, x });
+			double t = job->grid_t[sh > 0 ? kb + 1 : kb] * e2[0];
 			eval_t(n4, v, t, SS, SA, AA, e, &sol);
 			if (sol.chi2 < best.chi2) {
 				best = sol;
