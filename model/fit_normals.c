@@ -5,8 +5,9 @@
  *    that are diffuse-dominated. Specular samples are the ones far above
  *    the Lambertian prediction, so the fit is repeated a few times, each
  *    time leaving out the samples with the largest positive residuals.
- * 2. The planar variable-projection search with that normal gives k_d,
- *    k_s and sigma.
+ * 2. The planar fit's grid in t with that normal (and the vertex of the
+ *    parabola through its best point) gives the start's k_d, k_s and
+ *    sigma; Levenberg–Marquardt refines them with the normal.
  * 3. Levenberg–Marquardt on (k_d, k_s, sigma, two tilts of the normal).
  *    Samples with n.l <= 0 stay in the fit with I = 0: a dark sample is
  *    evidence about the normal too.
@@ -14,8 +15,10 @@
  * Speed: the half vectors, v.h and the Fresnel factor do not depend on the
  * normal and are computed once per pixel (struct nfixed); a trial normal
  * costs one vectorised pass for its bases (struct nbases, two of them, so
- * a refused step restores nothing); the Jacobian, the normal matrix and
- * chi^2 are 4-lane loops. */
+ * a refused step restores nothing), with acos by a rational kernel
+ * (fk_acos_rat); chi^2 keeps its exponentials for the Jacobian at the same
+ * point; the Jacobian, the normal matrix, chi^2 and photometric stereo
+ * are 4-lane loops, and the 5x5 steps are L D L^T solves. */
 
 #include "model/fit_internal.h"
 
@@ -39,13 +42,14 @@ struct nfixed {
 	double hx[NL] AL32, hy[NL] AL32, hz[NL] AL32;
 	double two_vh[NL] AL32;
 	double cE[NL] AL32, cEF[NL] AL32;
+	double smax;                /* brightest usable sample */
 };
 
 /* The model bases of one normal: A, B, a as model_bases() defines them,
- * and n.l, n.h for the Jacobian. */
+ * n.l, n.h, alpha for the Jacobian, and exp(-a t) at the last chi2_at(). */
 struct nbases {
 	double A[NL] AL32, B[NL] AL32, a[NL] AL32;
-	double nl[NL] AL32, nh[NL] AL32;
+	double nl[NL] AL32, nh[NL] AL32, al[NL] AL32, e[NL] AL32;
 	double n[3], nv;
 };
 
@@ -94,8 +98,9 @@ FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed
 		double g = nh * mn * f->two_vh[j];
 		g = g < 1.0 ? g : 1.0;
 		g = g > 0.0 ? g : 0.0;
-		double alpha = fk_acos(nh);
+		double alpha = fk_acos_rat(nh);
 		double lit = nl > 0 ? 1.0 : 0.0;
+		b->al[j] = alpha;
 		b->a[j] = 0.5 * alpha * alpha;
 		b->A[j] = lit * f->cE[j] * nl;
 		b->B[j] = lit * f->cEF[j] * g * inv_nv;
@@ -104,14 +109,16 @@ FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed
 	}
 }
 
-/* A view of the scratch with the bases b and weights w, for the shared
- * kernels of fit_internal.h (planar search, verdict). */
-FK_INLINE struct scratch scratch_view(const struct scratch *s, const struct nbases *b, double *w)
+/* A view of the scratch with the bases b (and their exponentials) and
+ * weights w, for the shared kernels of fit_internal.h (planar search,
+ * verdict). */
+FK_INLINE struct scratch scratch_view(const struct scratch *s, struct nbases *b, double *w)
 {
 	struct scratch v = *s;
-	v.A = (double *)b->A;
-	v.B = (double *)b->B;
-	v.a = (double *)b->a;
+	v.A = b->A;
+	v.B = b->B;
+	v.a = b->a;
+	v.ek = b->e;
 	v.w = w;
 	return v;
 }
@@ -137,86 +144,117 @@ static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 	t2[2] = n[0] * t1[1] - n[1] * t1[0];
 }
 
-/* The k-th smallest of x[0..m) (x is reordered), Hoare's selection. */
-static double select_kth(double *x, int m, int k)
+/* The k-th smallest of x[0..m) (x is overwritten): quickselect around
+ * the median of three, each round splitting the values below and above
+ * the pivot into two other buffers without a branch (the data decide each
+ * comparison, so a branch would be mispredicted half the time; in place,
+ * each store would wait for the previous one). The pivot's own copies are
+ * only counted, so every round shrinks the range. */
+FK_INLINE double select_kth(double *x, int m, int k)
 {
-	int lo = 0, hi = m - 1;
-	while (lo < hi) {
-		double p = x[lo + (hi - lo) / 2];
-		int i = lo, j = hi;
-		while (i <= j) {
-			while (x[i] < p)
-				i++;
-			while (x[j] > p)
-				j--;
-			if (i <= j) {
-				double t = x[i];
-				x[i++] = x[j];
-				x[j--] = t;
-			}
+	double b1[NL], b2[NL];
+	double *buf[3] = { x, b1, b2 };
+	int src = 0;
+	while (m > 2) {
+		double a = buf[src][0], b = buf[src][m / 2], c = buf[src][m - 1];
+		double p = fmax(fmin(a, b), fmin(fmax(a, b), c));
+		double *v = buf[src], *lt = buf[(src + 1) % 3], *gt = buf[(src + 2) % 3];
+		int nl = 0, ng = 0;
+		for (int j = 0; j < m; j++) {
+			double e = v[j];
+			lt[nl] = e;
+			gt[ng] = e;
+			nl += e < p;
+			ng += e > p;
 		}
-		if (k <= j)
-			hi = j;
-		else if (k >= i)
-			lo = i;
-		else
-			break;
+		if (k < nl) {
+			src = (src + 1) % 3;
+			m = nl;
+		} else if (k < m - ng) {
+			return p;
+		} else {
+			k -= m - ng;
+			src = (src + 2) % 3;
+			m = ng;
+		}
 	}
-	return x[k];
+	const double *v = buf[src];
+	return m == 1 ? v[0] : k == 0 ? fmin(v[0], v[1]) : fmax(v[0], v[1]);
 }
 
-/* Photometric stereo with trimming. */
-static int photometric_normal(int n, const struct scratch *s, double cam, double nout[3])
+/* A lane mask as 0.0 / 1.0. */
+FK_INLINE fk_v4d mask01(__typeof__((fk_v4d){ 0 } < (fk_v4d){ 0 }) m)
 {
-	unsigned char keep[NL];
-	double y[NL], res[NL], absres[NL];
-	double b[3] = { 0, 0, 1 };
-	int m = 0;
+	const fk_v4d one = { 1, 1, 1, 1 };
+	return (fk_v4d)(m & (__typeof__(m))one);
+}
 
-	for (int j = 0; j < n; j++) {
-		keep[j] = s->w[j] > 0 && s->S[j] > 0 && s->E[j] > 0;
-		y[j] = keep[j] ? s->S[j] / (cam * s->E[j]) : 0;
-		m += keep[j];
+/* Photometric stereo with trimming, in 4-lane loops over the padded
+ * samples (pads have w = 0 and are never kept). keep[] is 1.0 for the
+ * samples in the fit. */
+FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, double nout[3])
+{
+	const int n4 = (n + 3) & ~3;
+	const fk_v4d zero = { 0 };
+	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL];
+	double b[3] = { 0, 0, 1 };
+	fk_v4d cnt = { 0 };
+
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d S4 = fk_load(s->S + j), E4 = fk_load(s->E + j);
+		__typeof__(zero < zero) k = (fk_load(s->w + j) > zero) & (S4 > zero) & (E4 > zero);
+		fk_v4d den = (fk_v4d)((k & (__typeof__(k))(cam * E4)) |
+				      (~k & (__typeof__(k))(zero + 1.0)));
+		fk_v4d k01 = mask01(k);
+		*(fk_v4d *)__builtin_assume_aligned(keep + j, 32) = k01;
+		*(fk_v4d *)__builtin_assume_aligned(y + j, 32) = k01 * (S4 / den);
+		cnt += k01;
 	}
+	int m = (int)fk_hsum(cnt);
 	for (int round = 0; round < 4; round++) {
-		double M[SPD_MAX][SPD_MAX] = { { 0 } }, r[3] = { 0 };
+		double M[SPD_MAX][SPD_MAX];
+		struct gram3 g = { 0 };
+		fk_v4d r0 = { 0 }, r1 = { 0 }, r2 = { 0 };
 		if (m < 3)
 			return -1;
-		for (int j = 0; j < n; j++) {
-			if (!keep[j])
-				continue;
-			const double l3[3] = { s->lx[j], s->ly[j], s->lz[j] };
-			for (int a = 0; a < 3; a++) {
-				r[a] += l3[a] * y[j];
-				for (int c = 0; c <= a; c++)
-					M[a][c] += l3[a] * l3[c];
-			}
+		for (int j = 0; j < n4; j += 4) {
+			fk_v4d k4 = fk_load(keep + j), ky = k4 * fk_load(y + j);
+			fk_v4d lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
+			gram3_add(&g, k4, lx, ly, lz);
+			r0 += ky * lx;
+			r1 += ky * ly;
+			r2 += ky * lz;
 		}
+		gram3_sum(&g, M);
+		const double r[3] = { fk_hsum(r0), fk_hsum(r1), fk_hsum(r2) };
 		if (spd_solve(3, M, r, b) < 0)
 			return -1;
 		/* Leave out the samples far above the Lambertian prediction
 		 * (specular) and the ones the current normal says are unlit. */
 		int q = 0;
-		for (int j = 0; j < n; j++) {
-			if (!keep[j])
-				continue;
-			res[j] = y[j] - (b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j]);
-			absres[q++] = fabs(res[j]);
+		for (int j = 0; j < n4; j += 4) {
+			fk_v4d pred = b[0] * fk_load(s->lx + j) + b[1] * fk_load(s->ly + j) +
+				      b[2] * fk_load(s->lz + j);
+			*(fk_v4d *)__builtin_assume_aligned(res + j, 32) = fk_load(y + j) - pred;
 		}
-		double mad = q ? select_kth(absres, q, q / 2) : 0;
+		for (int j = 0; j < n; j++) {
+			absres[q] = fabs(res[j]);
+			q += keep[j] != 0;
+		}
+		double mad = select_kth(absres, q, q / 2);
 		double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
-		int changed = 0;
-		for (int j = 0; j < n; j++) {
-			if (!keep[j])
-				continue;
-			double pred = b[0] * s->lx[j] + b[1] * s->ly[j] + b[2] * s->lz[j];
-			if (res[j] > 3.0 * mad + 1e-6 * bl || pred <= 0.02 * bl) {
-				keep[j] = 0;
-				m--;
-				changed = 1;
-			}
+		const double rmax = 3.0 * mad + 1e-6 * bl, pmin = 0.02 * bl;
+		fk_v4d dropped = { 0 };
+		for (int j = 0; j < n4; j += 4) {
+			fk_v4d lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
+			fk_v4d pred = b[0] * lx + b[1] * ly + b[2] * lz, k4 = fk_load(keep + j);
+			fk_v4d drop = k4 * mask01((fk_load(res + j) > rmax) | (pred <= pmin));
+			*(fk_v4d *)__builtin_assume_aligned(keep + j, 32) = k4 - drop;
+			dropped += drop;
 		}
-		if (!changed)
+		int nd = (int)fk_hsum(dropped);
+		m -= nd;
+		if (!nd)
 			break;
 	}
 	double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
@@ -228,7 +266,9 @@ static int photometric_normal(int n, const struct scratch *s, double cam, double
 	return 0;
 }
 
-/* The photometric normal, or +z where photometric stereo fails. */
+/* The photometric normal, or +z where photometric stereo fails (out of
+ * line: it is called from three places, once per pixel at most). */
+FACET_FIT_CLONES __attribute__((noinline))
 static void photometric_or_z(int n, const struct scratch *s, double cam, double nout[3])
 {
 	if (photometric_normal(n, s, cam, nout) < 0) {
@@ -239,14 +279,25 @@ static void photometric_or_z(int n, const struct scratch *s, double cam, double 
 
 /* Normal estimate from the specular peak: the intensity-weighted half
  * vector of the three samples brightest relative to their irradiance. */
-static int peak_half_vector(int n, const struct scratch *s, const struct nfixed *f, double nout[3])
+FK_INLINE int peak_half_vector(int n, const struct scratch *s, const struct nfixed *f, double nout[3])
 {
+	const int n4 = (n + 3) & ~3;
+	const fk_v4d zero = { 0 };
 	int top[3] = { -1, -1, -1 };
-	double val[3] = { -INFINITY, -INFINITY, -INFINITY };
+	double val[3] = { -INFINITY, -INFINITY, -INFINITY }, ys[NL] AL32;
+	/* S / E where usable, -inf elsewhere (never among the top three). */
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d E4 = fk_load(s->E + j);
+		__typeof__(zero < zero) use = (fk_load(s->w + j) > zero) & (E4 > zero);
+		fk_v4d den = (fk_v4d)((use & (__typeof__(use))E4) | (~use & (__typeof__(use))(zero + 1.0)));
+		fk_v4d y = fk_load(s->S + j) / den;
+		*(fk_v4d *)__builtin_assume_aligned(ys + j, 32) =
+			(fk_v4d)((use & (__typeof__(use))y) | (~use & (__typeof__(use))(zero - INFINITY)));
+	}
 	for (int j = 0; j < n; j++) {
-		if (!(s->w[j] > 0 && s->E[j] > 0))
+		double y = ys[j];
+		if (!(y > val[2]))
 			continue;
-		double y = s->S[j] / s->E[j];
 		for (int k = 0; k < 3; k++)
 			if (y > val[k]) {
 				for (int m = 2; m > k; m--) {
@@ -277,47 +328,72 @@ static int peak_half_vector(int n, const struct scratch *s, const struct nfixed 
 	return 0;
 }
 
-/* chi^2 over all gathered samples and the predictions (arrays padded to 4). */
-FK_INLINE double chi2_at(int n4, const struct nbases *b, const double *w, const double *S,
+/* chi^2 over all gathered samples and the predictions (arrays padded to
+ * 4); b->e receives exp(-a t). */
+FK_INLINE double chi2_at(int n4, struct nbases *b, const double *w, const double *S,
 			 double kd, double q, double t, double *pred)
 {
 	fk_v4d chi2 = { 0 };
 	for (int j = 0; j < n4; j += 4) {
-		fk_v4d I = kd * fk_load(b->A + j) +
-			   q * fk_load(b->B + j) * fk_exp_neg4(-fk_load(b->a + j) * t);
+		fk_v4d e = fk_exp_neg4(-fk_load(b->a + j) * t);
+		fk_v4d I = kd * fk_load(b->A + j) + q * fk_load(b->B + j) * e;
 		fk_v4d r = fk_load(S + j) - I;
+		*(fk_v4d *)__builtin_assume_aligned(b->e + j, 32) = e;
 		*(fk_v4d *)__builtin_assume_aligned(pred + j, 32) = I;
 		chi2 += fk_load(w + j) * r * r;
 	}
 	return fk_hsum(chi2);
 }
 
-/* chi^2 of the best diffuse-only model (k_s = 0) for the bases b. */
-FK_INLINE double diffuse_chi2(int n4, const struct nbases *b, const double *w, const double *S)
+/* The diffuse sums sum w S^2, sum w S A, sum w A^2 (d[0..2]). */
+FK_INLINE void diffuse_sums(int n4, const double *A, const double *w, const double *S, double d[3])
 {
 	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
 	for (int j = 0; j < n4; j += 4) {
-		fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(b->A + j);
+		fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
 		vSS += wS * fk_load(S + j);
 		vSA += wS * Aj;
 		vAA += fk_load(w + j) * Aj * Aj;
 	}
-	double SS = fk_hsum(vSS), SA = fk_hsum(vSA), AA = fk_hsum(vAA);
-	return AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
+	d[0] = fk_hsum(vSS);
+	d[1] = fk_hsum(vSA);
+	d[2] = fk_hsum(vAA);
+}
+
+/* chi^2 of the best diffuse-only model (k_s = 0) for the bases b. */
+FK_INLINE double diffuse_chi2(int n4, const struct nbases *b, const double *w, const double *S)
+{
+	double d[3];
+	diffuse_sums(n4, b->A, w, S, d);
+	return d[2] > 0 && d[1] > 0 ? d[0] - d[1] * d[1] / d[2] : d[0];
+}
+
+/* max(m, x) lane by lane. */
+FK_INLINE fk_v4d v4_max(fk_v4d m, fk_v4d x)
+{
+	__typeof__(m < m) gt = x > m;
+	return (fk_v4d)((gt & (__typeof__(gt))x) | (~gt & (__typeof__(gt))m));
+}
+
+/* Largest value of v over the usable samples (w > 0), 0 if none; v >= 0. */
+FK_INLINE double usable_max(int n4, const double *w, const double *v)
+{
+	const fk_v4d zero = { 0 };
+	fk_v4d m = zero;
+	for (int j = 0; j < n4; j += 4) {
+		__typeof__(zero < zero) use = fk_load(w + j) > zero;
+		m = v4_max(m, (fk_v4d)(use & (__typeof__(use))fk_load(v + j)));
+	}
+	return fmax(fmax(m[0], m[1]), fmax(m[2], m[3]));
 }
 
 /* Largest k_s the data can support at sigma (KS_PEAK_RATIO) for the bases
- * b; INFINITY when no usable sample has a specular basis. */
-FK_INLINE double ks_cap(int n, const struct nbases *b, const double *w, const double *S,
+ * b, with smax the brightest usable sample; INFINITY when no usable sample
+ * has a specular basis. */
+FK_INLINE double ks_cap(int n4, const struct nbases *b, const double *w, double smax,
 			double sigma)
 {
-	double smax = 0, bmax = 0;
-	for (int j = 0; j < n; j++) {
-		if (!(w[j] > 0))
-			continue;
-		smax = S[j] > smax ? S[j] : smax;
-		bmax = b->B[j] > bmax ? b->B[j] : bmax;
-	}
+	double bmax = usable_max(n4, w, b->B);
 	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * facet_c_norm(sigma)) : INFINITY;
 }
 
@@ -345,11 +421,11 @@ struct tilt {
  *   active branch (m = v or l; 0 where G = 1),
  * so dI/dn = k_d cam E l + q B e (d ln B/dn - t da/dn) on lit samples, and
  * dn/dp = (t1 - n (n.t1)) / |n0 + p t1 + q t2|. The branch switches of G
- * and of n.l are not differentiable; the active branch is used. ek
- * receives exp(-a t). */
+ * and of n.l are not differentiable; the active branch is used. b->e
+ * must hold exp(-a t) at x (chi2_at() left it there). */
 FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 			const struct nbases *b, const double v[3], const struct tilt *tf,
-			const double x[5], double *restrict ek, double J[5][NL])
+			const double x[5], double J[5][NL])
 {
 	const double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
 	const double t = 1.0 / (x[2] * x[2]), k2 = c * 2.0 / (x[2] * x[2] * x[2]);
@@ -369,7 +445,7 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 	double *restrict J0 = J[0], *restrict J1 = J[1], *restrict J2 = J[2];
 	double *restrict J3 = J[3], *restrict J4 = J[4];
 
-	fk_exp_all(n4, b->a, t, ek);
+	const double *restrict ek = b->e;
 #pragma GCC ivdep
 	for (int j = 0; j < n4; j++) {
 		double e = ek[j], B = b->B[j], Be = B * e, nl = b->nl[j], nh = b->nh[j];
@@ -383,16 +459,18 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 		double hd0 = hx * dn[0][0] + hy * dn[0][1] + hz * dn[0][2];
 		double hd1 = hx * dn[1][0] + hy * dn[1][1] + hz * dn[1][2];
 		int lit = nl > 0, spec = B > 0;
-		/* B > 0 implies n.h > 0 and n.l > 0: the guards only keep the
-		 * unused lanes finite. */
-		double inh = 1.0 / (spec ? nh : 1.0), inl = 1.0 / (lit ? nl : 1.0);
+		/* 1/(n.h), 1/(n.l) and 1/sin(alpha) from one division. B > 0
+		 * implies n.h > 0 and n.l > 0: the guards only keep the unused
+		 * lanes finite (and the product far from underflow). */
+		double s2 = 1 - nh * nh, sa = sqrt(s2 > 0 ? s2 : 0.0);
+		double nhg = spec && nh > 1e-100 ? nh : 1.0, nlg = nl > 1e-100 ? nl : 1.0;
+		double sag = sa > 1e-12 ? sa : 1.0, nhl = nhg * nlg, rinv = 1.0 / (nhl * sag);
+		double inh = nlg * sag * rinv, inl = nhg * sag * rinv;
 		double gv = nh * nv * f->two_vh[j], gl = nh * nl * f->two_vh[j];
 		int on_v = (gv < 1) & (gv <= gl), on_l = !on_v & (gl < 1);
 		double dg0 = on_v ? hd0 * inh + vd0 : on_l ? hd0 * inh + ld0 * inl : 0.0;
 		double dg1 = on_v ? hd1 * inh + vd1 : on_l ? hd1 * inh + ld1 * inl : 0.0;
-		double alpha = sqrt(2 * b->a[j]), s2 = 1 - nh * nh;
-		double sa = sqrt(s2 > 0 ? s2 : 0.0);
-		double tr = t * (sa > 1e-12 ? alpha / sa : 1.0);
+		double tr = t * (sa > 1e-12 ? b->al[j] * (nhl * rinv) : 1.0);
 		double sp = q * Be, kdE = kd * f->cE[j];
 		double jp = kdE * ld0 + (spec ? sp * (dg0 - vd0 + tr * hd0) : 0.0);
 		double jq = kdE * ld1 + (spec ? sp * (dg1 - vd1 + tr * hd1) : 0.0);
@@ -427,6 +505,46 @@ FK_INLINE void normal_matrix(int n4, const double J[5][NL], const double *w, con
 	}
 }
 
+/* x = A^-1 r for a 5x5 symmetric positive-definite A (lower triangle read)
+ * by L D L^T: no square root and one division per column, where the
+ * Cholesky factorisation of spd.h waits on a square root and four
+ * divisions per column. Returns -1 under spd_factor()'s test (a pivot
+ * D_j <= 1e-13 A_jj: D_j is the squared Cholesky pivot). */
+FK_INLINE int ldl5_solve(const double A[SPD_MAX][SPD_MAX], const double r[5], double x[5])
+{
+	double L[5][5], W[5][5], inv[5], y[5];   /* W = L D */
+	for (int j = 0; j < 5; j++) {
+		double d0 = A[j][j], d = d0;
+		if (!(d0 > 0) || !isfinite(d0))
+			return -1;
+		for (int k = 0; k < j; k++)
+			d -= W[j][k] * L[j][k];
+		if (!(d > 1e-13 * d0))
+			return -1;
+		inv[j] = 1.0 / d;
+		for (int i = j + 1; i < 5; i++) {
+			double v = A[i][j];
+			for (int k = 0; k < j; k++)
+				v -= W[i][k] * L[j][k];
+			W[i][j] = v;
+			L[i][j] = v * inv[j];
+		}
+	}
+	for (int i = 0; i < 5; i++) {
+		double v = r[i];
+		for (int k = 0; k < i; k++)
+			v -= L[i][k] * y[k];
+		y[i] = v;
+	}
+	for (int i = 4; i >= 0; i--) {
+		double v = y[i] * inv[i];
+		for (int k = i + 1; k < 5; k++)
+			v -= L[k][i] * x[k];
+		x[i] = v;
+	}
+	return 0;
+}
+
 /* One damped Gauss–Newton step: (M + lambda diag M) dx = g, with the
  * parameters in held[] kept where they are (dx = 0). */
 FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], double lambda,
@@ -439,7 +557,7 @@ FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], doubl
 		A[a][a] = held[a] ? 1 : M[a][a] + lambda * (M[a][a] > 0 ? M[a][a] : 1e-30);
 		r[a] = held[a] ? 0 : g[a];
 	}
-	return spd_solve(5, A, r, dx);
+	return ldl5_solve(A, r, dx);
 }
 
 /* State of the joint fit from one start. */
@@ -472,7 +590,7 @@ FK_INLINE void held_params(const struct lm_state *st, const struct facet_fit_set
  * would lower chi^2 by less than LM_PRED_TOL (x is then within about
  * sqrt(LM_PRED_TOL) standard errors of the minimum), when chi^2 stops
  * decreasing, or after LM_MAX_ITER steps. On return M and g are those of
- * the final x, and ek holds exp(-a t) there. */
+ * the final x, and st->cur->e holds exp(-a t) there. */
 #define LM_PRED_TOL 1e-5
 FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const struct nfixed *f,
 		      const struct pixel_in *px, const struct tilt *tf, const double *w,
@@ -482,7 +600,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 	const struct facet_fit_setup *set = job->setup;
 	double lambda = 1e-3;
 
-	jacobian(n4, s, f, st->cur, px->v, tf, st->x, s->ek, J);
+	jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
 	normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
 		int accepted = 0, held[5];
@@ -520,7 +638,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 			double cap = INFINITY;
 			if (nv_of(nn, px->v) > NV_MIN) {
 				normal_bases(n4, s, f, px->v, nn, st->trial);
-				cap = ks_cap(n, st->trial, w, S, xn[2]);
+				cap = ks_cap(n4, st->trial, w, f->smax, xn[2]);
 				xn[1] = fmin(fmax(xn[1], 0.0), cap);
 				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * facet_c_norm(xn[2]),
 					     1.0 / (xn[2] * xn[2]), st->pred_trial);
@@ -543,7 +661,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 		}
 		if (!accepted)
 			return;
-		jacobian(n4, s, f, st->cur, px->v, tf, st->x, s->ek, J);
+		jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
 		normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 		if (accepted < 0)
 			return;
@@ -560,6 +678,64 @@ struct nwork {
 	struct nfixed fx;
 	struct nbases bases[3];
 };
+
+/* The start of the joint fit at a fixed normal: (k_d, q, t) at the best
+ * point of the planar fit's grid in t (docs/fit.md), moved to the vertex
+ * of the parabola in ln t through it and its neighbours where that lowers
+ * chi^2. Levenberg–Marquardt refines sigma with the normal, so the
+ * planar fit's root search would be spent twice. */
+FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
+			    struct planar_result *out)
+{
+	const int n4 = (job->L.n + 3) & ~3, ng = job->n_grid;
+	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
+	double *restrict e = v->ek, d[3];
+	diffuse_sums(n4, A, w, S, d);
+	const double SS = d[0], SA = d[1], AA = d[2];
+	double chi[MAX_GRID];
+	struct fk_solution sol, best = { 0 };
+	int kb = 0;
+	for (int k = 0; k < ng; k++) {
+		struct fk_sums sums;
+		/* exp(-a t_k) = exp(-a t_{k-1})^2 on the doubling grid. */
+		if (k == 0 || job->grid_t[k] != 2.0 * job->grid_t[k - 1])
+			fk_exp_all(n4, v->a, job->grid_t[k], e);
+		else
+			for (int j = 0; j < n4; j += 4) {
+				fk_v4d ej = fk_load(e + j);
+				*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej * ej;
+			}
+		fk_accumulate_chi(n4, A, v->B, w, S, e, &sums);
+		fk_nnls2(SS, SA, AA, &sums, &sol);
+		chi[k] = sol.chi2;
+		if (k == 0 || sol.chi2 < best.chi2) {
+			best = sol;
+			kb = k;
+		}
+	}
+	out->t = job->grid_t[kb];
+	if (kb > 0 && kb < ng - 1 && job->grid_t[kb + 1] == 2.0 * job->grid_t[kb] &&
+	    job->grid_t[kb] == 2.0 * job->grid_t[kb - 1]) {
+		/* Vertex in u = log2 t through (u_k, chi_k), k = kb-1, kb, kb+1
+		 * (evenly spaced), at u_kb + s; t = t_kb 2^s by the call-free
+		 * exp, so no libm result enters the fit here. */
+		double curv = chi[kb - 1] - 2.0 * chi[kb] + chi[kb + 1];
+		if (curv > 0) {
+			double sh = fmin(fmax(0.5 * (chi[kb - 1] - chi[kb + 1]) / curv, -1.0), 1.0);
+			double x = 0.6931471805599453 * (sh > 0 ? sh - 1.0 : sh);
+			fk_v4d e2 = fk_exp_neg4((fk_v4d){ x, x, x, x });
+			double t = job->grid_t[sh > 0 ? kb + 1 : kb] * e2[0];
+			eval_t(n4, v, t, SS, SA, AA, e, &sol);
+			if (sol.chi2 < best.chi2) {
+				best = sol;
+				out->t = t;
+			}
+		}
+	}
+	out->kd = best.kd;
+	out->q = best.q;
+	out->chi2 = best.chi2;
+}
 
 /* The planar search at normal n0 and the joint fit's start from there,
  * into st (bases and predictions in slots slot0, slot1 of w). *chi2_diff
@@ -581,7 +757,7 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	for (int j = 0; j < n4; j++)
 		w->wlit[j] = b->A[j] > 0 ? w->wall[j] : 0;
 	struct scratch view = scratch_view(s, b, w->wlit);
-	solve_planar(job, &view, &pr);
+	planar_start(job, &view, &pr);
 
 	memcpy(tf->n0, n0, sizeof(tf->n0));
 	tangent_basis(tf->n0, tf->t1, tf->t2);
@@ -591,7 +767,7 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	st->pred_trial = w->pred[slot1];
 	st->x[0] = pr.kd;
 	st->x[2] = 1.0 / sqrt(pr.t);
-	st->cap = ks_cap(n, b, w->wall, w->S, st->x[2]);
+	st->cap = ks_cap(n4, b, w->wall, w->fx.smax, st->x[2]);
 	st->x[1] = fmin(pr.q / facet_c_norm(st->x[2]), st->cap);
 	st->x[3] = st->x[4] = 0;
 	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * facet_c_norm(st->x[2]),
@@ -630,6 +806,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	memcpy(w.wall, s->w, sizeof(double) * (size_t)n4);
 	memcpy(w.S, s->S, sizeof(double) * (size_t)n4);
 	pixel_fixed(n4, s, px, st->eta_n, st->eta_k, &w.fx);
+	w.fx.smax = usable_max(n4, w.wall, w.S);
 
 	/* Two starting normals: the half vector of the brightest samples (good
 	 * when the lobe dominates) and photometric stereo (good when some LEDs
@@ -680,7 +857,6 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 					ls = ls2;
 					tf = tf2;
 				}
-				fk_exp_all(n4, ls.cur->a, 1.0 / (ls.x[2] * ls.x[2]), s->ek);
 			}
 		}
 	}
@@ -689,7 +865,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 		return;
 	}
 
-	/* Outputs at the final normal (ls.cur, s->ek at the final t). */
+	/* Outputs at the final normal (ls.cur, its e at the final t). */
 	const double *x = ls.x, *nrm = ls.cur->n;
 	double chi2 = ls.chi2;
 	struct scratch view = scratch_view(s, ls.cur, w.wall);
