@@ -9,6 +9,7 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <math.h>
+#include <libdeflate.h>
 #include <png.h>
 #include <setjmp.h>
 #include <stdarg.h>
@@ -254,6 +255,233 @@ static int png_decode(struct png_ctx *c, png_structp png, png_infop info, struct
 	c->rows_done = true;
 	png_read_end(png, NULL); /* catches a file cut off after the pixel data */
 	return 0;
+}
+
+/* The fast path for the frames facet writes: the whole file in memory,
+ * the IDAT stream inflated in one call by libdeflate (2-3x zlib's
+ * streaming inflate, the Adler-32 checked), rows unfiltered in place and
+ * stored straight into the sink. It takes only files it can prove valid
+ * (signature, IHDR, at most one well-formed sBIT, non-empty consecutive
+ * IDATs, IEND, every CRC, a zlib stream that ends exactly at the last IDAT
+ * byte with exactly the image's bytes, filter types 0-4) and leaves
+ * everything else, with its precise error message, to libpng: returns 1
+ * when it declines. Same pixels as libpng (PNG's filters are exact). */
+#define PNG_FAST_MAX_FILE (64u << 20)
+#define PNG_FAST_MAX_RAW (128u << 20)
+
+static uint32_t be32(const uint8_t *p)
+{
+	return (uint32_t)p[0] << 24 | (uint32_t)p[1] << 16 | (uint32_t)p[2] << 8 | p[3];
+}
+
+struct png_layout {
+	uint32_t w, h;
+	int depth;
+	size_t idat_bytes;            /* the zlib stream's length */
+};
+
+/* Walks the chunks of the file image m[0..n) (signature already checked);
+ * 0 when the file has exactly the shape the fast path takes. */
+static int png_fast_layout(const uint8_t *m, size_t n, struct png_layout *L)
+{
+	size_t at = 8;
+	int seen_sbit = 0, seen_idat = 0;
+
+	for (int first = 1;; first = 0) {
+		if (n - at < 12)
+			return -1;
+		uint32_t len = be32(m + at);
+		const uint8_t *type = m + at + 4, *data = m + at + 8;
+		if (len > 0x7fffffffu || n - at - 12 < len)
+			return -1;
+		if (libdeflate_crc32(0, type, (size_t)len + 4) != be32(data + len))
+			return -1;
+		at += 12 + (size_t)len;
+		if (first != !memcmp(type, "IHDR", 4))
+			return -1;
+		if (first) {
+			if (len != 13)
+				return -1;
+			L->w = be32(data);
+			L->h = be32(data + 4);
+			L->depth = data[8];
+			/* grey, deflate, standard filters, not interlaced */
+			if (L->w < 1 || L->w > MAX_SIDE || L->h < 1 || L->h > MAX_SIDE ||
+			    (uint64_t)L->w * L->h > MAX_PIXELS || (L->depth != 8 && L->depth != 16) ||
+			    data[9] != 0 || data[10] != 0 || data[11] != 0 || data[12] != 0)
+				return -1;
+			L->idat_bytes = 0;
+		} else if (!memcmp(type, "sBIT", 4)) {
+			if (seen_sbit++ || seen_idat || len != 1 || data[0] == 0 || data[0] > L->depth)
+				return -1;
+		} else if (!memcmp(type, "IDAT", 4)) {
+			if (len == 0 || seen_idat == 2)
+				return -1;
+			seen_idat = 1;
+			L->idat_bytes += len;
+		} else if (!memcmp(type, "IEND", 4)) {
+			return seen_idat && len == 0 ? 0 : -1;
+		} else {
+			return -1;            /* any other chunk: libpng's judgement */
+		}
+		if (seen_idat && memcmp(type, "IDAT", 4) != 0)
+			seen_idat = 2;
+	}
+}
+
+static inline uint8_t paeth(int a, int b, int c)
+{
+	int pa = abs(b - c), pb = abs(a - c), pc = abs(a + b - 2 * c);
+	return (uint8_t)(pa <= pb && pa <= pc ? a : pb <= pc ? b : c);
+}
+
+/* Undoes the filter of one row in place (prev: the row above, unfiltered;
+ * zeros for the first row). The left neighbours live in locals, so Sub,
+ * Average and Paeth, serial from byte to byte, are not held up by
+ * store-to-load forwarding; bpp is a constant after inlining. */
+static inline __attribute__((always_inline)) int
+png_unfilter_bpp(uint8_t *restrict row, const uint8_t *restrict prev, size_t len, int type,
+		 const int bpp)
+{
+	uint8_t a[2] = { 0, 0 }, c[2] = { 0, 0 };
+
+	switch (type) {
+	case 0:
+		return 0;
+	case 1:
+		for (size_t i = 0; i < len; i += (size_t)bpp)
+			for (int k = 0; k < bpp; k++)
+				row[i + k] = a[k] = (uint8_t)(row[i + k] + a[k]);
+		return 0;
+	case 2:
+		for (size_t i = 0; i < len; i++)
+			row[i] = (uint8_t)(row[i] + prev[i]);
+		return 0;
+	case 3:
+		for (size_t i = 0; i < len; i += (size_t)bpp)
+			for (int k = 0; k < bpp; k++)
+				row[i + k] = a[k] = (uint8_t)(row[i + k] + ((a[k] + prev[i + k]) >> 1));
+		return 0;
+	case 4:
+		for (size_t i = 0; i < len; i += (size_t)bpp)
+			for (int k = 0; k < bpp; k++) {
+				uint8_t b = prev[i + k];
+				row[i + k] = a[k] = (uint8_t)(row[i + k] + paeth(a[k], b, c[k]));
+				c[k] = b;
+			}
+		return 0;
+	default:
+		return -1;
+	}
+}
+
+static int png_unfilter(uint8_t *row, const uint8_t *prev, size_t len, int bpp, int type)
+{
+	return bpp == 2 ? png_unfilter_bpp(row, prev, len, type, 2)
+			: png_unfilter_bpp(row, prev, len, type, 1);
+}
+
+/* Gathers the IDAT data of m into one zlib stream, in place (each payload
+ * moves left over the chunk headers before it), and inflates it into
+ * raw; 0 when it fills raw exactly. */
+static int png_fast_inflate(uint8_t *m, size_t n, const struct png_layout *L, uint8_t *raw,
+			    size_t raw_len)
+{
+	struct libdeflate_decompressor *d;
+	size_t at = 8, k = 0, in_used = 0, out_used = 0;
+	uint8_t *z = NULL;
+	int r = -1;
+
+	while (k < L->idat_bytes && n - at >= 12) {
+		uint32_t len = be32(m + at);
+		if (!memcmp(m + at + 4, "IDAT", 4)) {
+			if (!z)
+				z = m + at + 8;
+			memmove(z + k, m + at + 8, len);
+			k += len;
+		}
+		at += 12 + (size_t)len;
+	}
+	if (!z || k != L->idat_bytes || !(d = libdeflate_alloc_decompressor()))
+		return -1;
+	if (libdeflate_zlib_decompress_ex(d, z, k, raw, raw_len, &in_used, &out_used) ==
+		    LIBDEFLATE_SUCCESS &&
+	    in_used == k && out_used == raw_len)
+		r = 0;
+	libdeflate_free_decompressor(d);
+	return r;
+}
+
+/* Unfilters raw row by row into the sink (host-order samples). */
+static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *raw, int *declined)
+{
+	const int bpp = L->depth / 8;
+	const size_t rowbytes = (size_t)L->w * (size_t)bpp;
+	uint16_t *row16 = bpp == 2 ? malloc(L->w * sizeof(uint16_t)) : NULL;
+	uint8_t *zero = calloc(rowbytes, 1);
+	const uint8_t *prev = zero;
+	int r = 0;
+
+	if ((bpp == 2 && !row16) || !zero) {
+		free(row16);
+		free(zero);
+		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
+	}
+	for (uint32_t y = 0; y < L->h && r == 0; y++) {
+		uint8_t *row = raw + (size_t)y * (rowbytes + 1);
+		if (png_unfilter(row + 1, prev, rowbytes, bpp, row[0]) < 0) {
+			*declined = 1;   /* a bad filter type: libpng says so */
+			break;
+		}
+		prev = row + 1;
+		if (bpp == 1) {
+			r = sink_store(s, 0, (int)y, row + 1, (int)L->w);
+			continue;
+		}
+		for (uint32_t x = 0; x < L->w; x++)
+			row16[x] = (uint16_t)(row[1 + 2 * x] << 8 | row[2 + 2 * x]);
+		r = sink_store(s, 0, (int)y, row16, (int)L->w);
+	}
+	free(row16);
+	free(zero);
+	return r;
+}
+
+static int png_read_fast(struct sink *s)
+{
+	struct png_layout L = { 0 };
+	uint8_t *m = NULL, *raw = NULL;
+	size_t n = (size_t)s->file_size, got = 0;
+	int r = 1, declined = 0;
+
+	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE ||
+	    !(m = malloc(n)))
+		return 1;
+	while (got < n) {
+		ssize_t k = pread(s->fd, m + got, n - got, (off_t)got);
+		if (k <= 0)
+			goto out;       /* short or failing read: libpng reports it */
+		got += (size_t)k;
+	}
+	if (png_fast_layout(m, n, &L) < 0)
+		goto out;
+	size_t raw_len = (size_t)L.h * ((size_t)L.w * (size_t)(L.depth / 8) + 1);
+	if (raw_len > PNG_FAST_MAX_RAW || !(raw = malloc(raw_len)) ||
+	    png_fast_inflate(m, n, &L, raw, raw_len) < 0)
+		goto out;
+	/* From here on the file is known good up to the filter bytes. */
+	r = sink_begin(s, (int)L.w, (int)L.h, 1, L.depth == 8 ? FACET_SAMPLE_U8 : FACET_SAMPLE_U16);
+	if (r == 0)
+		r = png_fast_rows(s, &L, raw, &declined);
+	if (declined) {
+		if (!s->dst)
+			facet_image_free(s->img);
+		r = 1;
+	}
+out:
+	free(raw);
+	free(m);
+	return r;
 }
 
 static int png_read_file(FILE *f, struct sink *s)
@@ -679,6 +907,8 @@ static int decode_fd(struct sink *s)
 	if (kind == KIND_UNKNOWN)
 		return facet_err_set(s->err, -EINVAL, "%s: %s", s->path,
 				     n == 0 ? "empty file" : "not a PNG, TIFF or PGM (P5) image");
+	if (kind == KIND_PNG && (r = png_read_fast(s)) <= 0)
+		return r;
 	fd = fcntl(s->fd, F_DUPFD_CLOEXEC, 0);
 	if (fd < 0) {
 		int e = errno;

@@ -4,6 +4,7 @@
 #include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
+#include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -430,11 +431,125 @@ static void test_hostile_files(void **state)
 				       "data, the file has 4"));
 }
 
+/* A greyscale PNG written by libpng with one filter type forced (or all:
+ * adaptive), optionally with a tEXt chunk before the pixel data. */
+static void write_png_filtered(const char *p, const struct facet_image *img, int filters, bool text)
+{
+	FILE *f = fopen(p, "wb");
+	png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, NULL, NULL, NULL);
+	png_infop info = png_create_info_struct(png);
+	int depth = img->type == FACET_SAMPLE_U8 ? 8 : 16;
+	size_t bpr = (size_t)img->width * (size_t)(depth / 8);
+	uint8_t *row = malloc(bpr);
+
+	assert_non_null(f);
+	png_init_io(png, f);
+	png_set_IHDR(png, info, (png_uint_32)img->width, (png_uint_32)img->height, depth,
+		     PNG_COLOR_TYPE_GRAY, PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT,
+		     PNG_FILTER_TYPE_DEFAULT);
+	png_set_filter(png, PNG_FILTER_TYPE_BASE, filters);
+	png_set_compression_buffer_size(png, 1000);   /* many IDAT chunks */
+	if (text) {
+		png_text t = { .compression = PNG_TEXT_COMPRESSION_NONE, .key = "Comment",
+			       .text = "written by the test" };
+		png_set_text(png, info, &t, 1);
+	}
+	png_write_info(png, info);
+	for (int y = 0; y < img->height; y++) {
+		const uint8_t *src = (const uint8_t *)img->data + (size_t)y * bpr;
+		for (size_t i = 0; i < bpr; i += (size_t)(depth / 8)) {
+			if (depth == 8) {
+				row[i] = src[i];
+			} else {
+				uint16_t v;
+				memcpy(&v, src + i, 2);
+				row[i] = (uint8_t)(v >> 8);       /* big-endian in the file */
+				row[i + 1] = (uint8_t)v;
+			}
+		}
+		png_write_row(png, row);
+	}
+	png_write_end(png, NULL);
+	png_destroy_write_struct(&png, &info);
+	fclose(f);
+	free(row);
+}
+
+/* Noise over a gradient: every filter type sees carries and wrap-around. */
+static struct facet_image make_noisy(int w, int h, bool sixteen)
+{
+	struct facet_image img = sixteen ? make_u16(w, h) : make_u8(w, h);
+	uint32_t x = 12345;
+	for (int i = 0; i < w * h; i++) {
+		x = x * 1664525u + 1013904223u;
+		unsigned v = (unsigned)(i % w) * 300u + (unsigned)(i / w) * 170u + (x >> 22);
+		if (sixteen)
+			((uint16_t *)img.data)[i] = (uint16_t)(v * 37u);
+		else
+			((uint8_t *)img.data)[i] = (uint8_t)v;
+	}
+	return img;
+}
+
+static void read_back_same(const char *p, const struct facet_image *img)
+{
+	struct facet_err err = { "" };
+	struct facet_image back;
+	size_t n = (size_t)img->width * img->height;
+	float *f = malloc(n * sizeof(float));
+
+	assert_int_equal(facet_image_read(p, &back, &err), 0);
+	assert_same(img, &back);
+	assert_int_equal(facet_image_read_f32(p, img->width, img->height, f, &err), 0);
+	for (size_t i = 0; i < n; i++)
+		assert_true(f[i] == (float)(img->type == FACET_SAMPLE_U8 ? ((uint8_t *)img->data)[i]
+									 : ((uint16_t *)img->data)[i]));
+	facet_image_free(&back);
+	free(f);
+}
+
+/* Every PNG filter type at 8 and 16 bits, many IDAT chunks (the in-memory
+ * decoder), and with a tEXt chunk (left to libpng): the same pixels. A
+ * flipped byte in the pixel data fails the read with libpng's words. */
+static void test_png_filters(void **state)
+{
+	(void)state;
+	static const int filters[] = { PNG_FILTER_NONE, PNG_FILTER_SUB, PNG_FILTER_UP,
+				       PNG_FILTER_AVG, PNG_FILTER_PAETH, PNG_ALL_FILTERS };
+	struct facet_err err = { "" };
+	struct facet_image img;
+	const char *p = tpath("filt.png");
+
+	for (int sixteen = 0; sixteen <= 1; sixteen++) {
+		struct facet_image a = make_noisy(61, 17, sixteen);
+		for (size_t k = 0; k < sizeof(filters) / sizeof(filters[0]); k++) {
+			write_png_filtered(p, &a, filters[k], false);
+			read_back_same(p, &a);
+			write_png_filtered(p, &a, filters[k], true);
+			read_back_same(p, &a);
+		}
+		/* one flipped bit in the middle of the pixel data: a CRC error */
+		write_png_filtered(p, &a, PNG_ALL_FILTERS, false);
+		FILE *f = fopen(p, "r+b");
+		uint8_t b;
+		assert_int_equal(fseek(f, 200, SEEK_SET), 0);
+		assert_int_equal(fread(&b, 1, 1, f), 1);
+		b ^= 0x10;
+		assert_int_equal(fseek(f, 200, SEEK_SET), 0);
+		assert_int_equal(fwrite(&b, 1, 1, f), 1);
+		fclose(f);
+		assert_int_equal(facet_image_read(p, &img, &err), -EINVAL);
+		assert_non_null(strstr(err.msg, "filt.png: bad PNG: IDAT: CRC error"));
+		facet_image_free(&a);
+	}
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_png_round_trip),
 		cmocka_unit_test(test_png16_byte_order),
+		cmocka_unit_test(test_png_filters),
 		cmocka_unit_test(test_tiff_round_trip),
 		cmocka_unit_test(test_tiff_tiled),
 		cmocka_unit_test(test_pgm_round_trip),
