@@ -327,6 +327,25 @@ store:
 	}
 }
 
+/* Claims the next rows [*row0, return) to fit: chunks of about
+ * CHUNK_PIXELS, shrinking towards the end (a share of what is left per
+ * thread, at least one row), so that the threads finish together instead
+ * of one fitting a last full chunk alone. Returns *row0 when none is left. */
+static size_t claim_rows(struct fit_job *job, size_t rows, size_t chunk, size_t *row0)
+{
+	size_t r0 = atomic_load(&job->next_row), n;
+	do {
+		if (r0 >= rows) {
+			*row0 = r0;
+			return r0;
+		}
+		n = (rows - r0) / (4 * (size_t)job->nthreads);
+		n = n < 1 ? 1 : n > chunk ? chunk : n;
+	} while (!atomic_compare_exchange_weak(&job->next_row, &r0, r0 + n));
+	*row0 = r0;
+	return r0 + n;
+}
+
 static void *worker(void *arg)
 {
 	struct fit_job *job = arg;
@@ -355,10 +374,9 @@ static void *worker(void *arg)
 		return NULL;
 	}
 	for (;;) {
-		size_t row0 = atomic_fetch_add(&job->next_row, rows_per_chunk);
-		if (row0 >= rows || atomic_load(&job->cancelled))
+		size_t row0, row1 = claim_rows(job, rows, rows_per_chunk, &row0);
+		if (row1 == row0 || atomic_load(&job->cancelled))
 			break;
-		size_t row1 = row0 + rows_per_chunk < rows ? row0 + rows_per_chunk : rows;
 		fit_rows(job, &s, row0, row1, usable, counts);
 		size_t done = atomic_fetch_add(&job->done, (row1 - row0) * (size_t)job->sig->width) +
 			      (row1 - row0) * (size_t)job->sig->width;
@@ -482,6 +500,7 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 		nthreads = 64;
 	pthread_t tids[64];
 	int started = 0;
+	job.nthreads = nthreads;
 	for (int i = 0; i < nthreads; i++) {
 		if (pthread_create(&tids[i], NULL, worker, &job) != 0)
 			break;

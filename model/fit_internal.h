@@ -66,6 +66,7 @@ struct fit_job {
 	int mask_N[256];
 	double t_min, t_max;
 	atomic_size_t next_row;
+	int nthreads;              /* workers started (claim_rows) */
 	atomic_size_t done;
 	atomic_int cancelled;
 	atomic_int failed;
