@@ -284,27 +284,36 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	const double *restrict a = s->a;
 	const size_t stride = s->stride;
 	fk_exp_all(n, a, job->grid_t[0], s->gridE);
-	for (int k = 0; k < job->n_grid; k++) {
-		double *restrict e = s->gridE + (size_t)k * stride;
-		struct fk_sums sums;
-		if (k == job->n_grid - 1 && job->grid_t[k] != job->grid_t[k - 1] * 2.0) {
-			fk_exp_all(n, a, job->grid_t[k], e);
-		} else if (k > 0) {
-			/* Squaring halves sigma^2; tiny values go to 0 before they
-			 * can become denormal. */
-			const double *restrict ep = e - stride;
-			const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
-			for (int j = 0; j < n; j += 4) {
-				fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
-				e2 = (fk_v4d)((__typeof__(tiny < e2))(e2 >= tiny) & (__typeof__(tiny < e2))e2);
-				*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
+	double chi[MAX_GRID] __attribute__((aligned(32)));
+	for (int k0 = 0; k0 < job->n_grid; k0 += 4) {
+		fk_v4d vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
+		for (int k = k0; k < k0 + 4 && k < job->n_grid; k++) {
+			double *restrict e = s->gridE + (size_t)k * stride;
+			if (k == job->n_grid - 1 && job->grid_t[k] != job->grid_t[k - 1] * 2.0) {
+				fk_exp_all(n, a, job->grid_t[k], e);
+			} else if (k > 0) {
+				/* Squaring halves sigma^2; tiny values go to 0 before they
+				 * can become denormal. */
+				const double *restrict ep = e - stride;
+				const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
+				for (int j = 0; j < n; j += 4) {
+					fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
+					e2 = (fk_v4d)((__typeof__(tiny < e2))(e2 >= tiny) & (__typeof__(tiny < e2))e2);
+					*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
+				}
 			}
+			fk_accumulate_chi_v(n, s->A, s->B, s->w, s->S, e, &vAE[k - k0], &vEE[k - k0],
+					    &vSE[k - k0]);
 		}
-		fk_accumulate_chi(n, s->A, s->B, s->w, s->S, e, &sums);
-		fk_nnls2(SS, SA, AA, &sums, &sol[k]);
-		if (sol[k].chi2 < sol[kbest].chi2)
-			kbest = k;
+		/* The grid points' chi^2, four at a time (lanes past the grid unused). */
+		fk_v4d c4 = fk_nnls2_chi2_4(SS, SA, AA, fk_hsum4(vAE[0], vAE[1], vAE[2], vAE[3]),
+					    fk_hsum4(vEE[0], vEE[1], vEE[2], vEE[3]),
+					    fk_hsum4(vSE[0], vSE[1], vSE[2], vSE[3]));
+		*(fk_v4d *)__builtin_assume_aligned(chi + k0, 32) = c4;
 	}
+	for (int k = 1; k < job->n_grid; k++)
+		if (chi[k] < chi[kbest])
+			kbest = k;
 	for (int k = kbest > 0 ? kbest - 1 : 0; k <= kbest + 1 && k < job->n_grid; k++) {
 		struct fk_sums sums;
 		fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, s->gridE + (size_t)k * stride, &sums);

@@ -168,11 +168,11 @@ FK_INLINE void fk_accumulate(int n, const double *restrict A, const double *rest
 	out->aSE = fk_hsum(aSE);
 }
 
-/* The three sums chi^2 needs (the a-weighted ones are left at 0, so the
- * derivative from fk_nnls2 is meaningless after this). */
-FK_INLINE void fk_accumulate_chi(int n, const double *restrict A, const double *restrict B,
-				 const double *restrict w, const double *restrict S,
-				 const double *restrict e, struct fk_sums *out)
+/* The three sums chi^2 needs, as four-lane partial sums (fk_hsum gives
+ * the sums). */
+FK_INLINE void fk_accumulate_chi_v(int n, const double *restrict A, const double *restrict B,
+				   const double *restrict w, const double *restrict S,
+				   const double *restrict e, fk_v4d *vAE, fk_v4d *vEE, fk_v4d *vSE)
 {
 	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
 	for (int j = 0; j < n; j += 4) {
@@ -182,10 +182,49 @@ FK_INLINE void fk_accumulate_chi(int n, const double *restrict A, const double *
 		EE += wE * E;
 		SE += wE * fk_load(S + j);
 	}
-	out->AE = fk_hsum(AE);
-	out->EE = fk_hsum(EE);
-	out->SE = fk_hsum(SE);
-	out->aAE = out->aEE = out->aSE = 0;
+	*vAE = AE;
+	*vEE = EE;
+	*vSE = SE;
+}
+
+/* The horizontal sums of four vectors at once, lane k = fk_hsum(v[k]),
+ * with the same additions in the same order as fk_hsum. */
+FK_INLINE fk_v4d fk_hsum4(fk_v4d v0, fk_v4d v1, fk_v4d v2, fk_v4d v3)
+{
+	const fk_v4i even = { 0, 4, 2, 6 }, odd = { 1, 5, 3, 7 };
+	const fk_v4i lo = { 0, 1, 4, 5 }, hi = { 2, 3, 6, 7 };
+	fk_v4d p01 = __builtin_shuffle(v0, v1, even) + __builtin_shuffle(v0, v1, odd);
+	fk_v4d p23 = __builtin_shuffle(v2, v3, even) + __builtin_shuffle(v2, v3, odd);
+	/* p01 = [v0_01, v1_01, v0_23, v1_23], p23 likewise for v2, v3 */
+	return __builtin_shuffle(p01, p23, lo) + __builtin_shuffle(p01, p23, hi);
+}
+
+/* (mask ? a : b) per lane, mask from a vector comparison. */
+FK_INLINE fk_v4d fk_select(fk_v4i mask, fk_v4d a, fk_v4d b)
+{
+	return (fk_v4d)((mask & (fk_v4i)a) | (~mask & (fk_v4i)b));
+}
+
+/* fk_nnls2's chi^2 for four sets of sums at once (lane k: AE[k], EE[k],
+ * SE[k]), the same operations lane by lane, branches made selects: the
+ * grid of the 1-D search ranks its points by this alone. */
+FK_INLINE fk_v4d fk_nnls2_chi2_4(double SS, double SA, double AA, fk_v4d AE, fk_v4d EE, fk_v4d SE)
+{
+	const fk_v4d zero = { 0 };
+	fk_v4d det = AA * EE - AE * AE;
+	fk_v4d inv = 1.0 / det;
+	fk_v4d kd = (SA * EE - SE * AE) * inv;
+	fk_v4d q = (AA * SE - AE * SA) * inv;
+	fk_v4i inner = (det > 1e-14 * AA * EE) & (kd >= zero) & (q >= zero);
+	fk_v4d best_in = SS - kd * SA - q * SE;
+	/* Boundary candidates, as in fk_nnls2: kd alone, or q alone. */
+	double kd1 = AA > 0 && SA > 0 ? SA / AA : 0;
+	double c1 = SS - kd1 * SA;
+	fk_v4d q2 = fk_select((EE > zero) & (SE > zero), SE / EE, zero);
+	fk_v4d c2 = SS - q2 * SE;
+	fk_v4d c1v = zero + c1;
+	fk_v4d best = fk_select(inner, best_in, fk_select(c1v <= c2, c1v, c2));
+	return fk_select(best > zero, best, zero);
 }
 
 /* The 2x2 non-negative least squares for (kd, q) given the sums; returns
