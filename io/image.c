@@ -412,19 +412,21 @@ static int png_fast_inflate(uint8_t *m, size_t n, const struct png_layout *L, ui
 	return r;
 }
 
-/* Unfilters raw row by row into the sink (host-order samples). */
+/* Unfilters raw row by row into the sink (host-order samples). Each row
+ * is unfiltered in place against a copy of the row above and stored from
+ * that copy, so the sink may overwrite raw up to the row it stores (raw
+ * at the end of the caller's float buffer: png_read_fast). */
 static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *raw, int *declined)
 {
 	const int bpp = L->depth / 8;
 	const size_t rowbytes = (size_t)L->w * (size_t)bpp;
 	uint16_t *row16 = bpp == 2 ? malloc(L->w * sizeof(uint16_t)) : NULL;
-	uint8_t *zero = calloc(rowbytes, 1);
-	const uint8_t *prev = zero;
+	uint8_t *prev = calloc(rowbytes, 1);       /* zeros above the first row */
 	int r = 0;
 
-	if ((bpp == 2 && !row16) || !zero) {
+	if ((bpp == 2 && !row16) || !prev) {
 		free(row16);
-		free(zero);
+		free(prev);
 		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
 	}
 	for (uint32_t y = 0; y < L->h && r == 0; y++) {
@@ -433,29 +435,39 @@ static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *ra
 			*declined = 1;   /* a bad filter type: libpng says so */
 			break;
 		}
-		prev = row + 1;
+		memcpy(prev, row + 1, rowbytes);
 		if (bpp == 1) {
-			r = sink_store(s, 0, (int)y, row + 1, (int)L->w);
+			r = sink_store(s, 0, (int)y, prev, (int)L->w);
 			continue;
 		}
 		for (uint32_t x = 0; x < L->w; x++)
-			row16[x] = (uint16_t)(row[1 + 2 * x] << 8 | row[2 + 2 * x]);
+			row16[x] = (uint16_t)(prev[2 * x] << 8 | prev[2 * x + 1]);
 		r = sink_store(s, 0, (int)y, row16, (int)L->w);
 	}
 	free(row16);
-	free(zero);
+	free(prev);
 	return r;
 }
 
+/* Into a float buffer (the merge's frames), the decoder needs no memory of
+ * its own: the file is read into the front of the buffer, the pixel data
+ * inflated into its end and converted row by row from the top (float row y
+ * ends at or before raw row y + 1, and the file's bytes end before raw
+ * begins). Elsewhere, or for a file too big for that, it allocates. */
 static int png_read_fast(struct sink *s)
 {
 	struct png_layout L = { 0 };
-	uint8_t *m = NULL, *raw = NULL;
 	size_t n = (size_t)s->file_size, got = 0;
+	size_t area = s->dst ? (size_t)s->want_w * (size_t)s->want_h * sizeof(float) : 0;
+	uint8_t *m = NULL, *raw = NULL, *own_m = NULL, *own_raw = NULL;
 	int r = 1, declined = 0;
 
-	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE ||
-	    !(m = malloc(n)))
+	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE)
+		return 1;
+	/* 2wh - h: where raw starts for 16-bit samples (3wh - h for 8-bit) */
+	if (s->dst && n <= area / 2 - (size_t)s->want_h)
+		m = (uint8_t *)s->dst;
+	else if (!(m = own_m = malloc(n)))
 		return 1;
 	while (got < n) {
 		ssize_t k = pread(s->fd, m + got, n - got, (off_t)got);
@@ -465,13 +477,18 @@ static int png_read_fast(struct sink *s)
 	}
 	if (png_fast_layout(m, n, &L) < 0)
 		goto out;
-	size_t raw_len = (size_t)L.h * ((size_t)L.w * (size_t)(L.depth / 8) + 1);
-	if (raw_len > PNG_FAST_MAX_RAW || !(raw = malloc(raw_len)) ||
-	    png_fast_inflate(m, n, &L, raw, raw_len) < 0)
-		goto out;
-	/* From here on the file is known good up to the filter bytes. */
+	/* The header is good: the size check comes first, as with libpng. */
 	r = sink_begin(s, (int)L.w, (int)L.h, 1, L.depth == 8 ? FACET_SAMPLE_U8 : FACET_SAMPLE_U16);
-	if (r == 0)
+	if (r < 0)
+		goto out;
+	size_t raw_len = (size_t)L.h * ((size_t)L.w * (size_t)(L.depth / 8) + 1);
+	if (s->dst)
+		raw = (uint8_t *)s->dst + area - raw_len;   /* area >= raw_len + file */
+	else if (raw_len > PNG_FAST_MAX_RAW || !(raw = own_raw = malloc(raw_len)))
+		declined = 1;
+	if (!declined && png_fast_inflate(m, n, &L, raw, raw_len) < 0)
+		declined = 1;
+	if (!declined)
 		r = png_fast_rows(s, &L, raw, &declined);
 	if (declined) {
 		if (!s->dst)
@@ -479,8 +496,8 @@ static int png_read_fast(struct sink *s)
 		r = 1;
 	}
 out:
-	free(raw);
-	free(m);
+	free(own_raw);
+	free(own_m);
 	return r;
 }
 

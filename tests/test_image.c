@@ -475,14 +475,16 @@ static void write_png_filtered(const char *p, const struct facet_image *img, int
 	free(row);
 }
 
-/* Noise over a gradient: every filter type sees carries and wrap-around. */
-static struct facet_image make_noisy(int w, int h, bool sixteen)
+/* Noise (noise_bits of it) over a gradient: every filter type sees carries
+ * and wrap-around. */
+static struct facet_image make_noisy(int w, int h, bool sixteen, int noise_bits, unsigned slope)
 {
 	struct facet_image img = sixteen ? make_u16(w, h) : make_u8(w, h);
 	uint32_t x = 12345;
 	for (int i = 0; i < w * h; i++) {
 		x = x * 1664525u + 1013904223u;
-		unsigned v = (unsigned)(i % w) * 300u + (unsigned)(i / w) * 170u + (x >> 22);
+		unsigned v = ((unsigned)(i % w) * 300u + (unsigned)(i / w) * 170u) * slope +
+			     (x >> (32 - noise_bits));
 		if (sixteen)
 			((uint16_t *)img.data)[i] = (uint16_t)(v * 37u);
 		else
@@ -509,8 +511,10 @@ static void read_back_same(const char *p, const struct facet_image *img)
 }
 
 /* Every PNG filter type at 8 and 16 bits, many IDAT chunks (the in-memory
- * decoder), and with a tEXt chunk (left to libpng): the same pixels. A
- * flipped byte in the pixel data fails the read with libpng's words. */
+ * decoder), and with a tEXt chunk (left to libpng): the same pixels; noisy
+ * images (files too big to be decoded inside the float buffer) and smooth
+ * ones (decoded inside it). A flipped byte in the pixel data fails the read
+ * with libpng's words. */
 static void test_png_filters(void **state)
 {
 	(void)state;
@@ -521,13 +525,20 @@ static void test_png_filters(void **state)
 	const char *p = tpath("filt.png");
 
 	for (int sixteen = 0; sixteen <= 1; sixteen++) {
-		struct facet_image a = make_noisy(61, 17, sixteen);
+		struct facet_image a = make_noisy(61, 17, sixteen, 10, 1),
+				   smooth = make_noisy(64, 40, sixteen, 1, 0);
 		for (size_t k = 0; k < sizeof(filters) / sizeof(filters[0]); k++) {
 			write_png_filtered(p, &a, filters[k], false);
 			read_back_same(p, &a);
 			write_png_filtered(p, &a, filters[k], true);
 			read_back_same(p, &a);
+			write_png_filtered(p, &smooth, filters[k], false);
+			struct stat st;
+			assert_int_equal(stat(p, &st), 0);
+			assert_true(st.st_size <= 2 * 64 * 40 - 40);   /* fits before the raw rows */
+			read_back_same(p, &smooth);
 		}
+		facet_image_free(&smooth);
 		/* one flipped bit in the middle of the pixel data: a CRC error */
 		write_png_filtered(p, &a, PNG_ALL_FILTERS, false);
 		FILE *f = fopen(p, "r+b");
