@@ -450,6 +450,8 @@ static int build_grid(struct fit_job *job)
 	if (k < 2)
 		return -EINVAL;
 	job->n_grid = k;
+	for (int i = 0; i < k; i++)
+		job->grid_u[i] = log(job->grid_t[i]);
 	return 0;
 }
 

@@ -59,6 +59,7 @@ struct fit_job {
 	struct facet_fit_maps *maps;
 	struct light_soa L;
 	double grid_t[MAX_GRID];
+	double grid_u[MAX_GRID];   /* log(grid_t), for the search in ln t */
 	int n_grid;
 	/* Total exposure time (s) and frame count of each exposure mask of
 	 * io/merge.h's used[] byte. */
@@ -149,9 +150,10 @@ FK_INLINE void eval_t(int n, const struct scratch *s, double t, double SS, doubl
  * g(lo) < 0 < g(hi). In ln t the derivative is close to linear over a grid
  * cell, so interpolation steps are accepted from the start. */
 FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, double AA,
-			    double lo, double glo, double hi, double ghi, struct fk_solution *best)
+			    double lo, double ulo, double glo, double hi, double uhi, double ghi,
+			    struct fk_solution *best)
 {
-	double a = log(lo), b = log(hi), fa = glo * lo, fb = ghi * hi;
+	double a = ulo, b = uhi, fa = glo * lo, fb = ghi * hi, t = hi;
 	double c = a, fc = fa, d = b - a, e = d;
 	struct fk_solution sol = *best;
 	int have = 0;
@@ -205,7 +207,7 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 		a = b;
 		fa = fb;
 		b += fabs(d) > tol ? d : (m > 0 ? tol : -tol);
-		double t = exp(b);
+		t = exp(b);
 		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
 		fb = sol.dchi2_dt * t;
 		have = 1;
@@ -215,10 +217,12 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 		if (fabs(d) < 10 * tol)
 			break;
 	}
-	if (!have)
-		eval_t(n, s, exp(b), SS, SA, AA, s->ek, &sol);
+	if (!have) {
+		t = exp(b);
+		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
+	}
 	*best = sol;
-	return exp(b);
+	return t;          /* exp(b): b has not moved since t was computed */
 }
 
 /* Golden-section minimisation of chi2 in [lo, hi] (log t), used only when
@@ -349,8 +353,8 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	double t;
 	int ends_on_t = 0;
 	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0) {
-		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], sol[lo].dchi2_dt,
-			       job->grid_t[hi], sol[hi].dchi2_dt, &best);
+		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], job->grid_u[lo], sol[lo].dchi2_dt,
+			       job->grid_t[hi], job->grid_u[hi], sol[hi].dchi2_dt, &best);
 		ends_on_t = 1;     /* its last evaluation is at t */
 	} else {
 		t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
