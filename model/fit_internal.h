@@ -411,16 +411,24 @@ struct pixel_out {
 };
 
 /* Brightest usable sample and largest lit specular basis of a pixel
- * (weights w, bases B of the current normal). */
+ * (weights w, bases B of the current normal), four lanes: a maximum does
+ * not depend on the order. Pads (w = 0) count for nothing. */
 FK_INLINE void peak_scales(int n, const struct scratch *s, const double *w, double *smax,
 			   double *bmax)
 {
+	const fk_v4d zero = { 0 };
+	fk_v4d va = zero, vb = zero;
+	for (int j = 0; j < n; j += 4) {
+		fk_v4i used = fk_load(w + j) > zero;
+		fk_v4d Sj = fk_select(used, fk_load(s->S + j), zero);
+		fk_v4d Bj = fk_select(used, fk_load(s->B + j), zero);
+		va = fk_select(Sj > va, Sj, va);
+		vb = fk_select(Bj > vb, Bj, vb);
+	}
 	double a = 0, b = 0;
-	for (int j = 0; j < n; j++) {
-		if (!(w[j] > 0))
-			continue;
-		a = s->S[j] > a ? s->S[j] : a;
-		b = s->B[j] > b ? s->B[j] : b;
+	for (int l = 0; l < 4; l++) {
+		a = va[l] > a ? va[l] : a;
+		b = vb[l] > b ? vb[l] : b;
 	}
 	*smax = a;
 	*bmax = b;
@@ -430,10 +438,11 @@ FK_INLINE void peak_scales(int n, const struct scratch *s, const double *w, doub
 FK_INLINE int peak_samples(int n, const struct scratch *s, const double *w, double t)
 {
 	const double amax = 0.5 * PEAK_ALPHA * PEAK_ALPHA / t;   /* a = alpha^2 / 2 */
-	int k = 0;
-	for (int j = 0; j < n; j++)
-		k += w[j] > 0 && s->B[j] > 0 && s->a[j] <= amax;
-	return k;
+	const fk_v4d zero = { 0 };
+	fk_v4i k = { 0 };
+	for (int j = 0; j < n; j += 4)
+		k -= (fk_load(w + j) > zero) & (fk_load(s->B + j) > zero) & (fk_load(s->a + j) <= amax);
+	return (int)(k[0] + k[1] + k[2] + k[3]);
 }
 
 /* What the fit of one pixel determined. */
