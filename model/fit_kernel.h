@@ -191,12 +191,13 @@ FK_INLINE void fk_accumulate_chi_v(int n, const double *restrict A, const double
  * with the same additions in the same order as fk_hsum. */
 FK_INLINE fk_v4d fk_hsum4(fk_v4d v0, fk_v4d v1, fk_v4d v2, fk_v4d v3)
 {
-	const fk_v4i even = { 0, 4, 2, 6 }, odd = { 1, 5, 3, 7 };
-	const fk_v4i lo = { 0, 1, 4, 5 }, hi = { 2, 3, 6, 7 };
-	fk_v4d p01 = __builtin_shuffle(v0, v1, even) + __builtin_shuffle(v0, v1, odd);
-	fk_v4d p23 = __builtin_shuffle(v2, v3, even) + __builtin_shuffle(v2, v3, odd);
+	fk_v4d p01 = __builtin_shufflevector(v0, v1, 0, 4, 2, 6) +
+		     __builtin_shufflevector(v0, v1, 1, 5, 3, 7);
+	fk_v4d p23 = __builtin_shufflevector(v2, v3, 0, 4, 2, 6) +
+		     __builtin_shufflevector(v2, v3, 1, 5, 3, 7);
 	/* p01 = [v0_01, v1_01, v0_23, v1_23], p23 likewise for v2, v3 */
-	return __builtin_shuffle(p01, p23, lo) + __builtin_shuffle(p01, p23, hi);
+	return __builtin_shufflevector(p01, p23, 0, 1, 4, 5) +
+	       __builtin_shufflevector(p01, p23, 2, 3, 6, 7);
 }
 
 /* (mask ? a : b) per lane, mask from a vector comparison. */
