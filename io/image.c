@@ -464,6 +464,13 @@ static int png_read_fast(struct sink *s)
 
 	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE)
 		return 1;
+	/* A size that is not the one expected is libpng's to report, from the
+	 * header, before anything is allocated. */
+	uint8_t hdr[24];
+	if (pread(s->fd, hdr, sizeof(hdr), 0) != (ssize_t)sizeof(hdr) || memcmp(hdr + 12, "IHDR", 4) ||
+	    (s->want_w > 0 && (be32(hdr + 16) != (uint32_t)s->want_w ||
+			       be32(hdr + 20) != (uint32_t)s->want_h)))
+		return 1;
 	/* 2wh - h: where raw starts for 16-bit samples (3wh - h for 8-bit) */
 	if (s->dst && n <= area / 2 - (size_t)s->want_h)
 		m = (uint8_t *)s->dst;
