@@ -330,6 +330,26 @@ store:
 	}
 }
 
+/* Claims the next stored pixels [*i0, return) to fit: chunks of
+ * CHUNK_PIXELS, shrinking towards the end (a quarter of each thread's share
+ * of what is left, at least one pixel), so that the threads finish together
+ * instead of one fitting a last full chunk alone. Returns *i0 when none is
+ * left. */
+static size_t claim_pixels(struct fit_job *job, size_t total, size_t *i0)
+{
+	size_t p0 = atomic_load(&job->next_pixel), n;
+	do {
+		if (p0 >= total) {
+			*i0 = p0;
+			return p0;
+		}
+		n = (total - p0) / (4 * (size_t)job->nthreads);
+		n = n < 1 ? 1 : n > CHUNK_PIXELS ? CHUNK_PIXELS : n;
+	} while (!atomic_compare_exchange_weak(&job->next_pixel, &p0, p0 + n));
+	*i0 = p0;
+	return p0 + n;
+}
+
 static void *worker(void *arg)
 {
 	struct fit_job *job = arg;
@@ -357,11 +377,9 @@ static void *worker(void *arg)
 		return NULL;
 	}
 	for (;;) {
-		/* next_row counts stored pixels, CHUNK_PIXELS at a time */
-		size_t i0 = atomic_fetch_add(&job->next_row, CHUNK_PIXELS);
-		if (i0 >= total || atomic_load(&job->cancelled))
+		size_t i0, i1 = claim_pixels(job, total, &i0);
+		if (i1 == i0 || atomic_load(&job->cancelled))
 			break;
-		size_t i1 = i0 + CHUNK_PIXELS < total ? i0 + CHUNK_PIXELS : total;
 		fit_rows(job, &s, i0, i1, usable, counts);
 		size_t done = atomic_fetch_add(&job->done, i1 - i0) + (i1 - i0);
 		if (st->progress && st->progress(done, job->total, st->user))
@@ -474,6 +492,8 @@ static int build_grid(struct fit_job *job)
 	if (k < 2)
 		return -EINVAL;
 	job->n_grid = k;
+	for (int i = 0; i < k; i++)
+		job->grid_u[i] = log(job->grid_t[i]);
 	return 0;
 }
 
@@ -531,6 +551,7 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 		nthreads = 64;
 	pthread_t tids[64];
 	int started = 0;
+	job.nthreads = nthreads;
 	for (int i = 0; i < nthreads; i++) {
 		if (pthread_create(&tids[i], NULL, worker, &job) != 0)
 			break;
