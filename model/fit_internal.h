@@ -67,7 +67,7 @@ struct fit_job {
 	int mask_N[256];
 	double t_min, t_max;
 	atomic_size_t next_pixel;
-	int nthreads;              /* workers started (claim_rows) */
+	int nthreads;              /* workers started (claim_pixels) */
 	atomic_size_t done;
 	atomic_int cancelled;
 	atomic_int failed;
