@@ -375,7 +375,7 @@ FK_INLINE fk_v4d v4_max(fk_v4d m, fk_v4d x)
 	return (fk_v4d)((gt & (__typeof__(gt))x) | (~gt & (__typeof__(gt))m));
 }
 
-/* Largest value of v over the usable samples (w > 0), 0 if none; v >= 0. */
+/* max(0, the largest v over the usable samples (w > 0)). */
 FK_INLINE double usable_max(int n4, const double *w, const double *v)
 {
 	const fk_v4d zero = { 0 };
@@ -681,9 +681,10 @@ struct nwork {
 
 /* The start of the joint fit at a fixed normal: (k_d, q, t) at the best
  * point of the planar fit's grid in t (docs/fit.md), moved to the vertex
- * of the parabola in ln t through it and its neighbours where that lowers
+ * of the parabola in log t through it and its neighbours where that lowers
  * chi^2. Levenberg–Marquardt refines sigma with the normal, so the
- * planar fit's root search would be spent twice. */
+ * planar fit's root search would be spent twice. out->chi2_diffuse is
+ * that of v's weights; v->ek is scratch here. */
 FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
 			    struct planar_result *out)
 {
@@ -735,6 +736,9 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
 	out->kd = best.kd;
 	out->q = best.q;
 	out->chi2 = best.chi2;
+	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
+	out->ek_valid = 0;
+	out->at_bound = 0;
 }
 
 /* The planar search at normal n0 and the joint fit's start from there,
