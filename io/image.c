@@ -938,7 +938,10 @@ static int decode_fd(struct sink *s)
 	if (kind == KIND_UNKNOWN)
 		return facet_err_set(s->err, -EINVAL, "%s: %s", s->path,
 				     n == 0 ? "empty file" : "not a PNG, TIFF or PGM (P5) image");
-	if (kind == KIND_PNG && (r = png_read_fast(s)) <= 0)
+	/* Not for the merge's reused frame buffers: the fast path holds the
+	 * whole file and the raw rows besides, and the merge's memory is to be
+	 * one frame per decode thread (docs/formats.md). */
+	if (kind == KIND_PNG && !s->reuse && (r = png_read_fast(s)) <= 0)
 		return r;
 	fd = fcntl(s->fd, F_DUPFD_CLOEXEC, 0);
 	if (fd < 0) {
