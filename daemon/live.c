@@ -458,7 +458,11 @@ int facetd_live_new(sd_event *ev, const struct facet_config *cfg, facetd_live_re
 		r = facet_err_set(err, -ENOMEM, "out of memory");
 		goto fail;
 	}
-	if ((r = facet_frameset_read(cfg->camera.device, &l->fs, err)) < 0)
+	/* The replay device is "DIR?options" (frame period, latency, drops...):
+	 * the options shape the camera's timing; the live view shows DIR. */
+	char dir[FACET_PATH_MAX];
+	snprintf(dir, sizeof(dir), "%.*s", (int)strcspn(cfg->camera.device, "?"), cfg->camera.device);
+	if ((r = facet_frameset_read(dir, &l->fs, err)) < 0)
 		goto fail;
 	n = (size_t)l->fs->width * (size_t)l->fs->height;
 	for (unsigned v = 0; v < 65536; v++) {

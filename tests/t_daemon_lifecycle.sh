@@ -15,6 +15,9 @@ sed -i 's/^save_frames = true/save_frames = false\nkeep_last = 3/' "$T/small/kee
 BS=$T/big/facetd.sock
 conf big facet.conf '\n'
 sed -i 's/^min_samples = 4/min_samples = 4\nthreads = 2/' "$T/big/facet.conf"
+# A camera's frame period (20 ms, 20 frames): a measurement lasts long
+# enough to be aborted or signalled while it records, however fast the fit.
+sed -i 's|^device = frames$|device = frames?period_ms=20|' "$T/big/facet.conf"
 start big facet.conf || exit 1
 big_pid=$dpid
 wait_state "$BS" idle
@@ -89,7 +92,7 @@ start big facet.conf || exit 1
 big_pid=$dpid
 wait_state "$BS" idle
 "$FACET" measure --no-wait --sample INT --socket "$BS" >/dev/null
-sleep 0.2
+wait_state "$BS" measuring 200
 kill -INT $big_pid
 wait $big_pid; rc=$?
 check "SIGINT during a measurement: exit 0 (rc $rc), no result" rc_and "$rc" 0 [ -z "$(ls -A "$T/big/results" | grep INT)" ]

@@ -28,6 +28,9 @@ check "  and tls_cert needs tls_key" re "$out" 'tls_cert and tls_key go together
 gen b 640 480 8
 port=$(free_port)
 http_conf b f.conf "$port"
+# A camera's frame period (30 ms, 18 frames): the measurement lasts long
+# enough to be aborted while it records, however fast the fit is.
+sed -i 's|^device = frames$|device = frames?period_ms=30|' "$T/b/f.conf"
 start b f.conf || exit 1
 U=http://127.0.0.1:$port
 sock=$T/b/facetd.sock
@@ -100,7 +103,7 @@ check "  live view paused, labelled, during it ($out)" re "$out" '"paused": [1-9
 wait_state "$sock" idle 600
 check "  ends ok" [ "$($H req "$sock" '{"cmd":"status"}' | jget last.ok)" = true ]
 r=$(code -X POST -d '{"sample":"S2"}' "$U/api/v1/measure"); id2=$(jget id <"$T/body")
-sleep 0.3
+wait_state "$sock" measuring 200
 r=$(code -X POST "$U/api/v1/abort"); check "POST abort: 200 aborted true ($r)" rc_and 0 0 re "$r $(cat "$T/body")" '^200 .*"aborted":true'
 wait_state "$sock" idle 600
 check "  measurement $id2 aborted" [ "$($H req "$sock" '{"cmd":"status"}' | jget last.aborted)" = true ]
