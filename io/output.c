@@ -118,18 +118,26 @@ static void stat_of_finite(float *a, size_t m, struct facet_stat *out)
 		   percentile_in(a, m, 0, m, 0.95);
 }
 
+/* Copies the finite values of v[0..n) to a (a may be v: in place);
+ * returns how many. */
+static size_t keep_finite(const float *v, size_t n, float *a)
+{
+	size_t m = 0;
+
+	for (size_t i = 0; i < n; i++)
+		if (isfinite(v[i]))
+			a[m++] = v[i];
+	return m;
+}
+
 void facet_stat_compute(const float *v, size_t n, struct facet_stat *out)
 {
 	float *a = malloc((n ? n : 1) * sizeof(float));
-	size_t m = 0;
 
 	out->mean = out->median = out->std = out->p05 = out->p95 = NAN;
 	if (!a)
 		return;
-	for (size_t i = 0; i < n; i++)
-		if (isfinite(v[i]))
-			a[m++] = v[i];
-	stat_of_finite(a, m, out);
+	stat_of_finite(a, keep_finite(v, n, a), out);
 	free(a);
 }
 
@@ -338,11 +346,7 @@ int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_sta
 	if (!buf)
 		return -ENOMEM;
 	for (int q = 0; q < Q_COUNT; q++) {
-		size_t n = gather(m, (enum quantity)q, buf), k = 0;
-		/* the values of a finite-only stat set, in place */
-		for (size_t i = 0; i < n; i++)
-			if (isfinite(buf[i]))
-				buf[k++] = buf[i];
+		size_t n = gather(m, (enum quantity)q, buf), k = keep_finite(buf, n, buf);
 		stat_of_finite(buf, k, dst[q]);
 		if (q == Q_SIGMA_DEG)
 			out->n_sigma = n;

@@ -138,7 +138,7 @@ FK_INLINE void light_vectors(const struct light_soa *L, const double P[3], struc
  * samples (unsaturated, finite and, with require_lit, lit under the
  * current bases); *signal is set when at least one usable sample lies
  * 5 noise standard deviations above zero (else the pixel sees nothing). */
-FK_INLINE int gather_signal(const struct fit_job *job, size_t pix, struct scratch *s,
+FK_INLINE int gather_signal(const struct fit_job *job, size_t col, struct scratch *s,
 			    int require_lit, int *usable_flags, int *signal)
 {
 	const struct facet_signals *sig = job->sig;
@@ -152,10 +152,8 @@ FK_INLINE int gather_signal(const struct fit_job *job, size_t pix, struct scratc
 
 	/* Scalar part: strided loads from the light planes and the mask tables.
 	 * An unusable sample gets T = 0, which zeroes its weight below. */
-	const size_t col = sig->index ? sig->index[pix] : pix;
-	const size_t stride = sig->index ? sig->stride : sig->npix;
 	for (int j = 0; j < n; j++) {
-		size_t idx = (size_t)j * stride + col;
+		size_t idx = (size_t)j * sig->npix + col;
 		uint8_t used = sig->used[idx];
 		float S = sig->S[idx];
 		int ok = used && isfinite(S) && (!require_lit || A[j] > 0);
@@ -269,8 +267,8 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
  * The signals are read through job->sig, a view whose column i is stored
  * pixel i (facet_fit_run). */
 FACET_FIT_CLONES
-static void fit_rows(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,
-		     int *usable_acc, size_t *counts)
+static void fit_pixels(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,
+		       int *usable_acc, size_t *counts)
 {
 	const struct facet_fit_setup *st = job->setup;
 	struct facet_fit_maps *maps = job->maps;
@@ -279,53 +277,52 @@ static void fit_rows(struct fit_job *job, struct scratch *s, size_t i0, size_t i
 	int flags[FACET_FIT_MAX_LIGHTS];
 
 	for (size_t i = i0; i < i1; i++) {
-		{	/* stored pixel i */
-			size_t pix = maps->pix ? maps->pix[i] : i, x = pix % width, y = pix / width;
-			struct pixel_out o;
-			struct facet_pixel_geom g;
-			struct pixel_in px;
-			int signal = 0;
+		/* stored pixel i */
+		size_t pix = maps->pix ? maps->pix[i] : i, x = pix % width, y = pix / width;
+		struct pixel_out o;
+		struct facet_pixel_geom g;
+		struct pixel_in px;
+		int signal = 0;
 
-			pixel_not_fitted(&o, FACET_PX_OUTSIDE);
-			if (st->pixel_mask && !st->pixel_mask[pix])
-				goto store;
-			if (facet_camera_pixel(&st->cam, (double)x, (double)y, &g) < 0 || g.v[2] <= 0)
-				goto store;
-			memcpy(px.P, g.P, sizeof(px.P));
-			memcpy(px.v, g.v, sizeof(px.v));
-			px.cam = g.cam;
-			px.n[0] = 0;
-			px.n[1] = 0;
-			px.n[2] = 1;
-			light_vectors(&job->L, px.P, s);
-			if (!st->fit_normals)   /* the normal fit computes its own */
-				model_bases(n, &px, st->eta_n, st->eta_k, s);
-			int n_usable = gather_signal(job, i, s, !st->fit_normals, flags, &signal);
-			for (int j = 0; j < n; j++)
-				usable_acc[j] += flags[j];
-			if (n_usable < st->min_samples)
-				o.status = FACET_PX_TOO_FEW;
-			else if (!signal)
-				o.status = FACET_PX_NO_SIGNAL;
-			else if (st->fit_normals)
-				facet_fit_normal_pixel(job, s, &px, n_usable, &o);
-			else
-				fit_one_planar(job, s, n_usable, &o);
+		pixel_not_fitted(&o, FACET_PX_OUTSIDE);
+		if (st->pixel_mask && !st->pixel_mask[pix])
+			goto store;
+		if (facet_camera_pixel(&st->cam, (double)x, (double)y, &g) < 0 || g.v[2] <= 0)
+			goto store;
+		memcpy(px.P, g.P, sizeof(px.P));
+		memcpy(px.v, g.v, sizeof(px.v));
+		px.cam = g.cam;
+		px.n[0] = 0;
+		px.n[1] = 0;
+		px.n[2] = 1;
+		light_vectors(&job->L, px.P, s);
+		if (!st->fit_normals)   /* the normal fit computes its own */
+			model_bases(n, &px, st->eta_n, st->eta_k, s);
+		int n_usable = gather_signal(job, i, s, !st->fit_normals, flags, &signal);
+		for (int j = 0; j < n; j++)
+			usable_acc[j] += flags[j];
+		if (n_usable < st->min_samples)
+			o.status = FACET_PX_TOO_FEW;
+		else if (!signal)
+			o.status = FACET_PX_NO_SIGNAL;
+		else if (st->fit_normals)
+			facet_fit_normal_pixel(job, s, &px, n_usable, &o);
+		else
+			fit_one_planar(job, s, n_usable, &o);
 store:
-			counts[o.status]++;
-			counts[FACET_PX_STATUS_COUNT] += o.status == FACET_PX_AT_BOUND && o.bound > 0;
-			maps->status[i] = (uint8_t)o.status;
-			maps->sigma[i] = o.sigma;
-			maps->sigma_err[i] = o.sigma_err;
-			maps->kd[i] = o.kd;
-			maps->ks[i] = o.ks;
-			maps->residual[i] = o.residual;
-			maps->chi2_red[i] = o.chi2_red;
-			if (maps->normal) {
-				maps->normal[3 * i + 0] = o.normal[0];
-				maps->normal[3 * i + 1] = o.normal[1];
-				maps->normal[3 * i + 2] = o.normal[2];
-			}
+		counts[o.status]++;
+		counts[FACET_PX_STATUS_COUNT] += o.status == FACET_PX_AT_BOUND && o.bound > 0;
+		maps->status[i] = (uint8_t)o.status;
+		maps->sigma[i] = o.sigma;
+		maps->sigma_err[i] = o.sigma_err;
+		maps->kd[i] = o.kd;
+		maps->ks[i] = o.ks;
+		maps->residual[i] = o.residual;
+		maps->chi2_red[i] = o.chi2_red;
+		if (maps->normal) {
+			maps->normal[3 * i + 0] = o.normal[0];
+			maps->normal[3 * i + 1] = o.normal[1];
+			maps->normal[3 * i + 2] = o.normal[2];
 		}
 	}
 }
@@ -380,7 +377,7 @@ static void *worker(void *arg)
 		size_t i0, i1 = claim_pixels(job, total, &i0);
 		if (i1 == i0 || atomic_load(&job->cancelled))
 			break;
-		fit_rows(job, &s, i0, i1, usable, counts);
+		fit_pixels(job, &s, i0, i1, usable, counts);
 		size_t done = atomic_fetch_add(&job->done, i1 - i0) + (i1 - i0);
 		if (st->progress && st->progress(done, job->total, st->user))
 			atomic_store(&job->cancelled, 1);
@@ -518,7 +515,7 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 	 * with no pix (gather_signal's full-frame layout of stride columns). */
 	struct facet_signals view = *sig;
 	if (sig->pix) {
-		view.pix = view.index = NULL;
+		view.pix = NULL;
 		view.npix = sig->stride;
 	}
 	job.setup = setup;

@@ -270,16 +270,11 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	sol[0] = (struct fk_solution){ 0 }; /* n_grid >= 2 always; for the compiler */
 
 	{
-		fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
-		for (int j = 0; j < n; j += 4) {
-			fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
-			vSS += wS * fk_load(S + j);
-			vSA += wS * Aj;
-			vAA += fk_load(w + j) * Aj * Aj;
-		}
-		SS = fk_hsum(vSS);
-		SA = fk_hsum(vSA);
-		AA = fk_hsum(vAA);
+		double d[3];
+		fk_diffuse_sums(n, A, w, S, d);
+		SS = d[0];
+		SA = d[1];
+		AA = d[2];
 	}
 	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
 	/* Grid: one exp per sample at t_min, then squaring. Only chi2 is

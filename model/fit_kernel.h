@@ -216,6 +216,23 @@ FK_INLINE void fk_accumulate_chi_v(int n, const double *restrict A, const double
 	*vSE = SE;
 }
 
+/* The diffuse sums sum w S^2, sum w S A, sum w A^2 (d[0..2]) of the
+ * planar search and the normal fit's starts. */
+FK_INLINE void fk_diffuse_sums(int n4, const double *A, const double *w, const double *S,
+			       double d[3])
+{
+	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
+		vSS += wS * fk_load(S + j);
+		vSA += wS * Aj;
+		vAA += fk_load(w + j) * Aj * Aj;
+	}
+	d[0] = fk_hsum(vSS);
+	d[1] = fk_hsum(vSA);
+	d[2] = fk_hsum(vAA);
+}
+
 /* The sums of fk_accumulate_chi_v, reduced: for a search that needs one
  * point's chi^2 at a time (the normal fit's grid). */
 FK_INLINE void fk_accumulate_chi(int n, const double *restrict A, const double *restrict B,

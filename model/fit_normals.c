@@ -345,26 +345,11 @@ FK_INLINE double chi2_at(int n4, struct nbases *b, const double *w, const double
 	return fk_hsum(chi2);
 }
 
-/* The diffuse sums sum w S^2, sum w S A, sum w A^2 (d[0..2]). */
-FK_INLINE void diffuse_sums(int n4, const double *A, const double *w, const double *S, double d[3])
-{
-	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
-		vSS += wS * fk_load(S + j);
-		vSA += wS * Aj;
-		vAA += fk_load(w + j) * Aj * Aj;
-	}
-	d[0] = fk_hsum(vSS);
-	d[1] = fk_hsum(vSA);
-	d[2] = fk_hsum(vAA);
-}
-
 /* chi^2 of the best diffuse-only model (k_s = 0) for the bases b. */
 FK_INLINE double diffuse_chi2(int n4, const struct nbases *b, const double *w, const double *S)
 {
 	double d[3];
-	diffuse_sums(n4, b->A, w, S, d);
+	fk_diffuse_sums(n4, b->A, w, S, d);
 	return d[2] > 0 && d[1] > 0 ? d[0] - d[1] * d[1] / d[2] : d[0];
 }
 
@@ -691,7 +676,7 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
 	const int n4 = (job->L.n + 3) & ~3, ng = job->n_grid;
 	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
 	double *restrict e = v->ek, d[3];
-	diffuse_sums(n4, A, w, S, d);
+	fk_diffuse_sums(n4, A, w, S, d);
 	const double SS = d[0], SA = d[1], AA = d[2];
 	double chi[MAX_GRID];
 	struct fk_solution sol, best = { 0 };

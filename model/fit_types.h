@@ -32,9 +32,6 @@ struct facet_signals {
 	 * frames. 4 bytes per stored pixel, nothing per frame pixel. */
 	const uint32_t *pix;            /* [stride] or NULL */
 	size_t stride;                  /* stored pixels per light when pix != NULL */
-	/* Always NULL in signals io/merge.c hands out; the fit reads stored
-	 * samples through a view of its own (model/fit.c). */
-	const uint32_t *index;
 	double exposure_s[FACET_FIT_MAX_EXPOSURES];
 	int n_exposures;
 	int frames_per_exposure;

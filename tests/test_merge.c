@@ -445,7 +445,6 @@ static void assert_same_samples(const struct facet_signals *full, const struct f
 {
 	size_t stored = 0;
 
-	assert_null(s->index);
 	for (size_t p = 0; p < full->npix; p++) {
 		if (!mask || mask[p]) {
 			size_t c = stored;
