@@ -347,6 +347,23 @@ static size_t claim_pixels(struct fit_job *job, size_t total, size_t *i0)
 	return p0 + n;
 }
 
+/* Passes done to the progress callback, in order: two threads finishing
+ * chunks at once may get here in either order, and a report of fewer
+ * pixels after the last one would take the stage back (the caller's "fit
+ * 100%" becomes its write stage). */
+static void report_progress(struct fit_job *job, size_t done)
+{
+	const struct facet_fit_setup *st = job->setup;
+
+	pthread_mutex_lock(&job->count_lock);
+	if (done > job->reported) {
+		job->reported = done;
+		if (st->progress(done, job->total, st->user))
+			atomic_store(&job->cancelled, 1);
+	}
+	pthread_mutex_unlock(&job->count_lock);
+}
+
 static void *worker(void *arg)
 {
 	struct fit_job *job = arg;
@@ -379,8 +396,8 @@ static void *worker(void *arg)
 			break;
 		fit_pixels(job, &s, i0, i1, usable, counts);
 		size_t done = atomic_fetch_add(&job->done, i1 - i0) + (i1 - i0);
-		if (st->progress && st->progress(done, job->total, st->user))
-			atomic_store(&job->cancelled, 1);
+		if (st->progress)
+			report_progress(job, done);
 	}
 	pthread_mutex_lock(&job->count_lock);
 	for (int i = 0; i <= FACET_PX_STATUS_COUNT; i++)

@@ -36,8 +36,9 @@ struct facet_fit_setup {
 	double max_second_lobe_f;
 	int threads;                             /* 0 = online CPUs */
 	const uint8_t *pixel_mask;               /* npix, non-zero = fit; NULL = all */
-	/* Called from worker threads with the number of pixels done so far;
-	 * non-zero return aborts the fit (-ECANCELED). May be NULL. */
+	/* Called from worker threads, one call at a time and with done
+	 * increasing, with the number of pixels done so far; non-zero return
+	 * aborts the fit (-ECANCELED). May be NULL. */
 	int (*progress)(size_t done, size_t total, void *user);
 	void *user;
 };

@@ -73,6 +73,7 @@ struct fit_job {
 	atomic_int failed;
 	size_t total;
 	pthread_mutex_t count_lock;
+	size_t reported;           /* pixels last passed to progress (count_lock) */
 	/* Pixels per enum facet_pixel_status; the last slot counts those on
 	 * the sigma_min bound. */
 	size_t counts[FACET_PX_STATUS_COUNT + 1];
