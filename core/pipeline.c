@@ -58,13 +58,11 @@ static int load_frameset_config(const char *frameset_dir, struct facet_config **
 	return r;
 }
 
-/* The summary carries the same statistics as report.json: one routine,
- * run once (st goes on to report.json). Returns its result. */
-static int summarise(const struct facet_fit_maps *m, struct facet_pipeline_summary *s,
-		     struct facet_fit_stats *st)
+/* The summary carries the statistics of report.json: computed once, by
+ * the output writer (beside the preview), and copied here. */
+static void summarise(const struct facet_fit_maps *m, struct facet_pipeline_summary *s,
+		      const struct facet_fit_stats *st)
 {
-	int r = facet_fit_stats_compute(m, st);
-
 	s->pixels = m->n_pixels;
 	s->fitted = m->n_fitted;
 	s->sigma_defined = m->n_sigma_defined;
@@ -73,7 +71,6 @@ static int summarise(const struct facet_fit_maps *m, struct facet_pipeline_summa
 	s->kd = st->kd;
 	s->ks = st->ks;
 	s->residual_rel = st->residual_rel;
-	return r;
 }
 
 /* Warnings that a metrologist should see in report.json; each says what
@@ -160,7 +157,6 @@ static int fit_and_write(struct facet_signals *sig, const uint8_t *mask,
 	}
 	t2 = 1e-9 * (double)facet_mono_ns();
 	struct facet_fit_stats stats;
-	int stats_ok = summarise(maps, summary, &stats) == 0;
 	summary->merge_seconds = merge_s;
 	summary->fit_seconds = t2 - t1;
 
@@ -178,7 +174,7 @@ static int fit_and_write(struct facet_signals *sig, const uint8_t *mask,
 		.camera = opts->camera,
 		.warnings = warn_ptr,
 		.n_warnings = nw,
-		.stats = stats_ok ? &stats : NULL,
+		.stats_out = &stats,
 	};
 	pc->stage = "write";
 	if (progress_bridge(0, 1, pc)) {
@@ -186,8 +182,10 @@ static int fit_and_write(struct facet_signals *sig, const uint8_t *mask,
 		goto out;
 	}
 	r = facet_output_write(out_dir, cfg, maps, &info, err);
-	if (r == 0)
+	if (r == 0) {
+		summarise(maps, summary, &stats);
 		progress_bridge(1, 1, pc);
+	}
 out:
 	facet_signals_free(sig);
 	free((void *)setup.lights);

@@ -357,7 +357,8 @@ int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_sta
 	return 0;
 }
 
-static json_t *stats_json(const struct facet_fit_maps *m, const struct facet_fit_stats *given)
+static json_t *stats_json(const struct facet_fit_maps *m, const struct facet_fit_stats *given,
+			  struct facet_fit_stats *out)
 {
 	struct facet_fit_stats st;
 	json_t *o;
@@ -366,6 +367,8 @@ static json_t *stats_json(const struct facet_fit_maps *m, const struct facet_fit
 		st = *given;
 	else if (facet_fit_stats_compute(m, &st) < 0)
 		return NULL;
+	if (out)
+		*out = st;
 	o = json_object();
 	json_object_set_new(o, "sigma_alpha_deg", stat_json(&st.sigma_deg, st.n_sigma));
 	json_object_set_new(o, "beta_rms_deg", stat_json(&st.beta_rms_deg, st.n_sigma));
@@ -496,7 +499,7 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 			 "counts", "pixels", (json_int_t)m->n_pixels, "fitted", (json_int_t)m->n_fitted,
 			 "sigma_defined", (json_int_t)m->n_sigma_defined,
 			 "nan_reasons", nan_reasons_json(m),
-			 "stats", stats_json(m, info->stats),
+			 "stats", stats_json(m, info->stats, info->stats_out),
 			 "units", "sigma_alpha_deg", "deg", "beta_rms_deg", "deg", "sdq", "1",
 			 "k_d", "DN/s", "k_s", "DN/s", "residual_rel", "1",
 			 "usable_samples_per_light", per_light_json(cfg, m),

@@ -26,8 +26,11 @@ struct facet_report_info {
 	const char *const *warnings;
 	size_t n_warnings;
 	/* facet_fit_stats_compute() of the maps when the caller has them
-	 * already (the pipeline's summary), else NULL: computed here. */
+	 * already, else NULL: computed here, on the writing thread while the
+	 * preview is drawn beside it, and copied to stats_out when that is
+	 * set (the pipeline's summary: one computation, off the critical path). */
 	const struct facet_fit_stats *stats;
+	struct facet_fit_stats *stats_out;
 };
 
 /* Statistics over finite values (NaN skipped); n = 0 gives NaNs. */
