@@ -3,6 +3,7 @@
 #include <dirent.h>
 #include <errno.h>
 #include <limits.h>
+#include <sha2.h>              /* libmd: the CLI does not load OpenSSL for one hash */
 #include <fcntl.h>
 #include <ftw.h>
 #include <stdio.h>
@@ -13,7 +14,6 @@
 #include <sys/sysmacros.h>
 #include <unistd.h>
 
-#include <openssl/evp.h>
 
 #define TMP_TAG ".tmp-"
 #define TMP_RANDOM 6   /* the XXXXXX of mkdtemp */
@@ -322,36 +322,50 @@ int facet_file_write_new(const char *path, const void *data, size_t len, struct 
 	return 0;
 }
 
+static void digest_hex(const unsigned char md[SHA256_DIGEST_LENGTH], char hex[65])
+{
+	static const char digits[] = "0123456789abcdef";
+
+	for (int i = 0; i < SHA256_DIGEST_LENGTH; i++) {
+		hex[2 * i] = digits[md[i] >> 4];
+		hex[2 * i + 1] = digits[md[i] & 15];
+	}
+	hex[64] = 0;
+}
+
 int facet_file_sha256(const char *path, char hex[65])
 {
-	unsigned char buf[65536], md[EVP_MAX_MD_SIZE];
-	unsigned int mdlen = 0;
-	EVP_MD_CTX *ctx;
+	unsigned char buf[65536], md[SHA256_DIGEST_LENGTH];
+	SHA2_CTX ctx;
 	ssize_t n;
-	int fd, r = 0;
+	int fd;
 
 	fd = open(path, O_RDONLY | O_CLOEXEC);
 	if (fd < 0)
 		return -errno;
-	ctx = EVP_MD_CTX_new();
-	if (!ctx || !EVP_DigestInit_ex(ctx, EVP_sha256(), NULL)) {
-		r = -ENOMEM;
-		goto out;
-	}
+	SHA256Init(&ctx);
 	while ((n = read(fd, buf, sizeof(buf))) > 0)
-		EVP_DigestUpdate(ctx, buf, (size_t)n);
+		SHA256Update(&ctx, buf, (size_t)n);
 	if (n < 0) {
-		r = -errno;
-		goto out;
+		int e = errno;
+		close(fd);
+		return -e;
 	}
-	EVP_DigestFinal_ex(ctx, md, &mdlen);
-	for (unsigned int i = 0; i < mdlen && i < 32; i++)
-		snprintf(hex + 2 * i, 3, "%02x", md[i]);
-	hex[64] = 0;
-out:
-	EVP_MD_CTX_free(ctx);
 	close(fd);
-	return r;
+	SHA256Final(md, &ctx);
+	digest_hex(md, hex);
+	return 0;
+}
+
+void facet_sha256_hex(const void *data, size_t len, char hex[65])
+{
+	unsigned char md[SHA256_DIGEST_LENGTH];
+	SHA2_CTX ctx;
+
+	SHA256Init(&ctx);
+	SHA256Update(&ctx, data, len);
+	SHA256Final(md, &ctx);
+	digest_hex(md, hex);
 }
 
 /* The pid holding a flock on (dev, ino), from /proc/locks; 0 if unknown. */

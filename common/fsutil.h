@@ -55,6 +55,8 @@ int facet_file_write_new(const char *path, const void *data, size_t len, struct 
 
 /* Hex SHA-256 of a file's bytes, into hex[65]. */
 int facet_file_sha256(const char *path, char hex[65]);
+/* Hex SHA-256 of len bytes at data, into hex[65]. */
+void facet_sha256_hex(const void *data, size_t len, char hex[65]);
 
 /* Exclusive advisory lock on directory dir itself (flock(2) on it: nothing
  * is created inside). -EBUSY, with the message "pid N holds its lock" (the

@@ -15,7 +15,6 @@
 #include <limits.h>
 #include <unistd.h>
 
-#include <openssl/evp.h>
 
 #include "common/fsutil.h"
 #include "common/version.h"
@@ -514,22 +513,17 @@ static int write_config(const char *dir, const struct facet_config *cfg, char ha
 			struct facet_err *err)
 {
 	char path[FACET_PATH_MAX + 64], *text = NULL;
-	unsigned char md[EVP_MAX_MD_SIZE];
-	unsigned int mdlen = 0;
 	size_t len = 0;
 	FILE *mem = open_memstream(&text, &len);
 	int r = mem ? facet_config_dump(cfg, mem) : -ENOMEM;
 
 	if (mem && fclose(mem) != 0 && r == 0)
 		r = -ENOMEM;
-	if (r == 0 && !EVP_Digest(text, len, md, &mdlen, EVP_sha256(), NULL))
-		r = -ENOMEM;
 	if (r < 0) {
 		free(text);
 		return facet_err_set(err, r, "%s: cannot dump the configuration: %s", dir, strerror(-r));
 	}
-	for (unsigned int i = 0; i < mdlen && i < 32; i++)
-		snprintf(hash + 2 * i, 3, "%02x", md[i]);
+	facet_sha256_hex(text, len, hash);
 	snprintf(path, sizeof(path), "%s/facet.conf", dir);
 	r = facet_file_write_new(path, text, len, err);
 	free(text);

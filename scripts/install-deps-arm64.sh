@@ -9,7 +9,7 @@
 set -eu
 PKGS="gcc-aarch64-linux-gnu qemu-user libc6:arm64
 libpng-dev:arm64 libdeflate-dev:arm64 libtiff-dev:arm64 libjansson-dev:arm64 libinih-dev:arm64
-libsystemd-dev:arm64 libssl-dev:arm64 libcmocka-dev:arm64 libgpiod-dev:arm64
+libsystemd-dev:arm64 libssl-dev:arm64 libmd-dev:arm64 libcmocka-dev:arm64 libgpiod-dev:arm64
 libmicrohttpd-dev:arm64 libturbojpeg0-dev:arm64 libcairo2-dev:arm64
 libfontconfig-dev:arm64 libsqlite3-dev:arm64 libmosquitto-dev:arm64
 file time"

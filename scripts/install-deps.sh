@@ -3,7 +3,7 @@
 # missing. Uses sudo when not root.
 set -eu
 PKGS="build-essential g++ pkg-config make
-libpng-dev libdeflate-dev libtiff-dev libjansson-dev libinih-dev libsystemd-dev libcmocka-dev libssl-dev libusb-1.0-0-dev
+libpng-dev libdeflate-dev libtiff-dev libjansson-dev libinih-dev libsystemd-dev libcmocka-dev libssl-dev libmd-dev libusb-1.0-0-dev
 libcairo2-dev fonts-dejavu-core man-db
 libgpiod-dev gpiod libaravis-dev aravis-tools libcamera-dev
 libopencv-core-dev libopencv-imgproc-dev libopencv-calib3d-dev
