@@ -52,7 +52,7 @@ LDFLAGS  += $(TSANFLAGS)
 endif
 
 # --- required libraries ---------------------------------------------------
-REQ_PKGS := libpng libdeflate libtiff-4 jansson inih libsystemd libcrypto libmd libmicrohttpd libturbojpeg cairo fontconfig sqlite3 libmosquitto
+REQ_PKGS := libpng libdeflate libtiff-4 jansson inih libsystemd libcrypto libmd libmicrohttpd libturbojpeg cairo fontconfig freetype2 sqlite3 libmosquitto
 PKG_CFLAGS := $(shell $(PKG_CONFIG) --cflags $(REQ_PKGS))
 PKG_LIBS   := $(shell $(PKG_CONFIG) --libs $(REQ_PKGS))
 

@@ -3,7 +3,10 @@
 #include "io/preview.h"
 
 #include <cairo.h>
+#include <cairo-ft.h>
 #include <fontconfig/fontconfig.h>
+#include <ft2build.h>
+#include FT_FREETYPE_H
 #include <pthread.h>
 #include <errno.h>
 #include <math.h>
@@ -12,6 +15,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "common/hugemem.h"
 #include "io/colormap.h"
 #include "io/image.h"
 #include "io/output.h"
@@ -19,6 +23,10 @@
 
 #define RAD2DEG (180.0 / 3.14159265358979323846)
 #define FONT "DejaVu Sans"
+/* Debian's fonts-dejavu-core; elsewhere FACET_FONT_DIR at build time. */
+#ifndef FACET_FONT_DIR
+#define FACET_FONT_DIR "/usr/share/fonts/truetype/dejavu"
+#endif
 
 /* ---- numbers ------------------------------------------------------------- */
 
@@ -143,10 +151,75 @@ static void rgb(cairo_t *cr, const uint8_t c[3])
 	cairo_set_source_rgb(cr, c[0] / 255.0, c[1] / 255.0, c[2] / 255.0);
 }
 
+/* The two faces of the preview, regular and bold, opened once per process
+ * straight from their files with FreeType: cairo's toy font API would ask
+ * fontconfig, whose start (its configuration and caches) costs 6-10 ms of
+ * CPU for every `facet fit`, ten times the opening of the files. Where a
+ * file is missing, the toy API finds DejaVu Sans (or its substitute)
+ * through fontconfig as before. */
+static struct {
+	pthread_once_t once;
+	FT_Library lib;
+	cairo_font_face_t *face[2];   /* NULL: the toy API */
+	cairo_font_options_t *options; /* what Debian's fontconfig gives DejaVu */
+	bool used_fontconfig;         /* a face is missing: the toy API for it */
+} fonts = { .once = PTHREAD_ONCE_INIT };
+
+static const cairo_user_data_key_t ft_face_key;
+
+static void ft_face_done(void *face)
+{
+	FT_Done_Face(face);
+}
+
+static cairo_font_face_t *open_face(const char *file)
+{
+	char path[256];
+	FT_Face ft;
+	cairo_font_face_t *f;
+
+	snprintf(path, sizeof(path), "%s/%s", FACET_FONT_DIR, file);
+	if (FT_New_Face(fonts.lib, path, 0, &ft) != 0)
+		return NULL;
+	f = cairo_ft_font_face_create_for_ft_face(ft, 0);
+	/* The FT_Face lives as long as cairo's face: freed with it. */
+	if (cairo_font_face_status(f) != CAIRO_STATUS_SUCCESS ||
+	    cairo_font_face_set_user_data(f, &ft_face_key, ft, ft_face_done) != CAIRO_STATUS_SUCCESS) {
+		cairo_font_face_destroy(f);
+		FT_Done_Face(ft);
+		return NULL;
+	}
+	return f;
+}
+
+static void release_fonts(void);
+
+static void open_fonts(void)
+{
+	if (FT_Init_FreeType(&fonts.lib) == 0) {
+		fonts.face[0] = open_face("DejaVuSans.ttf");
+		fonts.face[1] = open_face("DejaVuSans-Bold.ttf");
+	}
+	fonts.used_fontconfig = !fonts.face[0] || !fonts.face[1];
+	/* fontconfig's defaults for these faces (fc-match -v): grey
+	 * antialiasing, slight hinting; the toy API applied them. */
+	fonts.options = cairo_font_options_create();
+	cairo_font_options_set_antialias(fonts.options, CAIRO_ANTIALIAS_GRAY);
+	cairo_font_options_set_hint_style(fonts.options, CAIRO_HINT_STYLE_SLIGHT);
+	atexit(release_fonts);
+}
+
 static void font(cairo_t *cr, double size, bool bold)
 {
-	cairo_select_font_face(cr, FONT, CAIRO_FONT_SLANT_NORMAL,
-			       bold ? CAIRO_FONT_WEIGHT_BOLD : CAIRO_FONT_WEIGHT_NORMAL);
+	cairo_font_face_t *f = fonts.face[bold];
+
+	if (f) {
+		cairo_set_font_face(cr, f);
+		cairo_set_font_options(cr, fonts.options);
+	} else {
+		cairo_select_font_face(cr, FONT, CAIRO_FONT_SLANT_NORMAL,
+				       bold ? CAIRO_FONT_WEIGHT_BOLD : CAIRO_FONT_WEIGHT_NORMAL);
+	}
 	cairo_set_font_size(cr, size);
 }
 
@@ -418,6 +491,19 @@ static int write_surface(const char *path, cairo_surface_t *s, struct facet_err 
 	return facet_image_write_png_rgb(path, w, h, data, err);
 }
 
+/* The canvas, in a buffer of ours on huge pages (common/hugemem.h): the
+ * 2 MB of an 854x613 preview, page by page, cost a third of its drawing.
+ * *pixels is freed after the surface. */
+static cairo_surface_t *canvas_create(int w, int h, unsigned char **pixels)
+{
+	int stride = cairo_format_stride_for_width(CAIRO_FORMAT_RGB24, w);
+
+	*pixels = stride > 0 ? facet_alloc_huge((size_t)stride * (size_t)h) : NULL;
+	if (!*pixels)
+		return cairo_image_surface_create(CAIRO_FORMAT_RGB24, w, h);
+	return cairo_image_surface_create_for_data(*pixels, CAIRO_FORMAT_RGB24, w, h, stride);
+}
+
 static int draw_all(const char *path, const float *sigma, int w, int h,
 		    const struct facet_preview_info *in, double lo, double hi, struct facet_err *err)
 {
@@ -425,6 +511,7 @@ static int draw_all(const char *path, const float *sigma, int w, int h,
 	struct counts cnt;
 	struct layout L;
 	cairo_surface_t *probe = cairo_image_surface_create(CAIRO_FORMAT_RGB24, 1, 1), *canvas, *map;
+	unsigned char *pixels = NULL;
 	cairo_t *cr = cairo_create(probe);
 	int r = 0;
 
@@ -435,7 +522,7 @@ static int draw_all(const char *path, const float *sigma, int w, int h,
 	plan(cr, &L, w, h, title, sub, s1, s2);
 	cairo_destroy(cr);
 	cairo_surface_destroy(probe);
-	canvas = cairo_image_surface_create(CAIRO_FORMAT_RGB24, L.W, L.H);
+	canvas = canvas_create(L.W, L.H, &pixels);
 	map = map_surface(sigma, in->kd, in->pix, in->n_stored, w, h, lo, hi);
 	cr = cairo_create(canvas);
 	if (cairo_status(cr) != CAIRO_STATUS_SUCCESS || cairo_surface_status(map) != CAIRO_STATUS_SUCCESS) {
@@ -456,34 +543,35 @@ out:
 	cairo_destroy(cr);
 	cairo_surface_destroy(map);
 	cairo_surface_destroy(canvas);
+	free(pixels);
 	return r;
 }
 
-/* cairo's toy text keeps fontconfig's configuration and caches for the
- * process's lifetime; they are released at exit (no cairo object exists
- * then), so leak checkers see only facet's own memory. */
+/* The faces, cairo's caches and (where the toy API was used) fontconfig's
+ * configuration live for the process; they are released at exit (no cairo
+ * object exists then), so leak checkers see only facet's own memory. */
 static void release_fonts(void)
 {
+	for (int i = 0; i < 2; i++)
+		cairo_font_face_destroy(fonts.face[i]);
+	cairo_font_options_destroy(fonts.options);
 	cairo_debug_reset_static_data();
-	FcFini();
-}
-
-static void register_release(void)
-{
-	atexit(release_fonts);
+	if (fonts.lib)
+		FT_Done_FreeType(fonts.lib);
+	if (fonts.used_fontconfig)
+		FcFini();
 }
 
 int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 			 const struct facet_preview_info *info, struct facet_err *err)
 {
-	static pthread_once_t once = PTHREAD_ONCE_INIT;
 	static const struct facet_preview_info none = { .pixel_mm = NAN, .lo_deg = NAN, .hi_deg = NAN };
 	const struct facet_preview_info *in = info ? info : &none;
 	double lo = in->lo_deg, hi = in->hi_deg;
 
 	if (w <= 0 || h <= 0 || w > 65536 || h > 65536)
 		return facet_err_set(err, -EINVAL, "%s: bad preview size %dx%d", path, w, h);
-	pthread_once(&once, register_release);
+	pthread_once(&fonts.once, open_fonts);
 	if (!isfinite(lo) || !isfinite(hi) || !(hi > lo))
 		auto_range(sigma_rad, in->pix ? in->n_stored : (size_t)w * (size_t)h, &lo, &hi);
 	return draw_all(path, sigma_rad, w, h, in, lo, hi, err);

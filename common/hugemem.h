@@ -1,0 +1,16 @@
+/* Large buffers on transparent huge pages, where the kernel offers them to
+ * who asks ("madvise" mode): a fresh 4 KiB page costs a page fault of
+ * several microseconds on a virtual machine, so filling a few megabytes
+ * page by page costs milliseconds that one 2 MiB fault does not. */
+#ifndef FACET_COMMON_HUGEMEM_H
+#define FACET_COMMON_HUGEMEM_H
+
+#include <stddef.h>
+
+/* malloc() below 2 MiB; above, 2 MiB-aligned with the whole 2 MiB pages
+ * inside the buffer asked for as huge pages (not the tail past the last
+ * one, so the resident size stays that of the bytes written). Free with
+ * free(). */
+void *facet_alloc_huge(size_t bytes);
+
+#endif
