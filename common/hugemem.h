@@ -7,10 +7,10 @@
 
 #include <stddef.h>
 
-/* malloc() below 2 MiB; above, 2 MiB-aligned with the whole 2 MiB pages
- * inside the buffer asked for as huge pages (not the tail past the last
- * one, so the resident size stays that of the bytes written). Free with
- * free(). */
+/* 2 MiB-aligned, with the whole 2 MiB pages inside the buffer asked for as
+ * huge pages, and the last, partial one when it is at least 3/4 full (the
+ * resident size stays within 512 KiB of the bytes written); malloc() when
+ * there is no such page. Free with free(). */
 void *facet_alloc_huge(size_t bytes);
 
 #endif
