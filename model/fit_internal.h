@@ -147,20 +147,57 @@ FK_INLINE void eval_t(int n, const struct scratch *s, double t, double SS, doubl
 	fk_nnls2(SS, SA, AA, &sums, sol);
 }
 
+/* The first estimate of the root of g = d chi2/du in the grid cell
+ * [u0, u1]: the root of the quadratic g that takes the grid's g0 < 0 < g1
+ * at the ends and whose integral over the cell is the grid's chi^2
+ * difference c1 - c0 (chi^2 modelled by the cubic Hermite through both
+ * ends). Its error is one order in the cell width below the secant's.
+ * Returns NAN where that quadratic has no root strictly inside (rounding
+ * in a nearly flat chi^2), and the search takes its own first step. */
+FK_INLINE double hermite_root(double u0, double g0, double c0, double u1, double g1, double c1)
+{
+	double h = u1 - u0;
+	/* g(s) = g0 (1 - s) + g1 s + k s (1 - s), s = (u - u0) / h */
+	double k = 6.0 * ((c1 - c0) / h - 0.5 * (g0 + g1));
+	double b = g1 - g0 + k, disc = b * b + 4.0 * k * g0;
+	if (!(disc >= 0))
+		return NAN;
+	/* k s^2 - b s - g0 = 0: the root that tends to the secant's -g0 / (g1 - g0)
+	 * as k -> 0, in the form without cancellation (b > 0 here). */
+	double den = b + sqrt(disc);
+	double sr = den > 0 ? -2.0 * g0 / den : NAN;
+	return sr > 0 && sr < 1 ? u0 + sr * h : NAN;
+}
+
+/* Tolerances of the root search in u = ln t (sigma = exp(-u / 2): its
+ * relative error is half that in u). It stops when the next interpolation
+ * step from the point just evaluated would be below BRENT_STOP, that point
+ * being then within about that step of the root, or when the bracket has
+ * shrunk to BRENT_TOL: sigma to 5e-7 relative (measured on the 320x240
+ * bench set against a search to 1e-13: at most 5.5e-7, and 6e-7 for the
+ * earlier rule that confirmed each final step), 1000x below the 12-bit
+ * quantisation alone (docs/fit.md). A looser stop leaves noise-free fits
+ * short of the float32 precision of their signals (tests/test_fit.c). */
+#define BRENT_TOL 1e-6
+#define BRENT_STOP 1e-6
+
 /* Brent's method (zeroin) on g(u) = d chi2 / du with u = ln t, bracketed by
  * g(lo) < 0 < g(hi). In ln t the derivative is close to linear over a grid
- * cell, so interpolation steps are accepted from the start. */
+ * cell, so interpolation steps are accepted from the start; the first one
+ * goes to u_first when that lies inside the bracket (hermite_root). */
 FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, double AA,
 			    double lo, double ulo, double glo, double hi, double uhi, double ghi,
-			    struct fk_solution *best)
+			    double u_first, struct fk_solution *best)
 {
 	double a = ulo, b = uhi, fa = glo * lo, fb = ghi * hi, t = hi;
 	double c = a, fc = fa, d = b - a, e = d;
 	struct fk_solution sol = *best;
 	int have = 0;
+	const double tol = BRENT_TOL;
 
 	for (int iter = 0; iter < 60; iter++) {
-		double tol, m, p, q, r, s2;
+		double m, p, q, r, s2;
+		int interp = 0;
 		if ((fb > 0) == (fc > 0)) {
 			c = a;
 			fc = fa;
@@ -175,11 +212,13 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 			fc = fa;
 			have = 0;
 		}
-		tol = 1e-6;            /* in ln t: sigma to 5e-7 relative, 1000x below the best noise floor */
 		m = 0.5 * (c - b);
 		if (fabs(m) <= tol || fb == 0)
 			break;
-		if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
+		if (iter == 0 && u_first > fmin(b, c) && u_first < fmax(b, c)) {
+			e = d;
+			d = u_first - b;
+		} else if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
 			s2 = fb / fa;
 			if (a == c) {
 				p = 2 * m * s2;
@@ -197,6 +236,7 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 			if (2 * p < fmin(3 * m * q - fabs(tol * q), fabs(e * q))) {
 				e = d;
 				d = p / q;
+				interp = 1;
 			} else {
 				d = m;
 				e = d;
@@ -205,6 +245,10 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 			d = m;
 			e = d;
 		}
+		/* An accepted interpolation step this small from the point just
+		 * evaluated: that point is the root to about the step. */
+		if (interp && have && fabs(d) < BRENT_STOP)
+			break;
 		a = b;
 		fa = fb;
 		b += fabs(d) > tol ? d : (m > 0 ? tol : -tol);
@@ -212,11 +256,6 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
 		fb = sol.dchi2_dt * t;
 		have = 1;
-		/* An interpolation step this small means superlinear convergence
-		 * has located the root to about the step: stop rather than spend
-		 * Brent's extra evaluations collapsing the bracket. */
-		if (fabs(d) < 10 * tol)
-			break;
 	}
 	if (!have) {
 		t = exp(b);
@@ -349,8 +388,11 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	double t;
 	int ends_on_t = 0;
 	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0) {
-		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], job->grid_u[lo], sol[lo].dchi2_dt,
-			       job->grid_t[hi], job->grid_u[hi], sol[hi].dchi2_dt, &best);
+		double u0 = job->grid_u[lo], u1 = job->grid_u[hi];
+		double u_first = hermite_root(u0, sol[lo].dchi2_dt * job->grid_t[lo], sol[lo].chi2,
+					      u1, sol[hi].dchi2_dt * job->grid_t[hi], sol[hi].chi2);
+		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], u0, sol[lo].dchi2_dt,
+			       job->grid_t[hi], u1, sol[hi].dchi2_dt, u_first, &best);
 		ends_on_t = 1;     /* its last evaluation is at t */
 	} else {
 		t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
