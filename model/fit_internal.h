@@ -120,7 +120,7 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 		g = g > 0.0 ? g : 0.0;
 		lh = lh > 0.0 ? (lh < 1.0 ? lh : 1.0) : 0.0;
 		F = fk_fresnel(lh, eta_n, eta_k);
-		alpha = fk_acos(nh);
+		alpha = fk_acos_rat(nh);
 		a[j] = 0.5 * alpha * alpha;
 		lit = nl > 0 ? 1.0 : 0.0;
 		A[j] = lit * cam * Ej[j] * nl;

@@ -39,46 +39,12 @@ FK_INLINE double fk_fresnel(double c, double n, double k)
 	return 0.5 * (rs + rp);
 }
 
-/* acos(x) for x in [-1, 1] without a call: asin by its Taylor series on
- * [0, 0.5] after the usual reductions (acos x = 2 asin sqrt((1-x)/2) for
- * x >= 0.5, pi/2 - asin x in between). 24 terms: |error| < 2e-16 rad. */
-FK_INLINE double fk_acos(double x)
-{
-	double ax = x < 0 ? -x : x;
-	double big = ax >= 0.5 ? 1.0 : 0.0;
-	double zz = 0.5 * (1.0 - ax);
-	double z = big != 0.0 ? sqrt(zz > 0 ? zz : 0.0) : ax;
-	double z2 = z * z;
-	/* Coefficients (2n)! / (4^n (n!)^2 (2n+1)), Horner from the top. */
-	static const double c[24] = {
-		1, 0.16666666666666666, 0.074999999999999997, 0.044642857142857144,
-		0.030381944444444444, 0.022372159090909092, 0.017352764423076924, 0.013964843750000001,
-		0.011551800896139705, 0.0097616095291940784, 0.0083903358096168151, 0.0073125258735988454,
-		0.0064472103118896487, 0.0057400376708419236, 0.0051533096823199046, 0.0046601434869150962,
-		0.0042409070936793632, 0.0038809645588376691, 0.0035692053938259347, 0.0032970595034734849,
-		0.0030578216492580306, 0.0028461784011089421, 0.0026578706382072901, 0.0024894486782468836,
-	};
-
-	/* Written out: a loop here would stop the caller's loop vectorising. */
-	double p = c[23];
-	p = p * z2 + c[22]; p = p * z2 + c[21]; p = p * z2 + c[20]; p = p * z2 + c[19];
-	p = p * z2 + c[18]; p = p * z2 + c[17]; p = p * z2 + c[16]; p = p * z2 + c[15];
-	p = p * z2 + c[14]; p = p * z2 + c[13]; p = p * z2 + c[12]; p = p * z2 + c[11];
-	p = p * z2 + c[10]; p = p * z2 + c[9]; p = p * z2 + c[8]; p = p * z2 + c[7];
-	p = p * z2 + c[6]; p = p * z2 + c[5]; p = p * z2 + c[4]; p = p * z2 + c[3];
-	p = p * z2 + c[2]; p = p * z2 + c[1]; p = p * z2 + c[0];
-	double as = z * p;                         /* asin(z) */
-	double r_big = 2.0 * as;                   /* acos(ax), ax >= 0.5 */
-	double r_mid = 1.5707963267948966 - as;    /* acos(ax), ax < 0.5 */
-	double r = big != 0.0 ? r_big : r_mid;
-	return x < 0 ? 3.141592653589793 - r : r;
-}
-
-/* acos(x) for x in [-1, 1], the same reductions as fk_acos() with fdlibm's
- * rational approximation of asin on [0, 0.5] (asin z = z + z R(z^2),
- * R = P5/Q4) instead of the series: two short Horner chains and one
- * division, so about a third of the latency. |error| < 6e-16 rad, and
- * relative near x = 1 (tests/test_fit.c). */
+/* acos(x) for x in [-1, 1] without a call: asin on [0, 0.5] after the
+ * usual reductions (acos x = 2 asin sqrt((1-x)/2) for x >= 0.5, pi/2 -
+ * asin x in between), by fdlibm's rational approximation (asin z =
+ * z + z R(z^2), R = P5/Q4): two short Horner chains and one division,
+ * about a third of the latency of a 24-term series of the same accuracy.
+ * |error| < 6e-16 rad, and relative near x = 1 (tests/test_fit.c). */
 FK_INLINE double fk_acos_rat(double x)
 {
 	double ax = x < 0 ? -x : x;

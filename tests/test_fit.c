@@ -37,42 +37,21 @@ static void test_exp_kernel(void **state)
 	assert_true(edge[0] == 0.0 && edge[1] == 0.0 && edge[2] == 1.0 && edge[3] > 0.0);
 }
 
-/* One acos kernel (fk_acos, fk_acos_rat) against libm. */
-static void check_acos(double (*f)(double))
+/* The acos kernel against libm. */
+static void test_acos_rat_kernel(void **state)
 {
+	(void)state;
 	double worst = 0;
 	for (double x = -1.0; x <= 1.0; x += 1.0 / 4096) {
-		double d = fabs(f(x) - acos(x));
+		double d = fabs(fk_acos_rat(x) - acos(x));
 		worst = d > worst ? d : worst;
 	}
 	/* Near x = 1 (the specular peak) the error must stay relative. */
 	for (double a = 1e-6; a < 0.5; a *= 1.1)
-		assert_true(fabs(f(cos(a)) - acos(cos(a))) <= 1e-15 + 1e-12 * a);
+		assert_true(fabs(fk_acos_rat(cos(a)) - acos(cos(a))) <= 1e-15 + 1e-12 * a);
 	assert_true(worst < 1e-15);
-	assert_true(f(1.0) == 0.0);
-	assert_true(fabs(f(-1.0) - M_PI) <= 1e-15);
-}
-
-static double acos_series(double x)
-{
-	return fk_acos(x);
-}
-
-static double acos_rational(double x)
-{
-	return fk_acos_rat(x);
-}
-
-static void test_acos_kernel(void **state)
-{
-	(void)state;
-	check_acos(acos_series);
-}
-
-static void test_acos_rat_kernel(void **state)
-{
-	(void)state;
-	check_acos(acos_rational);
+	assert_true(fk_acos_rat(1.0) == 0.0);
+	assert_true(fabs(fk_acos_rat(-1.0) - M_PI) <= 1e-15);
 }
 
 static void test_fresnel_kernel_matches_model(void **state)
@@ -445,7 +424,6 @@ int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_exp_kernel),
-		cmocka_unit_test(test_acos_kernel),
 		cmocka_unit_test(test_acos_rat_kernel),
 		cmocka_unit_test(test_fresnel_kernel_matches_model),
 		cmocka_unit_test(test_planar_noise_free),
