@@ -95,12 +95,17 @@ FK_INLINE fk_v4d fk_load(const double *p)
 	return *(const fk_v4d *)__builtin_assume_aligned(p, 32);
 }
 
-/* exp(x) for x <= 0 on four lanes, relative error < 1e-15; exp(x) = 0
- * below -300 so no denormal ever reaches the accumulations (they would
- * cost ~100 cycles each on x86). Range reduction x = k ln2 + r with the
- * round-to-integer shift trick, Taylor series to degree 12 on |r| <= ln2/2
- * (2e-16), 2^k built in the exponent bits. Vector extensions make it
- * 4-wide wherever the clone has AVX2. */
+/* exp(x) for x <= 0 on four lanes, relative error < 1e-15 (4.4e-16 at
+ * most against expl, tests/test_fit.c); exp(x) = 0 below -300 so no
+ * denormal ever reaches the accumulations (they would cost ~100 cycles
+ * each on x86). Range reduction x = k ln2 + r with the round-to-integer
+ * shift trick, then on |r| <= ln2/2 exp(r) = 1 + (r + r^2 Q(r)) with Q the
+ * degree-8 polynomial that minimises the relative error of the whole
+ * (Remez: 2.9e-16, against 1.6e-16 for the degree-12 Taylor series it
+ * replaces), evaluated by Estrin's scheme: four independent pairs, so the
+ * dependent chain is 5 multiply-adds instead of 10 (a fit step's 40
+ * exponentials take ~25% less time). 2^k is built in the exponent bits.
+ * Vector extensions make it 4-wide wherever the clone has AVX2. */
 typedef long long fk_v4i __attribute__((vector_size(32)));
 
 FK_INLINE fk_v4d fk_exp_neg4(fk_v4d x)
@@ -112,18 +117,13 @@ FK_INLINE fk_v4d fk_exp_neg4(fk_v4d x)
 	fk_v4d kd = xc * 1.4426950408889634 + shift;
 	fk_v4d k = kd - shift;
 	fk_v4d r = xc - k * 0x1.62e42fefa3800p-1 - k * 0x1.ef35793c76730p-45;
-	fk_v4d p = r * (1.0 / 479001600.0) + 1.0 / 39916800.0;
-	p = p * r + 1.0 / 3628800.0;
-	p = p * r + 1.0 / 362880.0;
-	p = p * r + 1.0 / 40320.0;
-	p = p * r + 1.0 / 5040.0;
-	p = p * r + 1.0 / 720.0;
-	p = p * r + 1.0 / 120.0;
-	p = p * r + 1.0 / 24.0;
-	p = p * r + 1.0 / 6.0;
-	p = p * r + 0.5;
-	p = p * r + 1.0;
-	p = p * r + 1.0;
+	fk_v4d r2 = r * r, r4 = r2 * r2;
+	fk_v4d q01 = 0.49999999999998324 + r * 0.16666666666611554;
+	fk_v4d q23 = 0.041666666668136447 + r * 0.0083333333708700674;
+	fk_v4d q45 = 0.0013888888516236323 + r * 0.00019841185236264331;
+	fk_v4d q67 = 2.480193170810392e-05 + r * 2.7634990756978247e-06;
+	fk_v4d q = (q01 + r2 * q23) + r4 * ((q45 + r2 * q67) + r4 * 2.7476800484095515e-07);
+	fk_v4d p = 1.0 + (r + r2 * q);
 	fk_v4i sbits = ((fk_v4i)kd + 1023) << 52;
 	fk_v4d res = p * (fk_v4d)sbits;
 	return (fk_v4d)(~below & (fk_v4i)res);

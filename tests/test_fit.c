@@ -22,16 +22,27 @@
 
 /* ---- the fit's kernels against libm and the reference model -------- */
 
+/* Relative error of fk_exp_neg4 at x against expl (at least the 64-bit
+ * mantissa of x87 long double: the reference's own error is negligible). */
+static double exp_rel_error(double x)
+{
+	fk_v4d v = fk_exp_neg4((fk_v4d){ x, x * 0.5, x, x });
+	long double ref = expl((long double)x);
+	return (double)fabsl((v[2] - ref) / ref);
+}
+
 static void test_exp_kernel(void **state)
 {
 	(void)state;
 	double worst = 0;
-	for (double x = -299.0; x <= 0.0; x += 0.0137) {
-		fk_v4d v = fk_exp_neg4((fk_v4d){ x, x, x, x });
-		double rel = fabs(v[2] - exp(x)) / exp(x);
-		if (rel > worst)
-			worst = rel;
-	}
+	/* A regular sweep of the whole range, then points spread over every
+	 * residual of the range reduction (|r| <= ln2/2). */
+	for (double x = -299.0; x <= 0.0; x += 0.00137)
+		worst = fmax(worst, exp_rel_error(x));
+	srand(12);
+	for (int i = 0; i < 100000; i++)
+		worst = fmax(worst, exp_rel_error(-0.75 * rand() / RAND_MAX));
+	printf("exp kernel: worst relative error %.2e\n", worst);
 	assert_true(worst < 1e-15);
 	fk_v4d edge = fk_exp_neg4((fk_v4d){ -301.0, -1e6, 0.0, -299.0 });
 	assert_true(edge[0] == 0.0 && edge[1] == 0.0 && edge[2] == 1.0 && edge[3] > 0.0);
