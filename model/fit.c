@@ -254,8 +254,9 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 	v.t = pr.t;
 	v.bound = pr.at_bound;
 	v.n_peak = peak_samples(n, s, s->w, pr.t);
-	v.structured = structured_residual(n, s, s->w, pr.kd, pr.q, v.dof);
-	v.second_lobe_f = second_lobe_f(n, s, s->w, pr.kd, pr.q, pr.t, v.dof);
+	double chi2n = noise_chi2(n, s, s->w, pr.kd, pr.q);
+	v.structured = structured_residual(n, s, s->w, pr.kd, pr.q, v.dof, chi2n);
+	v.second_lobe_f = second_lobe_f(n, s, s->w, pr.t, v.dof, chi2n);
 	peak_scales(n, s, s->w, &v.smax, &v.bmax);
 	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, pr.chi2, n_usable) : NAN;
 	o->bound = pr.at_bound;

@@ -521,28 +521,45 @@ FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel
 	return FACET_PX_SIGMA_DEFINED;
 }
 
+/* chi^2 of the residuals S - kd A - q B e under the noise-only weights wn,
+ * over the usable samples (w > 0): the gate of both tests of model
+ * mismatch below, computed once for the two. e_j must be in s->ek. */
+FK_INLINE double noise_chi2(int n, const struct scratch *s, const double *w, double kd, double q)
+{
+	const fk_v4d zero = { 0 };
+	fk_v4d chi2n = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
+			   q * fk_load(s->B + j) * fk_load(s->ek + j);
+		fk_v4d wn = fk_select(fk_load(w + j) > zero, fk_load(s->wn + j), zero);
+		chi2n += wn * r * r;
+	}
+	return fk_hsum(chi2n);
+}
+
 /* Model mismatch the chi^2 cannot see when the model-error floor
  * dominates the weights: residuals larger than the noise (reduced chi^2
- * under the noise-only weights above 2) that are ordered along alpha (a
- * Wald–Wolfowitz runs test of their signs, samples sorted by alpha, finds
- * fewer runs than chance at z < -3). A second, broader lobe, or a lobe
- * shape the model does not have, leaves exactly that: a band of alpha
- * where the data lie above the fit. Random errors (per-light calibration,
- * noise) do not. */
+ * under the noise-only weights, chi2n = noise_chi2(), above 2) that are
+ * ordered along alpha (a Wald–Wolfowitz runs test of their signs, samples
+ * sorted by alpha, finds fewer runs than chance at z < -3). A second,
+ * broader lobe, or a lobe shape the model does not have, leaves exactly
+ * that: a band of alpha where the data lie above the fit. Random errors
+ * (per-light calibration, noise) do not. */
 FK_INLINE int structured_residual(int n, const struct scratch *s, const double *w, double kd,
-				  double q, int dof)
+				  double q, int dof, double chi2n)
 {
 	int idx[FACET_FIT_MAX_LIGHTS], m = 0, npos = 0, runs = 1;
-	double r[FACET_FIT_MAX_LIGHTS], chi2n = 0;
+	double r[FACET_FIT_MAX_LIGHTS];
+	if (dof <= 0 || !(chi2n > 2.0 * dof))
+		return 0;
 	for (int j = 0; j < n; j++) {
 		if (!(w[j] > 0))
 			continue;
 		r[j] = s->S[j] - kd * s->A[j] - q * s->B[j] * s->ek[j];
-		chi2n += s->wn[j] * r[j] * r[j];
 		npos += r[j] > 0;
 		idx[m++] = j;
 	}
-	if (m < 10 || dof <= 0 || !(chi2n > 2.0 * dof))
+	if (m < 10)
 		return 0;
 	for (int i = 1; i < m; i++) {
 		int v = idx[i], k = i - 1;
@@ -599,28 +616,18 @@ FK_INLINE void gram3_sum(const struct gram3 *g, double M[SPD_MAX][SPD_MAX])
  * F ~ chi^2(1), while a broad component, which a single lobe absorbs by
  * widening and by raising k_d, gives a large F. Returns the largest F
  * (0 when dof < 2, when the residuals are within the noise, or when no
- * system is positive definite). e_j must be exp(-a_j t) in s->ek. */
+ * system is positive definite). e_j must be exp(-a_j t) in s->ek, chi2n
+ * noise_chi2(). */
 #define SECOND_LOBE_WIDTHS 4
-FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, double kd,
-				double q, double t, int dof)
+FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, double t,
+				int dof, double chi2n)
 {
 	double eb[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
 	double best = 0;
-	const fk_v4d zero = { 0 };
-	fk_v4d chi2n = { 0 };
-	if (dof < 2)
-		return 0;
 	/* Only where the residuals exceed the noise (reduced chi^2 under the
 	 * noise-only weights above 2, as structured_residual()): a structured
 	 * misfit far below the noise changes nothing measurable. */
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
-			   q * fk_load(s->B + j) * fk_load(s->ek + j);
-		fk_v4d wn = (fk_v4d)((__typeof__(zero < zero))(fk_load(w + j) > zero) &
-				     (__typeof__(zero < zero))fk_load(s->wn + j));
-		chi2n += wn * r * r;
-	}
-	if (!(fk_hsum(chi2n) > 2.0 * dof))
+	if (dof < 2 || !(chi2n > 2.0 * dof))
 		return 0;
 	/* exp(-a t / 4^K), then raised to the 4th power for each narrower width. */
 	fk_exp_all(n, s->a, t / (double)(1 << (2 * SECOND_LOBE_WIDTHS)), eb);

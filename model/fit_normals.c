@@ -871,8 +871,9 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	v.t = t;
 	v.bound = x[2] <= st->sigma_min * (1 + 1e-9) ? 1 : x[2] >= st->sigma_max * (1 - 1e-9) ? -1 : 0;
 	v.n_peak = peak_samples(n, &view, w.wall, t);
-	v.structured = structured_residual(n, &view, w.wall, x[0], q, v.dof);
-	v.second_lobe_f = second_lobe_f(n, &view, w.wall, x[0], q, t, v.dof);
+	double chi2n = noise_chi2(n, &view, w.wall, x[0], q);
+	v.structured = structured_residual(n, &view, w.wall, x[0], q, v.dof, chi2n);
+	v.second_lobe_f = second_lobe_f(n, &view, w.wall, t, v.dof, chi2n);
 	peak_scales(n, &view, w.wall, &v.smax, &v.bmax);
 	/* Standard error of sigma from the full 5-parameter Fisher matrix (the
 	 * normal's uncertainty included), scaled by the reduced chi2; k_d held
