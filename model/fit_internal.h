@@ -299,6 +299,16 @@ FK_INLINE double golden_min(int n, struct scratch *s, double SS, double SA, doub
 	return exp(u2);
 }
 
+/* The full solution, with the derivative, at grid point k (its e stored
+ * by the grid). */
+FK_INLINE void grid_solution(int n, const struct scratch *s, double SS, double SA, double AA,
+			     int k, struct fk_solution *sol)
+{
+	struct fk_sums sums;
+	fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, s->gridE + (size_t)k * s->stride, &sums);
+	fk_nnls2(SS, SA, AA, &sums, sol);
+}
+
 FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct planar_result *out)
 {
 	const int n = job->L.n;
@@ -319,7 +329,8 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
 	/* Grid: one exp per sample at t_min, then squaring. Only chi2 is
 	 * needed to rank the grid points; the derivative sums are computed
-	 * afterwards at the best point and its neighbours, from the stored e. */
+	 * afterwards at the best point and the neighbour of the bracket, from
+	 * the stored e. */
 	const double *restrict a = s->a;
 	const size_t stride = s->stride;
 	fk_exp_all(n, a, job->grid_t[0], s->gridE);
@@ -353,11 +364,7 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	for (int k = 1; k < job->n_grid; k++)
 		if (chi[k] < chi[kbest])
 			kbest = k;
-	for (int k = kbest > 0 ? kbest - 1 : 0; k <= kbest + 1 && k < job->n_grid; k++) {
-		struct fk_sums sums;
-		fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, s->gridE + (size_t)k * stride, &sums);
-		fk_nnls2(SS, SA, AA, &sums, &sol[k]);
-	}
+	grid_solution(n, s, SS, SA, AA, kbest, &sol[kbest]);
 
 	int k = kbest, last = job->n_grid - 1;
 	out->at_bound = 0;
@@ -378,12 +385,14 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		out->chi2 = sol[last].chi2;
 		return;
 	}
-	/* Bracket the root of d chi2/dt around the grid minimum. */
+	/* Bracket the root of d chi2/dt around the grid minimum: the neighbour
+	 * on the side the derivative points to (the only one solved). */
 	int lo = k, hi = k;
 	if (sol[k].dchi2_dt < 0)
 		hi = k + 1;
 	else
 		lo = k - 1;
+	grid_solution(n, s, SS, SA, AA, lo == k ? hi : lo, &sol[lo == k ? hi : lo]);
 	struct fk_solution best = sol[k];
 	double t;
 	int ends_on_t = 0;
