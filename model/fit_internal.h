@@ -142,8 +142,7 @@ FK_INLINE void eval_t(int n, const struct scratch *s, double t, double SS, doubl
 		      double *restrict e, struct fk_solution *sol)
 {
 	struct fk_sums sums;
-	fk_exp_all(n, s->a, t, e);
-	fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, e, &sums);
+	fk_exp_accumulate(n, s->A, s->B, s->a, s->w, s->S, t, e, &sums);
 	fk_nnls2(SS, SA, AA, &sums, sol);
 }
 
@@ -299,6 +298,26 @@ FK_INLINE double golden_min(int n, struct scratch *s, double SS, double SA, doub
 	return exp(u2);
 }
 
+/* The next grid point, e = ep^2 (squaring halves sigma^2; tiny values go
+ * to 0 before they can become denormal), and its chi^2 sums in the same
+ * pass. */
+FK_INLINE void grid_square_chi(int n, const struct scratch *s, const double *restrict ep,
+			       double *restrict e, fk_v4d *vAE, fk_v4d *vEE, fk_v4d *vSE)
+{
+	const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
+	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
+		e2 = fk_select(e2 >= tiny, e2, tiny - tiny);
+		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
+		fk_chi_add(&AE, &EE, &SE, fk_load(s->A + j), fk_load(s->B + j), fk_load(s->w + j),
+			   fk_load(s->S + j), e2);
+	}
+	*vAE = AE;
+	*vEE = EE;
+	*vSE = SE;
+}
+
 /* The full solution, with the derivative, at grid point k (its e stored
  * by the grid). */
 FK_INLINE void grid_solution(int n, const struct scratch *s, double SS, double SA, double AA,
@@ -339,19 +358,17 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		fk_v4d vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
 		for (int k = k0; k < k0 + 4 && k < job->n_grid; k++) {
 			double *restrict e = s->gridE + (size_t)k * stride;
-			if (k == job->n_grid - 1 && job->grid_t[k] != job->grid_t[k - 1] * 2.0) {
-				fk_exp_all(n, a, job->grid_t[k], e);
-			} else if (k > 0) {
-				/* Squaring halves sigma^2; tiny values go to 0 before they
-				 * can become denormal. */
-				const double *restrict ep = e - stride;
-				const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
-				for (int j = 0; j < n; j += 4) {
-					fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
-					e2 = (fk_v4d)((__typeof__(tiny < e2))(e2 >= tiny) & (__typeof__(tiny < e2))e2);
-					*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
-				}
+			/* t_max, the last point, is a doubling only when the range is
+			 * a power of 2; else it gets its own exponentials. */
+			int own_exp = k == 0 || (k == job->n_grid - 1 &&
+						 job->grid_t[k] != job->grid_t[k - 1] * 2.0);
+			if (!own_exp) {
+				grid_square_chi(n, s, e - stride, e, &vAE[k - k0], &vEE[k - k0],
+						&vSE[k - k0]);
+				continue;
 			}
+			if (k > 0)
+				fk_exp_all(n, a, job->grid_t[k], e);
 			fk_accumulate_chi_v(n, s->A, s->B, s->w, s->S, e, &vAE[k - k0], &vEE[k - k0],
 					    &vSE[k - k0]);
 		}

@@ -137,30 +137,75 @@ FK_INLINE void fk_exp_all(int n, const double *restrict a, double t, double *res
 		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = fk_exp_neg4(-fk_load(a + j) * t);
 }
 
+/* Four-lane partial sums of struct fk_sums, one block of four samples at
+ * a time: the step shared by the loops below, so that a loop computing e
+ * on the way (fk_exp_accumulate) performs the same operations. */
+struct fk_vsums {
+	fk_v4d AE, EE, SE, aAE, aEE, aSE;
+};
+
+FK_INLINE void fk_vsums_add(struct fk_vsums *v, fk_v4d A, fk_v4d B, fk_v4d a, fk_v4d w,
+			    fk_v4d S, fk_v4d e)
+{
+	fk_v4d E = B * e;
+	fk_v4d wE = w * E;
+	fk_v4d wAE = wE * A, wEE = wE * E, wSE = wE * S;
+	v->AE += wAE;
+	v->EE += wEE;
+	v->SE += wSE;
+	v->aAE += a * wAE;
+	v->aEE += a * wEE;
+	v->aSE += a * wSE;
+}
+
+FK_INLINE void fk_vsums_reduce(const struct fk_vsums *v, struct fk_sums *out)
+{
+	out->AE = fk_hsum(v->AE);
+	out->EE = fk_hsum(v->EE);
+	out->SE = fk_hsum(v->SE);
+	out->aAE = fk_hsum(v->aAE);
+	out->aEE = fk_hsum(v->aEE);
+	out->aSE = fk_hsum(v->aSE);
+}
+
 FK_INLINE void fk_accumulate(int n, const double *restrict A, const double *restrict B,
 			     const double *restrict a, const double *restrict w,
 			     const double *restrict S, const double *restrict e,
 			     struct fk_sums *out)
 {
-	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 }, aAE = { 0 }, aEE = { 0 }, aSE = { 0 };
+	struct fk_vsums v = { .AE = { 0 } };   /* all zero */
+	for (int j = 0; j < n; j += 4)
+		fk_vsums_add(&v, fk_load(A + j), fk_load(B + j), fk_load(a + j), fk_load(w + j),
+			     fk_load(S + j), fk_load(e + j));
+	fk_vsums_reduce(&v, out);
+}
+
+/* fk_exp_all and fk_accumulate in one pass (the root search's step):
+ * e[j] = exp(-a[j] t) is stored and summed without being read back. */
+FK_INLINE void fk_exp_accumulate(int n, const double *restrict A, const double *restrict B,
+				 const double *restrict a, const double *restrict w,
+				 const double *restrict S, double t, double *restrict e,
+				 struct fk_sums *out)
+{
+	struct fk_vsums v = { .AE = { 0 } };   /* all zero */
 	for (int j = 0; j < n; j += 4) {
-		fk_v4d E = fk_load(B + j) * fk_load(e + j);
-		fk_v4d wE = fk_load(w + j) * E;
-		fk_v4d wAE = wE * fk_load(A + j), wEE = wE * E, wSE = wE * fk_load(S + j);
-		fk_v4d aj = fk_load(a + j);
-		AE += wAE;
-		EE += wEE;
-		SE += wSE;
-		aAE += aj * wAE;
-		aEE += aj * wEE;
-		aSE += aj * wSE;
+		fk_v4d aj = fk_load(a + j), ej = fk_exp_neg4(-aj * t);
+		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej;
+		fk_vsums_add(&v, fk_load(A + j), fk_load(B + j), aj, fk_load(w + j), fk_load(S + j),
+			     ej);
 	}
-	out->AE = fk_hsum(AE);
-	out->EE = fk_hsum(EE);
-	out->SE = fk_hsum(SE);
-	out->aAE = fk_hsum(aAE);
-	out->aEE = fk_hsum(aEE);
-	out->aSE = fk_hsum(aSE);
+	fk_vsums_reduce(&v, out);
+}
+
+/* One block of four samples of the three sums chi^2 needs. */
+FK_INLINE void fk_chi_add(fk_v4d *AE, fk_v4d *EE, fk_v4d *SE, fk_v4d A, fk_v4d B, fk_v4d w,
+			  fk_v4d S, fk_v4d e)
+{
+	fk_v4d E = B * e;
+	fk_v4d wE = w * E;
+	*AE += wE * A;
+	*EE += wE * E;
+	*SE += wE * S;
 }
 
 /* The three sums chi^2 needs, as four-lane partial sums (fk_hsum gives
@@ -170,13 +215,9 @@ FK_INLINE void fk_accumulate_chi_v(int n, const double *restrict A, const double
 				   const double *restrict e, fk_v4d *vAE, fk_v4d *vEE, fk_v4d *vSE)
 {
 	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d E = fk_load(B + j) * fk_load(e + j);
-		fk_v4d wE = fk_load(w + j) * E;
-		AE += wE * fk_load(A + j);
-		EE += wE * E;
-		SE += wE * fk_load(S + j);
-	}
+	for (int j = 0; j < n; j += 4)
+		fk_chi_add(&AE, &EE, &SE, fk_load(A + j), fk_load(B + j), fk_load(w + j),
+			   fk_load(S + j), fk_load(e + j));
 	*vAE = AE;
 	*vEE = EE;
 	*vSE = SE;
