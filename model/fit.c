@@ -200,11 +200,12 @@ FK_INLINE int gather_signal(const struct fit_job *job, size_t col, struct scratc
 
 /* Covariance of (kd, ks, sigma) from the weighted Jacobian, scaled by the
  * reduced chi-square (the noise model's absolute scale — electrons per DN —
- * is rarely known exactly). Parameters at their bound (kd = 0) are held. */
+ * is rarely known exactly). Parameters at their bound (kd = 0) are held.
+ * c = facet_c_norm(sigma), which the caller has. */
 FK_INLINE double sigma_std_error(int n, const struct scratch *s, double kd, double ks,
-				 double sigma, double chi2, int n_usable)
+				 double sigma, double c, double chi2, int n_usable)
 {
-	double c = facet_c_norm(sigma), dc = facet_c_norm_deriv(sigma);
+	double dc = facet_c_norm_deriv(sigma);
 	int use_kd = kd > 0;
 	struct gram3 gm = { 0 };
 	const double k2 = c * 2.0 / (sigma * sigma * sigma);
@@ -244,7 +245,7 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 	if (!pr.ek_valid)
 		fk_exp_all(n, s->a, pr.t, s->ek);
 	double sigma = 1.0 / sqrt(pr.t);
-	double ks = pr.q / facet_c_norm(sigma);
+	double c = facet_c_norm(sigma), ks = pr.q / c;
 	int p = pr.kd > 0 ? 3 : 2;
 
 	v.chi2 = pr.chi2;
@@ -258,7 +259,7 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 	v.structured = structured_residual(n, s, s->w, pr.kd, pr.q, v.dof, chi2n);
 	v.second_lobe_f = second_lobe_f(n, s, s->w, pr.t, v.dof, chi2n);
 	peak_scales(n, s, s->w, &v.smax, &v.bmax);
-	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, pr.chi2, n_usable) : NAN;
+	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, c, pr.chi2, n_usable) : NAN;
 	o->bound = pr.at_bound;
 	pixel_finish(o, sigma_verdict(job->setup, &v, sigma), pr.kd, ks, sigma, v.sigma_err,
 		     residual_rel(n, s, pr.kd, pr.q), v.dof > 0 ? pr.chi2 / v.dof : NAN);

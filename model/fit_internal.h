@@ -214,7 +214,7 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 		m = 0.5 * (c - b);
 		if (fabs(m) <= tol || fb == 0)
 			break;
-		if (iter == 0 && u_first > fmin(b, c) && u_first < fmax(b, c)) {
+		if (iter == 0 && u_first > (b < c ? b : c) && u_first < (b < c ? c : b)) {
 			e = d;
 			d = u_first - b;
 		} else if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
@@ -232,7 +232,8 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 				q = -q;
 			else
 				p = -p;
-			if (2 * p < fmin(3 * m * q - fabs(tol * q), fabs(e * q))) {
+			/* (fmin() is a call here: without -ffinite-math it must handle NaN.) */
+			if (2 * p < 3 * m * q - fabs(tol * q) && 2 * p < fabs(e * q)) {
 				e = d;
 				d = p / q;
 				interp = 1;
