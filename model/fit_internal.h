@@ -120,7 +120,7 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 		g = g > 0.0 ? g : 0.0;
 		lh = lh > 0.0 ? (lh < 1.0 ? lh : 1.0) : 0.0;
 		F = fk_fresnel(lh, eta_n, eta_k);
-		alpha = fk_acos(nh);
+		alpha = fk_acos_rat(nh);
 		a[j] = 0.5 * alpha * alpha;
 		lit = nl > 0 ? 1.0 : 0.0;
 		A[j] = lit * cam * Ej[j] * nl;
@@ -142,25 +142,61 @@ FK_INLINE void eval_t(int n, const struct scratch *s, double t, double SS, doubl
 		      double *restrict e, struct fk_solution *sol)
 {
 	struct fk_sums sums;
-	fk_exp_all(n, s->a, t, e);
-	fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, e, &sums);
+	fk_exp_accumulate(n, s->A, s->B, s->a, s->w, s->S, t, e, &sums);
 	fk_nnls2(SS, SA, AA, &sums, sol);
 }
 
+/* The first estimate of the root of g = d chi2/du in the grid cell
+ * [u0, u1]: the root of the quadratic g that takes the grid's g0 < 0 < g1
+ * at the ends and whose integral over the cell is the grid's chi^2
+ * difference c1 - c0 (chi^2 modelled by the cubic Hermite through both
+ * ends). Its error is one order in the cell width below the secant's.
+ * Returns NAN where that quadratic has no root strictly inside (rounding
+ * in a nearly flat chi^2), and the search takes its own first step. */
+FK_INLINE double hermite_root(double u0, double g0, double c0, double u1, double g1, double c1)
+{
+	double h = u1 - u0;
+	/* g(s) = g0 (1 - s) + g1 s + k s (1 - s), s = (u - u0) / h */
+	double k = 6.0 * ((c1 - c0) / h - 0.5 * (g0 + g1));
+	double b = g1 - g0 + k, disc = b * b + 4.0 * k * g0;
+	if (!(disc >= 0))
+		return NAN;
+	/* k s^2 - b s - g0 = 0: the root that tends to the secant's -g0 / (g1 - g0)
+	 * as k -> 0, in the form without cancellation (b > 0 here). */
+	double den = b + sqrt(disc);
+	double sr = den > 0 ? -2.0 * g0 / den : NAN;
+	return sr > 0 && sr < 1 ? u0 + sr * h : NAN;
+}
+
+/* Tolerances of the root search in u = ln t (sigma = exp(-u / 2): its
+ * relative error is half that in u). It stops when the next interpolation
+ * step from the point just evaluated would be below BRENT_STOP, that point
+ * being then within about that step of the root, or when the bracket has
+ * shrunk to BRENT_TOL: sigma to 5e-7 relative (measured on the 320x240
+ * bench set against a search to 1e-13: at most 5.5e-7, and 6e-7 for the
+ * earlier rule that confirmed each final step), 1000x below the 12-bit
+ * quantisation alone (docs/fit.md). A looser stop leaves noise-free fits
+ * short of the float32 precision of their signals (tests/test_fit.c). */
+#define BRENT_TOL 1e-6
+#define BRENT_STOP 1e-6
+
 /* Brent's method (zeroin) on g(u) = d chi2 / du with u = ln t, bracketed by
  * g(lo) < 0 < g(hi). In ln t the derivative is close to linear over a grid
- * cell, so interpolation steps are accepted from the start. */
+ * cell, so interpolation steps are accepted from the start; the first one
+ * goes to u_first when that lies inside the bracket (hermite_root). */
 FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, double AA,
 			    double lo, double ulo, double glo, double hi, double uhi, double ghi,
-			    struct fk_solution *best)
+			    double u_first, struct fk_solution *best)
 {
 	double a = ulo, b = uhi, fa = glo * lo, fb = ghi * hi, t = hi;
 	double c = a, fc = fa, d = b - a, e = d;
 	struct fk_solution sol = *best;
 	int have = 0;
+	const double tol = BRENT_TOL;
 
 	for (int iter = 0; iter < 60; iter++) {
-		double tol, m, p, q, r, s2;
+		double m, p, q, r, s2;
+		int interp = 0;
 		if ((fb > 0) == (fc > 0)) {
 			c = a;
 			fc = fa;
@@ -175,11 +211,13 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 			fc = fa;
 			have = 0;
 		}
-		tol = 1e-6;            /* in ln t: sigma to 5e-7 relative, 1000x below the best noise floor */
 		m = 0.5 * (c - b);
 		if (fabs(m) <= tol || fb == 0)
 			break;
-		if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
+		if (iter == 0 && u_first > (b < c ? b : c) && u_first < (b < c ? c : b)) {
+			e = d;
+			d = u_first - b;
+		} else if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
 			s2 = fb / fa;
 			if (a == c) {
 				p = 2 * m * s2;
@@ -194,9 +232,11 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 				q = -q;
 			else
 				p = -p;
-			if (2 * p < fmin(3 * m * q - fabs(tol * q), fabs(e * q))) {
+			/* (fmin() is a call here: without -ffinite-math it must handle NaN.) */
+			if (2 * p < 3 * m * q - fabs(tol * q) && 2 * p < fabs(e * q)) {
 				e = d;
 				d = p / q;
+				interp = 1;
 			} else {
 				d = m;
 				e = d;
@@ -205,6 +245,10 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 			d = m;
 			e = d;
 		}
+		/* An accepted interpolation step this small from the point just
+		 * evaluated: that point is the root to about the step. */
+		if (interp && have && fabs(d) < BRENT_STOP)
+			break;
 		a = b;
 		fa = fb;
 		b += fabs(d) > tol ? d : (m > 0 ? tol : -tol);
@@ -212,11 +256,6 @@ FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, doub
 		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
 		fb = sol.dchi2_dt * t;
 		have = 1;
-		/* An interpolation step this small means superlinear convergence
-		 * has located the root to about the step: stop rather than spend
-		 * Brent's extra evaluations collapsing the bracket. */
-		if (fabs(d) < 10 * tol)
-			break;
 	}
 	if (!have) {
 		t = exp(b);
@@ -260,6 +299,36 @@ FK_INLINE double golden_min(int n, struct scratch *s, double SS, double SA, doub
 	return exp(u2);
 }
 
+/* The next grid point, e = ep^2 (squaring halves sigma^2; tiny values go
+ * to 0 before they can become denormal), and its chi^2 sums in the same
+ * pass. */
+FK_INLINE void grid_square_chi(int n, const struct scratch *s, const double *restrict ep,
+			       double *restrict e, fk_v4d *vAE, fk_v4d *vEE, fk_v4d *vSE)
+{
+	const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
+	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
+		e2 = fk_select(e2 >= tiny, e2, tiny - tiny);
+		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
+		fk_chi_add(&AE, &EE, &SE, fk_load(s->A + j), fk_load(s->B + j), fk_load(s->w + j),
+			   fk_load(s->S + j), e2);
+	}
+	*vAE = AE;
+	*vEE = EE;
+	*vSE = SE;
+}
+
+/* The full solution, with the derivative, at grid point k (its e stored
+ * by the grid). */
+FK_INLINE void grid_solution(int n, const struct scratch *s, double SS, double SA, double AA,
+			     int k, struct fk_solution *sol)
+{
+	struct fk_sums sums;
+	fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, s->gridE + (size_t)k * s->stride, &sums);
+	fk_nnls2(SS, SA, AA, &sums, sol);
+}
+
 FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct planar_result *out)
 {
 	const int n = job->L.n;
@@ -280,7 +349,8 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
 	/* Grid: one exp per sample at t_min, then squaring. Only chi2 is
 	 * needed to rank the grid points; the derivative sums are computed
-	 * afterwards at the best point and its neighbours, from the stored e. */
+	 * afterwards at the best point and the neighbour of the bracket, from
+	 * the stored e. */
 	const double *restrict a = s->a;
 	const size_t stride = s->stride;
 	fk_exp_all(n, a, job->grid_t[0], s->gridE);
@@ -289,19 +359,17 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		fk_v4d vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
 		for (int k = k0; k < k0 + 4 && k < job->n_grid; k++) {
 			double *restrict e = s->gridE + (size_t)k * stride;
-			if (k == job->n_grid - 1 && job->grid_t[k] != job->grid_t[k - 1] * 2.0) {
-				fk_exp_all(n, a, job->grid_t[k], e);
-			} else if (k > 0) {
-				/* Squaring halves sigma^2; tiny values go to 0 before they
-				 * can become denormal. */
-				const double *restrict ep = e - stride;
-				const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
-				for (int j = 0; j < n; j += 4) {
-					fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
-					e2 = (fk_v4d)((__typeof__(tiny < e2))(e2 >= tiny) & (__typeof__(tiny < e2))e2);
-					*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
-				}
+			/* t_max, the last point, is a doubling only when the range is
+			 * a power of 2; else it gets its own exponentials. */
+			int own_exp = k == 0 || (k == job->n_grid - 1 &&
+						 job->grid_t[k] != job->grid_t[k - 1] * 2.0);
+			if (!own_exp) {
+				grid_square_chi(n, s, e - stride, e, &vAE[k - k0], &vEE[k - k0],
+						&vSE[k - k0]);
+				continue;
 			}
+			if (k > 0)
+				fk_exp_all(n, a, job->grid_t[k], e);
 			fk_accumulate_chi_v(n, s->A, s->B, s->w, s->S, e, &vAE[k - k0], &vEE[k - k0],
 					    &vSE[k - k0]);
 		}
@@ -314,11 +382,7 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	for (int k = 1; k < job->n_grid; k++)
 		if (chi[k] < chi[kbest])
 			kbest = k;
-	for (int k = kbest > 0 ? kbest - 1 : 0; k <= kbest + 1 && k < job->n_grid; k++) {
-		struct fk_sums sums;
-		fk_accumulate(n, s->A, s->B, s->a, s->w, s->S, s->gridE + (size_t)k * stride, &sums);
-		fk_nnls2(SS, SA, AA, &sums, &sol[k]);
-	}
+	grid_solution(n, s, SS, SA, AA, kbest, &sol[kbest]);
 
 	int k = kbest, last = job->n_grid - 1;
 	out->at_bound = 0;
@@ -339,18 +403,23 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		out->chi2 = sol[last].chi2;
 		return;
 	}
-	/* Bracket the root of d chi2/dt around the grid minimum. */
+	/* Bracket the root of d chi2/dt around the grid minimum: the neighbour
+	 * on the side the derivative points to (the only one solved). */
 	int lo = k, hi = k;
 	if (sol[k].dchi2_dt < 0)
 		hi = k + 1;
 	else
 		lo = k - 1;
+	grid_solution(n, s, SS, SA, AA, lo == k ? hi : lo, &sol[lo == k ? hi : lo]);
 	struct fk_solution best = sol[k];
 	double t;
 	int ends_on_t = 0;
 	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0) {
-		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], job->grid_u[lo], sol[lo].dchi2_dt,
-			       job->grid_t[hi], job->grid_u[hi], sol[hi].dchi2_dt, &best);
+		double u0 = job->grid_u[lo], u1 = job->grid_u[hi];
+		double u_first = hermite_root(u0, sol[lo].dchi2_dt * job->grid_t[lo], sol[lo].chi2,
+					      u1, sol[hi].dchi2_dt * job->grid_t[hi], sol[hi].chi2);
+		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], u0, sol[lo].dchi2_dt,
+			       job->grid_t[hi], u1, sol[hi].dchi2_dt, u_first, &best);
 		ends_on_t = 1;     /* its last evaluation is at t */
 	} else {
 		t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
@@ -479,28 +548,45 @@ FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel
 	return FACET_PX_SIGMA_DEFINED;
 }
 
+/* chi^2 of the residuals S - kd A - q B e under the noise-only weights wn,
+ * over the usable samples (w > 0): the gate of both tests of model
+ * mismatch below, computed once for the two. e_j must be in s->ek. */
+FK_INLINE double noise_chi2(int n, const struct scratch *s, const double *w, double kd, double q)
+{
+	const fk_v4d zero = { 0 };
+	fk_v4d chi2n = { 0 };
+	for (int j = 0; j < n; j += 4) {
+		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
+			   q * fk_load(s->B + j) * fk_load(s->ek + j);
+		fk_v4d wn = fk_select(fk_load(w + j) > zero, fk_load(s->wn + j), zero);
+		chi2n += wn * r * r;
+	}
+	return fk_hsum(chi2n);
+}
+
 /* Model mismatch the chi^2 cannot see when the model-error floor
  * dominates the weights: residuals larger than the noise (reduced chi^2
- * under the noise-only weights above 2) that are ordered along alpha (a
- * Wald–Wolfowitz runs test of their signs, samples sorted by alpha, finds
- * fewer runs than chance at z < -3). A second, broader lobe, or a lobe
- * shape the model does not have, leaves exactly that: a band of alpha
- * where the data lie above the fit. Random errors (per-light calibration,
- * noise) do not. */
+ * under the noise-only weights, chi2n = noise_chi2(), above 2) that are
+ * ordered along alpha (a Wald–Wolfowitz runs test of their signs, samples
+ * sorted by alpha, finds fewer runs than chance at z < -3). A second,
+ * broader lobe, or a lobe shape the model does not have, leaves exactly
+ * that: a band of alpha where the data lie above the fit. Random errors
+ * (per-light calibration, noise) do not. */
 FK_INLINE int structured_residual(int n, const struct scratch *s, const double *w, double kd,
-				  double q, int dof)
+				  double q, int dof, double chi2n)
 {
 	int idx[FACET_FIT_MAX_LIGHTS], m = 0, npos = 0, runs = 1;
-	double r[FACET_FIT_MAX_LIGHTS], chi2n = 0;
+	double r[FACET_FIT_MAX_LIGHTS];
+	if (dof <= 0 || !(chi2n > 2.0 * dof))
+		return 0;
 	for (int j = 0; j < n; j++) {
 		if (!(w[j] > 0))
 			continue;
 		r[j] = s->S[j] - kd * s->A[j] - q * s->B[j] * s->ek[j];
-		chi2n += s->wn[j] * r[j] * r[j];
 		npos += r[j] > 0;
 		idx[m++] = j;
 	}
-	if (m < 10 || dof <= 0 || !(chi2n > 2.0 * dof))
+	if (m < 10)
 		return 0;
 	for (int i = 1; i < m; i++) {
 		int v = idx[i], k = i - 1;
@@ -557,28 +643,18 @@ FK_INLINE void gram3_sum(const struct gram3 *g, double M[SPD_MAX][SPD_MAX])
  * F ~ chi^2(1), while a broad component, which a single lobe absorbs by
  * widening and by raising k_d, gives a large F. Returns the largest F
  * (0 when dof < 2, when the residuals are within the noise, or when no
- * system is positive definite). e_j must be exp(-a_j t) in s->ek. */
+ * system is positive definite). e_j must be exp(-a_j t) in s->ek, chi2n
+ * noise_chi2(). */
 #define SECOND_LOBE_WIDTHS 4
-FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, double kd,
-				double q, double t, int dof)
+FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, double t,
+				int dof, double chi2n)
 {
 	double eb[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
 	double best = 0;
-	const fk_v4d zero = { 0 };
-	fk_v4d chi2n = { 0 };
-	if (dof < 2)
-		return 0;
 	/* Only where the residuals exceed the noise (reduced chi^2 under the
 	 * noise-only weights above 2, as structured_residual()): a structured
 	 * misfit far below the noise changes nothing measurable. */
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
-			   q * fk_load(s->B + j) * fk_load(s->ek + j);
-		fk_v4d wn = (fk_v4d)((__typeof__(zero < zero))(fk_load(w + j) > zero) &
-				     (__typeof__(zero < zero))fk_load(s->wn + j));
-		chi2n += wn * r * r;
-	}
-	if (!(fk_hsum(chi2n) > 2.0 * dof))
+	if (dof < 2 || !(chi2n > 2.0 * dof))
 		return 0;
 	/* exp(-a t / 4^K), then raised to the 4th power for each narrower width. */
 	fk_exp_all(n, s->a, t / (double)(1 << (2 * SECOND_LOBE_WIDTHS)), eb);

@@ -39,46 +39,12 @@ FK_INLINE double fk_fresnel(double c, double n, double k)
 	return 0.5 * (rs + rp);
 }
 
-/* acos(x) for x in [-1, 1] without a call: asin by its Taylor series on
- * [0, 0.5] after the usual reductions (acos x = 2 asin sqrt((1-x)/2) for
- * x >= 0.5, pi/2 - asin x in between). 24 terms: |error| < 2e-16 rad. */
-FK_INLINE double fk_acos(double x)
-{
-	double ax = x < 0 ? -x : x;
-	double big = ax >= 0.5 ? 1.0 : 0.0;
-	double zz = 0.5 * (1.0 - ax);
-	double z = big != 0.0 ? sqrt(zz > 0 ? zz : 0.0) : ax;
-	double z2 = z * z;
-	/* Coefficients (2n)! / (4^n (n!)^2 (2n+1)), Horner from the top. */
-	static const double c[24] = {
-		1, 0.16666666666666666, 0.074999999999999997, 0.044642857142857144,
-		0.030381944444444444, 0.022372159090909092, 0.017352764423076924, 0.013964843750000001,
-		0.011551800896139705, 0.0097616095291940784, 0.0083903358096168151, 0.0073125258735988454,
-		0.0064472103118896487, 0.0057400376708419236, 0.0051533096823199046, 0.0046601434869150962,
-		0.0042409070936793632, 0.0038809645588376691, 0.0035692053938259347, 0.0032970595034734849,
-		0.0030578216492580306, 0.0028461784011089421, 0.0026578706382072901, 0.0024894486782468836,
-	};
-
-	/* Written out: a loop here would stop the caller's loop vectorising. */
-	double p = c[23];
-	p = p * z2 + c[22]; p = p * z2 + c[21]; p = p * z2 + c[20]; p = p * z2 + c[19];
-	p = p * z2 + c[18]; p = p * z2 + c[17]; p = p * z2 + c[16]; p = p * z2 + c[15];
-	p = p * z2 + c[14]; p = p * z2 + c[13]; p = p * z2 + c[12]; p = p * z2 + c[11];
-	p = p * z2 + c[10]; p = p * z2 + c[9]; p = p * z2 + c[8]; p = p * z2 + c[7];
-	p = p * z2 + c[6]; p = p * z2 + c[5]; p = p * z2 + c[4]; p = p * z2 + c[3];
-	p = p * z2 + c[2]; p = p * z2 + c[1]; p = p * z2 + c[0];
-	double as = z * p;                         /* asin(z) */
-	double r_big = 2.0 * as;                   /* acos(ax), ax >= 0.5 */
-	double r_mid = 1.5707963267948966 - as;    /* acos(ax), ax < 0.5 */
-	double r = big != 0.0 ? r_big : r_mid;
-	return x < 0 ? 3.141592653589793 - r : r;
-}
-
-/* acos(x) for x in [-1, 1], the same reductions as fk_acos() with fdlibm's
- * rational approximation of asin on [0, 0.5] (asin z = z + z R(z^2),
- * R = P5/Q4) instead of the series: two short Horner chains and one
- * division, so about a third of the latency. |error| < 6e-16 rad, and
- * relative near x = 1 (tests/test_fit.c). */
+/* acos(x) for x in [-1, 1] without a call: asin on [0, 0.5] after the
+ * usual reductions (acos x = 2 asin sqrt((1-x)/2) for x >= 0.5, pi/2 -
+ * asin x in between), by fdlibm's rational approximation (asin z =
+ * z + z R(z^2), R = P5/Q4): two short Horner chains and one division,
+ * about a third of the latency of a 24-term series of the same accuracy.
+ * |error| < 6e-16 rad, and relative near x = 1 (tests/test_fit.c). */
 FK_INLINE double fk_acos_rat(double x)
 {
 	double ax = x < 0 ? -x : x;
@@ -129,12 +95,17 @@ FK_INLINE fk_v4d fk_load(const double *p)
 	return *(const fk_v4d *)__builtin_assume_aligned(p, 32);
 }
 
-/* exp(x) for x <= 0 on four lanes, relative error < 1e-15; exp(x) = 0
- * below -300 so no denormal ever reaches the accumulations (they would
- * cost ~100 cycles each on x86). Range reduction x = k ln2 + r with the
- * round-to-integer shift trick, Taylor series to degree 12 on |r| <= ln2/2
- * (2e-16), 2^k built in the exponent bits. Vector extensions make it
- * 4-wide wherever the clone has AVX2. */
+/* exp(x) for x <= 0 on four lanes, relative error < 1e-15 (4.4e-16 at
+ * most against expl, tests/test_fit.c); exp(x) = 0 below -300 so no
+ * denormal ever reaches the accumulations (they would cost ~100 cycles
+ * each on x86). Range reduction x = k ln2 + r with the round-to-integer
+ * shift trick, then on |r| <= ln2/2 exp(r) = 1 + (r + r^2 Q(r)) with Q the
+ * degree-8 polynomial that minimises the relative error of the whole
+ * (Remez: 2.9e-16, against 1.6e-16 for the degree-12 Taylor series it
+ * replaces), evaluated by Estrin's scheme: four independent pairs, so the
+ * dependent chain is 5 multiply-adds instead of 10 (a fit step's 40
+ * exponentials take ~25% less time). 2^k is built in the exponent bits.
+ * Vector extensions make it 4-wide wherever the clone has AVX2. */
 typedef long long fk_v4i __attribute__((vector_size(32)));
 
 FK_INLINE fk_v4d fk_exp_neg4(fk_v4d x)
@@ -146,18 +117,13 @@ FK_INLINE fk_v4d fk_exp_neg4(fk_v4d x)
 	fk_v4d kd = xc * 1.4426950408889634 + shift;
 	fk_v4d k = kd - shift;
 	fk_v4d r = xc - k * 0x1.62e42fefa3800p-1 - k * 0x1.ef35793c76730p-45;
-	fk_v4d p = r * (1.0 / 479001600.0) + 1.0 / 39916800.0;
-	p = p * r + 1.0 / 3628800.0;
-	p = p * r + 1.0 / 362880.0;
-	p = p * r + 1.0 / 40320.0;
-	p = p * r + 1.0 / 5040.0;
-	p = p * r + 1.0 / 720.0;
-	p = p * r + 1.0 / 120.0;
-	p = p * r + 1.0 / 24.0;
-	p = p * r + 1.0 / 6.0;
-	p = p * r + 0.5;
-	p = p * r + 1.0;
-	p = p * r + 1.0;
+	fk_v4d r2 = r * r, r4 = r2 * r2;
+	fk_v4d q01 = 0.49999999999998324 + r * 0.16666666666611554;
+	fk_v4d q23 = 0.041666666668136447 + r * 0.0083333333708700674;
+	fk_v4d q45 = 0.0013888888516236323 + r * 0.00019841185236264331;
+	fk_v4d q67 = 2.480193170810392e-05 + r * 2.7634990756978247e-06;
+	fk_v4d q = (q01 + r2 * q23) + r4 * ((q45 + r2 * q67) + r4 * 2.7476800484095515e-07);
+	fk_v4d p = 1.0 + (r + r2 * q);
 	fk_v4i sbits = ((fk_v4i)kd + 1023) << 52;
 	fk_v4d res = p * (fk_v4d)sbits;
 	return (fk_v4d)(~below & (fk_v4i)res);
@@ -171,30 +137,75 @@ FK_INLINE void fk_exp_all(int n, const double *restrict a, double t, double *res
 		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = fk_exp_neg4(-fk_load(a + j) * t);
 }
 
+/* Four-lane partial sums of struct fk_sums, one block of four samples at
+ * a time: the step shared by the loops below, so that a loop computing e
+ * on the way (fk_exp_accumulate) performs the same operations. */
+struct fk_vsums {
+	fk_v4d AE, EE, SE, aAE, aEE, aSE;
+};
+
+FK_INLINE void fk_vsums_add(struct fk_vsums *v, fk_v4d A, fk_v4d B, fk_v4d a, fk_v4d w,
+			    fk_v4d S, fk_v4d e)
+{
+	fk_v4d E = B * e;
+	fk_v4d wE = w * E;
+	fk_v4d wAE = wE * A, wEE = wE * E, wSE = wE * S;
+	v->AE += wAE;
+	v->EE += wEE;
+	v->SE += wSE;
+	v->aAE += a * wAE;
+	v->aEE += a * wEE;
+	v->aSE += a * wSE;
+}
+
+FK_INLINE void fk_vsums_reduce(const struct fk_vsums *v, struct fk_sums *out)
+{
+	out->AE = fk_hsum(v->AE);
+	out->EE = fk_hsum(v->EE);
+	out->SE = fk_hsum(v->SE);
+	out->aAE = fk_hsum(v->aAE);
+	out->aEE = fk_hsum(v->aEE);
+	out->aSE = fk_hsum(v->aSE);
+}
+
 FK_INLINE void fk_accumulate(int n, const double *restrict A, const double *restrict B,
 			     const double *restrict a, const double *restrict w,
 			     const double *restrict S, const double *restrict e,
 			     struct fk_sums *out)
 {
-	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 }, aAE = { 0 }, aEE = { 0 }, aSE = { 0 };
+	struct fk_vsums v = { .AE = { 0 } };   /* all zero */
+	for (int j = 0; j < n; j += 4)
+		fk_vsums_add(&v, fk_load(A + j), fk_load(B + j), fk_load(a + j), fk_load(w + j),
+			     fk_load(S + j), fk_load(e + j));
+	fk_vsums_reduce(&v, out);
+}
+
+/* fk_exp_all and fk_accumulate in one pass (the root search's step):
+ * e[j] = exp(-a[j] t) is stored and summed without being read back. */
+FK_INLINE void fk_exp_accumulate(int n, const double *restrict A, const double *restrict B,
+				 const double *restrict a, const double *restrict w,
+				 const double *restrict S, double t, double *restrict e,
+				 struct fk_sums *out)
+{
+	struct fk_vsums v = { .AE = { 0 } };   /* all zero */
 	for (int j = 0; j < n; j += 4) {
-		fk_v4d E = fk_load(B + j) * fk_load(e + j);
-		fk_v4d wE = fk_load(w + j) * E;
-		fk_v4d wAE = wE * fk_load(A + j), wEE = wE * E, wSE = wE * fk_load(S + j);
-		fk_v4d aj = fk_load(a + j);
-		AE += wAE;
-		EE += wEE;
-		SE += wSE;
-		aAE += aj * wAE;
-		aEE += aj * wEE;
-		aSE += aj * wSE;
+		fk_v4d aj = fk_load(a + j), ej = fk_exp_neg4(-aj * t);
+		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej;
+		fk_vsums_add(&v, fk_load(A + j), fk_load(B + j), aj, fk_load(w + j), fk_load(S + j),
+			     ej);
 	}
-	out->AE = fk_hsum(AE);
-	out->EE = fk_hsum(EE);
-	out->SE = fk_hsum(SE);
-	out->aAE = fk_hsum(aAE);
-	out->aEE = fk_hsum(aEE);
-	out->aSE = fk_hsum(aSE);
+	fk_vsums_reduce(&v, out);
+}
+
+/* One block of four samples of the three sums chi^2 needs. */
+FK_INLINE void fk_chi_add(fk_v4d *AE, fk_v4d *EE, fk_v4d *SE, fk_v4d A, fk_v4d B, fk_v4d w,
+			  fk_v4d S, fk_v4d e)
+{
+	fk_v4d E = B * e;
+	fk_v4d wE = w * E;
+	*AE += wE * A;
+	*EE += wE * E;
+	*SE += wE * S;
 }
 
 /* The three sums chi^2 needs, as four-lane partial sums (fk_hsum gives
@@ -204,13 +215,9 @@ FK_INLINE void fk_accumulate_chi_v(int n, const double *restrict A, const double
 				   const double *restrict e, fk_v4d *vAE, fk_v4d *vEE, fk_v4d *vSE)
 {
 	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d E = fk_load(B + j) * fk_load(e + j);
-		fk_v4d wE = fk_load(w + j) * E;
-		AE += wE * fk_load(A + j);
-		EE += wE * E;
-		SE += wE * fk_load(S + j);
-	}
+	for (int j = 0; j < n; j += 4)
+		fk_chi_add(&AE, &EE, &SE, fk_load(A + j), fk_load(B + j), fk_load(w + j),
+			   fk_load(S + j), fk_load(e + j));
 	*vAE = AE;
 	*vEE = EE;
 	*vSE = SE;

@@ -22,57 +22,47 @@
 
 /* ---- the fit's kernels against libm and the reference model -------- */
 
+/* Relative error of fk_exp_neg4 at x against expl (at least the 64-bit
+ * mantissa of x87 long double: the reference's own error is negligible). */
+static double exp_rel_error(double x)
+{
+	fk_v4d v = fk_exp_neg4((fk_v4d){ x, x * 0.5, x, x });
+	long double ref = expl((long double)x);
+	return (double)fabsl((v[2] - ref) / ref);
+}
+
 static void test_exp_kernel(void **state)
 {
 	(void)state;
 	double worst = 0;
-	for (double x = -299.0; x <= 0.0; x += 0.0137) {
-		fk_v4d v = fk_exp_neg4((fk_v4d){ x, x, x, x });
-		double rel = fabs(v[2] - exp(x)) / exp(x);
-		if (rel > worst)
-			worst = rel;
-	}
+	/* A regular sweep of the whole range, then points spread over every
+	 * residual of the range reduction (|r| <= ln2/2). */
+	for (double x = -299.0; x <= 0.0; x += 0.00137)
+		worst = fmax(worst, exp_rel_error(x));
+	srand(12);
+	for (int i = 0; i < 100000; i++)
+		worst = fmax(worst, exp_rel_error(-0.75 * rand() / RAND_MAX));
+	printf("exp kernel: worst relative error %.2e\n", worst);
 	assert_true(worst < 1e-15);
 	fk_v4d edge = fk_exp_neg4((fk_v4d){ -301.0, -1e6, 0.0, -299.0 });
 	assert_true(edge[0] == 0.0 && edge[1] == 0.0 && edge[2] == 1.0 && edge[3] > 0.0);
 }
 
-/* One acos kernel (fk_acos, fk_acos_rat) against libm. */
-static void check_acos(double (*f)(double))
+/* The acos kernel against libm. */
+static void test_acos_rat_kernel(void **state)
 {
+	(void)state;
 	double worst = 0;
 	for (double x = -1.0; x <= 1.0; x += 1.0 / 4096) {
-		double d = fabs(f(x) - acos(x));
+		double d = fabs(fk_acos_rat(x) - acos(x));
 		worst = d > worst ? d : worst;
 	}
 	/* Near x = 1 (the specular peak) the error must stay relative. */
 	for (double a = 1e-6; a < 0.5; a *= 1.1)
-		assert_true(fabs(f(cos(a)) - acos(cos(a))) <= 1e-15 + 1e-12 * a);
+		assert_true(fabs(fk_acos_rat(cos(a)) - acos(cos(a))) <= 1e-15 + 1e-12 * a);
 	assert_true(worst < 1e-15);
-	assert_true(f(1.0) == 0.0);
-	assert_true(fabs(f(-1.0) - M_PI) <= 1e-15);
-}
-
-static double acos_series(double x)
-{
-	return fk_acos(x);
-}
-
-static double acos_rational(double x)
-{
-	return fk_acos_rat(x);
-}
-
-static void test_acos_kernel(void **state)
-{
-	(void)state;
-	check_acos(acos_series);
-}
-
-static void test_acos_rat_kernel(void **state)
-{
-	(void)state;
-	check_acos(acos_rational);
+	assert_true(fk_acos_rat(1.0) == 0.0);
+	assert_true(fabs(fk_acos_rat(-1.0) - M_PI) <= 1e-15);
 }
 
 static void test_fresnel_kernel_matches_model(void **state)
@@ -445,7 +435,6 @@ int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_exp_kernel),
-		cmocka_unit_test(test_acos_kernel),
 		cmocka_unit_test(test_acos_rat_kernel),
 		cmocka_unit_test(test_fresnel_kernel_matches_model),
 		cmocka_unit_test(test_planar_noise_free),
