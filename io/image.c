@@ -87,7 +87,9 @@ static int sink_begin(struct sink *s, int w, int h, int channels, enum facet_sam
 		return 0;
 	if (s->reuse)
 		facet_image_free(s->img);
-	s->img->data = malloc((size_t)w * (size_t)h * sample_size(type));
+	/* h bytes more than the samples: room for a PNG's raw rows (a filter
+	 * byte each), which the fast path inflates into this buffer */
+	s->img->data = malloc((size_t)w * (size_t)h * sample_size(type) + (size_t)h);
 	if (!s->img->data)
 		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
 	s->img->width = w;
@@ -274,7 +276,6 @@ static int png_decode(struct png_ctx *c, png_structp png, png_infop info, struct
  * everything else, with its precise error message, to libpng: returns 1
  * when it declines. Same pixels as libpng (PNG's filters are exact). */
 #define PNG_FAST_MAX_FILE (64u << 20)
-#define PNG_FAST_MAX_RAW (128u << 20)
 
 static uint32_t be32(const uint8_t *p)
 {
@@ -456,20 +457,28 @@ static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *ra
 	return r;
 }
 
-/* Into a float buffer (the merge's frames), the decoder needs no memory of
- * its own: the file is read into the front of the buffer, the pixel data
- * inflated into its end and converted row by row from the top (float row y
- * ends at or before raw row y + 1, and the file's bytes end before raw
- * begins). Elsewhere, or for a file too big for that, it allocates. */
+/* Where the raw rows go, the decoder needs no memory of its own: into a
+ * float buffer, the file is read into the buffer's front and the pixel
+ * data inflated into its end, converted row by row from the top (float
+ * row y ends at or before raw row y + 1, and the file's bytes end before
+ * raw begins); into an image, the pixel data is inflated into the image's
+ * own buffer (sink_begin leaves a byte a row for the filter types) and
+ * stored from the top (sample row y ends before raw row y + 1 begins).
+ * Only the file is held besides: allocated, or for a float buffer with
+ * room for both, in it. A reused buffer (the merge's, one per decode
+ * thread) takes the fast path only for files of at most
+ * FACET_PNG_FAST_REUSE_MAX bytes, so that above that the merge's memory
+ * stays one frame per thread (libpng's row-by-row path). */
 static int png_read_fast(struct sink *s)
 {
 	struct png_layout L = { 0 };
 	size_t n = (size_t)s->file_size, got = 0;
 	size_t area = s->dst ? (size_t)s->want_w * (size_t)s->want_h * sizeof(float) : 0;
-	uint8_t *m = NULL, *raw = NULL, *own_m = NULL, *own_raw = NULL;
+	uint8_t *m = NULL, *raw = NULL, *own_m = NULL;
 	int r = 1, declined = 0;
 
-	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE)
+	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE ||
+	    (s->reuse && (uint64_t)s->file_size > FACET_PNG_FAST_REUSE_MAX))
 		return 1;
 	/* A size that is not the one expected is libpng's to report, from the
 	 * header, before anything is allocated. */
@@ -498,19 +507,18 @@ static int png_read_fast(struct sink *s)
 	size_t raw_len = (size_t)L.h * ((size_t)L.w * (size_t)(L.depth / 8) + 1);
 	if (s->dst)
 		raw = (uint8_t *)s->dst + area - raw_len;   /* area >= raw_len + file */
-	else if (raw_len > PNG_FAST_MAX_RAW || !(raw = own_raw = malloc(raw_len)))
-		declined = 1;
-	if (!declined && png_fast_inflate(m, n, &L, raw, raw_len) < 0)
+	else
+		raw = s->img->data;                          /* samples + h bytes */
+	if (png_fast_inflate(m, n, &L, raw, raw_len) < 0)
 		declined = 1;
 	if (!declined)
 		r = png_fast_rows(s, &L, raw, &declined);
 	if (declined) {
-		if (!s->dst)
-			facet_image_free(s->img);
+		if (!s->dst && !s->reuse)
+			facet_image_free(s->img);       /* libpng allocates its own */
 		r = 1;
 	}
 out:
-	free(own_raw);
 	free(own_m);
 	return r;
 }
@@ -938,10 +946,7 @@ static int decode_fd(struct sink *s)
 	if (kind == KIND_UNKNOWN)
 		return facet_err_set(s->err, -EINVAL, "%s: %s", s->path,
 				     n == 0 ? "empty file" : "not a PNG, TIFF or PGM (P5) image");
-	/* Not for the merge's reused frame buffers: the fast path holds the
-	 * whole file and the raw rows besides, and the merge's memory is to be
-	 * one frame per decode thread (docs/formats.md). */
-	if (kind == KIND_PNG && !s->reuse && (r = png_read_fast(s)) <= 0)
+	if (kind == KIND_PNG && (r = png_read_fast(s)) <= 0)
 		return r;
 	fd = fcntl(s->fd, F_DUPFD_CLOEXEC, 0);
 	if (fd < 0) {

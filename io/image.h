@@ -51,10 +51,15 @@ int facet_image_read_fd(int fd, const char *path, int w, int h, const char *size
 int facet_image_read_f32_fd(int fd, const char *path, int w, int h, float *dst,
 			    const char *size_source, struct facet_err *err);
 /* Same as facet_image_read_fd in the file's native sample type, but img
- * may hold the buffer of a previous read (or be zeroed): it is reused when
- * the new image has the same size and type, else replaced; img keeps a
- * buffer (freed by facet_image_free) also on failure. One buffer per
- * decoding thread, no allocation (nor page faults) per frame. */
+ * may hold the buffer of a previous read by these functions (or be
+ * zeroed): it is reused when the new image has the same size and type,
+ * else replaced; img keeps a buffer (freed by facet_image_free) also on
+ * failure. One buffer per decoding thread, no allocation (nor page
+ * faults) per frame for the pixels. A PNG of at most
+ * FACET_PNG_FAST_REUSE_MAX bytes is decoded in memory (the file held
+ * while it is inflated, into the buffer itself); a bigger one row by row
+ * through libpng, so that the memory stays one frame per thread. */
+#define FACET_PNG_FAST_REUSE_MAX (2u << 20)
 int facet_image_read_reuse_fd(int fd, const char *path, int w, int h, const char *size_source,
 			      struct facet_image *img, struct facet_err *err);
 

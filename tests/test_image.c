@@ -1,6 +1,7 @@
 /* io/image: round trips of every format, bit for bit, and bad input with
  * its message. Files go under one mktemp -d directory. */
 #include <errno.h>
+#include <fcntl.h>
 #include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
@@ -16,6 +17,7 @@
 #include <cmocka.h>
 
 #include "tests/helpers/tmpdir.h"
+#include <libdeflate.h>
 #include <png.h>
 #include <tiffio.h>
 
@@ -493,6 +495,65 @@ static struct facet_image make_noisy(int w, int h, bool sixteen, int noise_bits,
 	return img;
 }
 
+static void put_chunk(FILE *f, const char *type, const uint8_t *data, uint32_t len)
+{
+	uint8_t be[4] = { (uint8_t)(len >> 24), (uint8_t)(len >> 16), (uint8_t)(len >> 8),
+			  (uint8_t)len };
+	uint32_t crc = libdeflate_crc32(libdeflate_crc32(0, type, 4), data, len);
+	uint8_t c[4] = { (uint8_t)(crc >> 24), (uint8_t)(crc >> 16), (uint8_t)(crc >> 8),
+			 (uint8_t)crc };
+
+	assert_int_equal(fwrite(be, 1, 4, f), 4);
+	assert_int_equal(fwrite(type, 1, 4, f), 4);
+	assert_int_equal(fwrite(data, 1, len, f), len);
+	assert_int_equal(fwrite(c, 1, 4, f), 4);
+}
+
+/* A well-formed 8-bit grey w x h PNG (valid CRCs and zlib stream) whose
+ * first row has filter type 5, which does not exist. */
+static void write_png_bad_filter(const char *p, int w, int h)
+{
+	size_t raw_len = (size_t)h * ((size_t)w + 1), cap;
+	uint8_t *raw = calloc(raw_len, 1), *z;
+	uint8_t ihdr[13] = { (uint8_t)(w >> 24), (uint8_t)(w >> 16), (uint8_t)(w >> 8), (uint8_t)w,
+			     (uint8_t)(h >> 24), (uint8_t)(h >> 16), (uint8_t)(h >> 8), (uint8_t)h,
+			     8, 0, 0, 0, 0 };
+	struct libdeflate_compressor *c = libdeflate_alloc_compressor(6);
+	FILE *f = fopen(p, "wb");
+
+	assert_non_null(raw);
+	assert_non_null(c);
+	assert_non_null(f);
+	raw[0] = 5;
+	cap = libdeflate_zlib_compress_bound(c, raw_len);
+	z = malloc(cap);
+	size_t zn = libdeflate_zlib_compress(c, raw, raw_len, z, cap);
+	assert_true(zn > 0);
+	assert_int_equal(fwrite("\x89PNG\r\n\x1a\n", 1, 8, f), 8);
+	put_chunk(f, "IHDR", ihdr, 13);
+	put_chunk(f, "IDAT", z, (uint32_t)zn);
+	put_chunk(f, "IEND", NULL, 0);
+	fclose(f);
+	libdeflate_free_compressor(c);
+	free(z);
+	free(raw);
+}
+
+/* The merge's read: into *buf, a buffer kept from read to read. */
+static int read_reuse(const char *p, int w, int h, struct facet_image *buf, struct facet_err *err)
+{
+	int fd = open(p, O_RDONLY | O_CLOEXEC), r;
+
+	assert_true(fd >= 0);
+	r = facet_image_read_reuse_fd(fd, p, w, h, "manifest says", buf, err);
+	close(fd);
+	return r;
+}
+
+/* One buffer for every reused read of the tests below (sizes and types
+ * change between them: replaced, then reused). */
+static struct facet_image reused;
+
 static void read_back_same(const char *p, const struct facet_image *img)
 {
 	struct facet_err err = { "" };
@@ -502,6 +563,13 @@ static void read_back_same(const char *p, const struct facet_image *img)
 
 	assert_int_equal(facet_image_read(p, &back, &err), 0);
 	assert_same(img, &back);
+	for (int twice = 0; twice < 2; twice++) {
+		void *before = reused.data;
+		assert_int_equal(read_reuse(p, img->width, img->height, &reused, &err), 0);
+		assert_same(img, &reused);
+		if (twice)
+			assert_ptr_equal(reused.data, before);     /* the same buffer again */
+	}
 	assert_int_equal(facet_image_read_f32(p, img->width, img->height, f, &err), 0);
 	for (size_t i = 0; i < n; i++)
 		assert_true(f[i] == (float)(img->type == FACET_SAMPLE_U8 ? ((uint8_t *)img->data)[i]
@@ -522,6 +590,7 @@ static void test_png_filters(void **state)
 				       PNG_FILTER_AVG, PNG_FILTER_PAETH, PNG_ALL_FILTERS };
 	struct facet_err err = { "" };
 	struct facet_image img;
+	struct stat st;
 	const char *p = tpath("filt.png");
 
 	for (int sixteen = 0; sixteen <= 1; sixteen++) {
@@ -533,7 +602,6 @@ static void test_png_filters(void **state)
 			write_png_filtered(p, &a, filters[k], true);
 			read_back_same(p, &a);
 			write_png_filtered(p, &smooth, filters[k], false);
-			struct stat st;
 			assert_int_equal(stat(p, &st), 0);
 			assert_true(st.st_size <= 2 * 64 * 40 - 40);   /* fits before the raw rows */
 			read_back_same(p, &smooth);
@@ -551,8 +619,35 @@ static void test_png_filters(void **state)
 		fclose(f);
 		assert_int_equal(facet_image_read(p, &img, &err), -EINVAL);
 		assert_non_null(strstr(err.msg, "filt.png: bad PNG: IDAT: CRC error"));
+		assert_int_equal(read_reuse(p, a.width, a.height, &reused, &err), -EINVAL);
+		assert_non_null(strstr(err.msg, "filt.png: bad PNG: IDAT: CRC error"));
+		/* cut short: libpng's word for it, also into the reused buffer */
+		write_png_filtered(p, &a, PNG_ALL_FILTERS, false);
+		assert_int_equal(stat(p, &st), 0);
+		assert_int_equal(truncate(p, st.st_size - 30), 0);
+		assert_int_equal(read_reuse(p, a.width, a.height, &reused, &err), -EINVAL);
+		assert_non_null(strstr(err.msg, "filt.png: truncated PNG"));
+		assert_int_equal(facet_image_read(p, &img, &err), -EINVAL);
+		assert_non_null(strstr(err.msg, "filt.png: truncated PNG"));
+		/* a bad filter type (5) in the first row: declined, libpng's message */
+		write_png_bad_filter(p, a.width, a.height);
+		assert_int_equal(read_reuse(p, a.width, a.height, &reused, &err), -EINVAL);
+		assert_non_null(strstr(err.msg, "filt.png: bad PNG: "));
+		char reuse_msg[sizeof(err.msg)];
+		snprintf(reuse_msg, sizeof(reuse_msg), "%s", err.msg);
+		assert_int_equal(facet_image_read(p, &img, &err), -EINVAL);
+		assert_string_equal(err.msg, reuse_msg);
 		facet_image_free(&a);
 	}
+	/* A file above FACET_PNG_FAST_REUSE_MAX (16 bits of noise: incompressible)
+	 * goes row by row through libpng into the reused buffer: same pixels. */
+	struct facet_image big = make_noisy(1200, 1000, true, 16, 1);
+	write_png_filtered(p, &big, PNG_ALL_FILTERS, false);
+	assert_int_equal(stat(p, &st), 0);
+	assert_true(st.st_size > (off_t)FACET_PNG_FAST_REUSE_MAX);
+	read_back_same(p, &big);
+	facet_image_free(&big);
+	facet_image_free(&reused);
 }
 
 int main(void)
