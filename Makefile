@@ -136,6 +136,9 @@ $(BUILD)/%.o: %.cpp
 # FP exception flags. No -ffast-math: results must not depend on
 # reassociation, and NaN marks unusable samples.
 $(BUILD)/model/fit.o $(BUILD)/model/fit_normals.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off --param vect-max-version-for-alias-checks=40
+# The merge's per-pixel kernels (io/merge.c: per frame and per light), the
+# same flags for the same reasons; its results are bit-identical to -O2's.
+$(BUILD)/io/merge.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off
 
 # Modules: position-independent objects of their own, only the ABI string and
 # the ops table exported (default visibility), every library they need linked

@@ -41,7 +41,7 @@ struct facet_merger {
 	uint8_t *done;                          /* [n_lights] */
 	int n_done;
 	struct facet_signals *s;
-	double T[256];                          /* sum of t over the frames of a used mask, s */
+	double te[FACET_MAX_EXPOSURES];         /* F t_e: exposure time of a light's frames, s */
 };
 
 static void signals_init(struct facet_merger *m, struct facet_signals *s)
@@ -69,12 +69,8 @@ static void exposure_table(struct facet_merger *m)
 {
 	const struct facet_camera_cfg *c = &m->cfg->camera;
 
-	for (unsigned mask = 0; mask < 256; mask++) {
-		m->T[mask] = 0;
-		for (int e = 0; e < c->n_exposures; e++)
-			if (mask & (1u << e))
-				m->T[mask] += m->fpe * (c->exposures_us[e] * 1e-6);
-	}
+	for (int e = 0; e < c->n_exposures; e++)
+		m->te[e] = m->fpe * (c->exposures_us[e] * 1e-6);
 }
 
 static int build_index(struct facet_merger *m, const uint8_t *mask)
@@ -102,8 +98,8 @@ static int build_index(struct facet_merger *m, const uint8_t *mask)
  * pages where the kernel offers them to who asks (transparent huge pages,
  * "madvise"): filling the 15 MB of a 320x240 frame's 40 lights then takes
  * a few page faults instead of one per 4 KiB, which cost a tenth of the
- * CPU of such a fit. Only whole 2 MiB pages inside the array are asked
- * for, so the resident size stays that of the bytes written. */
+ * CPU of such a fit. Only whole 2 MiB pages inside the array are asked for,
+ * so the resident size stays that of the bytes written. */
 static void *signal_alloc(size_t bytes)
 {
 	const size_t huge = (size_t)2 << 20;
@@ -341,34 +337,51 @@ static int short_error(const struct facet_merger *m, int j, struct facet_err *er
 
 /* All frames of the current light are in: S and used of that light. An
  * exposure with any saturated frame at a pixel is dropped whole there.
- * One pass per pixel over the exposures (in order, as a double: the
- * full-frame merge's sum), no scratch array. */
+ * Per pixel, over the exposures in order, as doubles: num, the full-frame
+ * merge's sum of (DN - dark), and T, the sum of F t_e over the exposures
+ * used. Branch-free, so that it vectorises: a dropped exposure adds +0.0
+ * to both, which changes no bit (both start at +0.0, and a sum that
+ * starts at +0.0 is never -0.0), in blocks of FINISH_BLOCK pixels (the
+ * sums in locals, in L1). */
+#define FINISH_BLOCK 512
+static void finish_block(const struct facet_merger *m, size_t q0, size_t b, float *restrict S,
+			 uint8_t *restrict used)
+{
+	double num[FINISH_BLOCK], T[FINISH_BLOCK];
+	uint8_t u[FINISH_BLOCK];
+
+	for (size_t i = 0; i < b; i++) {
+		num[i] = 0;
+		T[i] = 0;
+		u[i] = 0;
+	}
+	for (int e = 0; e < m->n_exp; e++) {
+		const float *restrict es = m->esum[e] + q0;
+		const uint8_t *restrict et = m->esat[e] + q0;
+		const double te = m->te[e];
+		const uint8_t bit = (uint8_t)(1u << e);
+		for (size_t i = 0; i < b; i++) {
+			const bool ok = !et[i];
+			const double v = es[i];
+			num[i] += ok ? v : 0.0;
+			T[i] += ok ? te : 0.0;
+			u[i] |= ok ? bit : 0;
+		}
+	}
+	for (size_t i = 0; i < b; i++) {
+		const double r = num[i] / T[i];     /* 0 / 0 where u = 0: not stored */
+		used[i] = u[i];
+		S[i] = u[i] ? (float)r : NAN;
+	}
+}
+
 static void finish_light(struct facet_merger *m)
 {
 	const size_t n = m->n, off = (size_t)m->cur * n;
-	float *restrict S = m->s->S + off;
-	uint8_t *restrict used = m->s->used + off;
-	const double *restrict T = m->T;
-	const float *es[FACET_MAX_EXPOSURES];
-	const uint8_t *et[FACET_MAX_EXPOSURES];
-	const int n_exp = m->n_exp;
 
-	for (int e = 0; e < n_exp; e++) {
-		es[e] = m->esum[e];
-		et[e] = m->esat[e];
-	}
-	for (size_t q = 0; q < n; q++) {
-		double num = 0;
-		unsigned u = 0;
-		for (int e = 0; e < n_exp; e++) {
-			if (et[e][q])
-				continue;
-			num += es[e][q];
-			u |= 1u << e;
-		}
-		used[q] = (uint8_t)u;
-		S[q] = u ? (float)(num / T[u]) : NAN;
-	}
+	for (size_t q = 0; q < n; q += FINISH_BLOCK)
+		finish_block(m, q, n - q < FINISH_BLOCK ? n - q : FINISH_BLOCK, m->s->S + off + q,
+			     m->s->used + off + q);
 	m->done[m->cur] = 1;
 	m->n_done++;
 	m->cur = -1;

@@ -569,6 +569,81 @@ static void test_streaming_errors(void **state)
 	freecfg(cfg);
 }
 
+/* The merge rule written out the straightforward way (a branch per
+ * exposure, T as a running sum of F t_e in exposure order), against the
+ * accumulators bit for bit: 3 exposures, 2 frames each, darks, saturation
+ * at random pixels and exposures (every used pattern 0..7 occurs), more
+ * pixels than one block of the vectorised finish plus a ragged tail. */
+static void test_merge_rule_bitwise(void **state)
+{
+	(void)state;
+	const int w = 37, h = 29, L = 3, F = 2, E = 3;
+	const size_t n = (size_t)w * h;
+	struct facet_config *cfg = mkcfg(w, h, L, F, true);
+	struct facet_merger *m;
+	struct facet_signals *s;
+	struct facet_err err = { "" };
+	uint16_t *px = malloc((size_t)L * E * F * n * 2), *dk = malloc((size_t)E * 2 * n * 2);
+	uint32_t rng = 777;
+	int seen[8] = { 0 };
+
+	cfg->camera.n_exposures = E;
+	cfg->camera.exposures_us[2] = 16000;
+	cfg->camera.saturation = 4000;
+	for (size_t i = 0; i < (size_t)E * 2 * n; i++) {
+		rng = rng * 1664525u + 1013904223u;
+		dk[i] = (uint16_t)(20 + (rng >> 28));
+	}
+	for (size_t i = 0; i < (size_t)L * E * F * n; i++) {
+		rng = rng * 1664525u + 1013904223u;
+		/* one sample in 5 at or above saturation */
+		px[i] = (uint16_t)((rng >> 24) < 52 ? 4000 + (rng & 95) : 15 + (rng >> 21) % 3980);
+	}
+	assert_int_equal(facet_merger_new(cfg, "rule", w, h, 12, NULL, &m, &err), 0);
+	for (int e = 0; e < E; e++)
+		for (int k = 0; k < 2; k++)
+			assert_int_equal(facet_merger_add_u16(m, -1, e, dk + ((size_t)e * 2 + k) * n, "d",
+							       &err), 0);
+	for (int j = 0; j < L; j++)
+		for (int e = 0; e < E; e++)
+			for (int f = 0; f < F; f++)
+				assert_int_equal(facet_merger_add_u16(m, j, e,
+					px + (((size_t)j * E + e) * F + f) * n, "l", &err), 0);
+	assert_int_equal(facet_merger_finish(m, &s, &err), 0);
+	for (int j = 0; j < L; j++)
+		for (size_t p = 0; p < n; p++) {
+			double num = 0, T = 0;
+			unsigned u = 0;
+			for (int e = 0; e < E; e++) {
+				float dark = ((float)dk[(size_t)e * 2 * n + p] +
+					      (float)dk[((size_t)e * 2 + 1) * n + p]) / 2.0f;
+				float sum = 0;
+				bool sat = false;
+				for (int f = 0; f < F; f++) {
+					float v = px[(((size_t)j * E + e) * F + f) * n + p];
+					sum = f ? sum + (v - dark) : v - dark;
+					sat |= v >= 4000;
+				}
+				if (sat)
+					continue;
+				num += sum;
+				T += F * (cfg->camera.exposures_us[e] * 1e-6);
+				u |= 1u << e;
+			}
+			float want = u ? (float)(num / T) : NAN;
+			seen[u]++;
+			assert_int_equal(s->used[(size_t)j * n + p], u);
+			assert_memory_equal(&s->S[(size_t)j * n + p], &want, sizeof(float));
+		}
+	for (int u = 0; u < 8; u++)
+		assert_true(seen[u] > 0);
+	facet_signals_free(s);
+	facet_merger_free(m);
+	free(px);
+	free(dk);
+	freecfg(cfg);
+}
+
 static double now_s(clockid_t clock)
 {
 	struct timespec t;
@@ -650,6 +725,7 @@ int main(void)
 		cmocka_unit_test(test_masked_equals_full),
 		cmocka_unit_test(test_streaming_equals_frameset),
 		cmocka_unit_test(test_streaming_errors),
+		cmocka_unit_test(test_merge_rule_bitwise),
 		cmocka_unit_test(test_bench_size),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
