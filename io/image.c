@@ -420,19 +420,39 @@ static int png_fast_inflate(uint8_t *m, size_t n, const struct png_layout *L, ui
 	return r;
 }
 
+/* n big-endian 16-bit samples to host order; four at a time (a 64-bit
+ * word, its bytes swapped pairwise) on little-endian hosts. */
+static void be16_to_host(uint16_t *restrict dst, const uint8_t *restrict src, size_t n)
+{
+	size_t x = 0;
+
+#if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+	const uint64_t lo = 0x00ff00ff00ff00ffull;
+	for (; x + 4 <= n; x += 4) {
+		uint64_t v;
+		memcpy(&v, src + 2 * x, 8);
+		v = (v & lo) << 8 | (v >> 8 & lo);
+		memcpy(dst + x, &v, 8);
+	}
+#endif
+	for (; x < n; x++)
+		dst[x] = (uint16_t)(src[2 * x] << 8 | src[2 * x + 1]);
+}
+
 /* Unfilters raw row by row into the sink (host-order samples). Each row
  * is unfiltered in place against a copy of the row above and stored from
  * that copy, so the sink may overwrite raw up to the row it stores (raw
- * at the end of the caller's float buffer: png_read_fast). */
+ * at the end of the caller's float buffer, or in the image's own buffer:
+ * png_read_fast). 16-bit rows go straight into an image's buffer. */
 static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *raw, int *declined)
 {
 	const int bpp = L->depth / 8;
 	const size_t rowbytes = (size_t)L->w * (size_t)bpp;
-	uint16_t *row16 = bpp == 2 ? malloc(L->w * sizeof(uint16_t)) : NULL;
+	uint16_t *row16 = bpp == 2 && s->dst ? malloc(L->w * sizeof(uint16_t)) : NULL;
 	uint8_t *prev = calloc(rowbytes, 1);       /* zeros above the first row */
 	int r = 0;
 
-	if ((bpp == 2 && !row16) || !prev) {
+	if ((bpp == 2 && s->dst && !row16) || !prev) {
 		free(row16);
 		free(prev);
 		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
@@ -446,11 +466,12 @@ static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *ra
 		memcpy(prev, row + 1, rowbytes);
 		if (bpp == 1) {
 			r = sink_store(s, 0, (int)y, prev, (int)L->w);
-			continue;
+		} else if (!s->dst) {
+			be16_to_host((uint16_t *)s->img->data + (size_t)y * L->w, prev, L->w);
+		} else {
+			be16_to_host(row16, prev, L->w);
+			r = sink_store(s, 0, (int)y, row16, (int)L->w);
 		}
-		for (uint32_t x = 0; x < L->w; x++)
-			row16[x] = (uint16_t)(prev[2 * x] << 8 | prev[2 * x + 1]);
-		r = sink_store(s, 0, (int)y, row16, (int)L->w);
 	}
 	free(row16);
 	free(prev);
