@@ -2,10 +2,13 @@
  *
  * Peak memory: S (float) + used (1 byte) per light for the stored (masked)
  * pixels, the dark means and, for the light in progress, one sum and one
- * saturation flag per exposure per stored pixel; plus the list of stored
- * pixels (4 bytes each) and one decoded frame per decoding thread, in the
- * frame's own sample type (16-bit frames: 2 bytes a pixel), reused for
- * every frame that thread decodes.
+ * saturation flag per exposure per stored pixel (for two lights while a
+ * frame set is decoded in parallel: the one before is finished beside the
+ * adds); plus the list of stored pixels (4 bytes each) and one decoded
+ * frame per decoding thread, in the frame's own sample type (16-bit
+ * frames: 2 bytes a pixel, plus a byte a row), reused for every frame that
+ * thread decodes, and for PNG files of at most FACET_PNG_FAST_REUSE_MAX
+ * bytes the file while it is decoded (io/image.h).
  * Arithmetic is the full-frame merge's, pixel by pixel in the same order,
  * so storing fewer pixels changes no stored bit. */
 #include "io/merge.h"
@@ -36,8 +39,15 @@ struct facet_merger {
 	bool lit;                               /* a lit frame came: darks are closed */
 	int cur;                                /* light in progress, -1 none */
 	int k[FACET_MAX_EXPOSURES];             /* its frames so far per exposure */
-	float *esum[FACET_MAX_EXPOSURES];       /* sum over one exposure's frames of DN - dark */
-	uint8_t *esat[FACET_MAX_EXPOSURES];     /* any of them saturated */
+	/* Per light: the sums over one exposure's frames of DN - dark and
+	 * whether any of them saturated; two sets (slots) when the lights are
+	 * finished outside the frame set's serial adds (defer): the light in
+	 * progress fills one while the one before is finished from the other. */
+	float *esum[2][FACET_MAX_EXPOSURES];
+	uint8_t *esat[2][FACET_MAX_EXPOSURES];
+	int slot;                               /* the light in progress's */
+	bool defer;                             /* a complete light: pending, not finished */
+	int pending, pending_slot;              /* light to finish (-1 none) and its slot */
 	uint8_t *done;                          /* [n_lights] */
 	int n_done;
 	struct facet_signals *s;
@@ -115,17 +125,28 @@ static void *signal_alloc(size_t bytes)
 	return p;
 }
 
+static int slots_alloc(struct facet_merger *m, int slot)
+{
+	size_t n = m->n ? m->n : 1;
+
+	for (int e = 0; e < m->n_exp; e++) {
+		if (!m->esum[slot][e])
+			m->esum[slot][e] = malloc(n * sizeof(float));
+		if (!m->esat[slot][e])
+			m->esat[slot][e] = malloc(n);
+		if (!m->esum[slot][e] || !m->esat[slot][e])
+			return -ENOMEM;
+	}
+	return 0;
+}
+
 static int merger_alloc(struct facet_merger *m)
 {
 	size_t n = m->n ? m->n : 1, total = (size_t)m->cfg->n_lights * n;
 	struct facet_signals *s = m->s;
 
-	for (int e = 0; e < m->n_exp; e++) {
-		m->esum[e] = malloc(n * sizeof(float));
-		m->esat[e] = malloc(n);
-		if (!m->esum[e] || !m->esat[e])
-			return -ENOMEM;
-	}
+	if (slots_alloc(m, 0) < 0)
+		return -ENOMEM;
 	m->done = calloc((size_t)m->cfg->n_lights, 1);
 	s->S = signal_alloc(total * sizeof(float));
 	s->used = signal_alloc(total);
@@ -163,6 +184,7 @@ int facet_merger_new(const struct facet_config *cfg, const char *name, int width
 	m->fpe = c->frames_per_exposure > 0 ? c->frames_per_exposure : 1;
 	m->n_exp = c->n_exposures;
 	m->cur = -1;
+	m->pending = -1;
 	exposure_table(m);
 	r = build_index(m, mask);
 	if (r == 0)
@@ -188,8 +210,10 @@ void facet_merger_free(struct facet_merger *m)
 		return;
 	for (int e = 0; e < FACET_MAX_EXPOSURES; e++) {
 		free(m->dark[e]);
-		free(m->esum[e]);
-		free(m->esat[e]);
+		for (int k = 0; k < 2; k++) {
+			free(m->esum[k][e]);
+			free(m->esat[k][e]);
+		}
 	}
 	free(m->done);
 	facet_signals_free(m->s);     /* with pix, unless finish handed them over */
@@ -297,8 +321,8 @@ static int check_image(const struct facet_merger *m, const struct facet_image *i
 		const uint32_t *pix = m->pix;                                                     \
 		const float *dk = m->dark[e];                                                     \
 		const float black = (float)m->cfg->camera.black_level, sat = (float)m->saturation; \
-		float *es = m->esum[e];                                                           \
-		uint8_t *et = m->esat[e];                                                         \
+		float *es = m->esum[m->slot][e];                                                  \
+		uint8_t *et = m->esat[m->slot][e];                                                \
 		const int variant = (pix ? 4 : 0) | (dk ? 2 : 0) | (k == 0);                     \
 		switch (variant) {                                                                \
 		case 0: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, false, false, false); break; \
@@ -344,8 +368,8 @@ static int short_error(const struct facet_merger *m, int j, struct facet_err *er
  * starts at +0.0 is never -0.0), in blocks of FINISH_BLOCK pixels (the
  * sums in locals, in L1). */
 #define FINISH_BLOCK 512
-static void finish_block(const struct facet_merger *m, size_t q0, size_t b, float *restrict S,
-			 uint8_t *restrict used)
+static void finish_block(const struct facet_merger *m, int slot, size_t q0, size_t b,
+			 float *restrict S, uint8_t *restrict used)
 {
 	double num[FINISH_BLOCK], T[FINISH_BLOCK];
 	uint8_t u[FINISH_BLOCK];
@@ -356,8 +380,8 @@ static void finish_block(const struct facet_merger *m, size_t q0, size_t b, floa
 		u[i] = 0;
 	}
 	for (int e = 0; e < m->n_exp; e++) {
-		const float *restrict es = m->esum[e] + q0;
-		const uint8_t *restrict et = m->esat[e] + q0;
+		const float *restrict es = m->esum[slot][e] + q0;
+		const uint8_t *restrict et = m->esat[slot][e] + q0;
 		const double te = m->te[e];
 		const uint8_t bit = (uint8_t)(1u << e);
 		for (size_t i = 0; i < b; i++) {
@@ -375,13 +399,28 @@ static void finish_block(const struct facet_merger *m, size_t q0, size_t b, floa
 	}
 }
 
-static void finish_light(struct facet_merger *m)
+/* S and used of light j from the sums in slot: reads nothing else that
+ * changes, writes only light j's signals (no lock needed). */
+static void finish_compute(const struct facet_merger *m, int j, int slot)
 {
-	const size_t n = m->n, off = (size_t)m->cur * n;
+	const size_t n = m->n, off = (size_t)j * n;
 
 	for (size_t q = 0; q < n; q += FINISH_BLOCK)
-		finish_block(m, q, n - q < FINISH_BLOCK ? n - q : FINISH_BLOCK, m->s->S + off + q,
+		finish_block(m, slot, q, n - q < FINISH_BLOCK ? n - q : FINISH_BLOCK, m->s->S + off + q,
 			     m->s->used + off + q);
+}
+
+/* The light in progress has all its frames: finished now, or (defer)
+ * left pending for the caller with the next light in the other slot. */
+static void finish_light(struct facet_merger *m)
+{
+	if (m->defer) {
+		m->pending = m->cur;
+		m->pending_slot = m->slot;
+		m->slot ^= 1;
+	} else {
+		finish_compute(m, m->cur, m->slot);
+	}
 	m->done[m->cur] = 1;
 	m->n_done++;
 	m->cur = -1;
@@ -507,6 +546,7 @@ struct pool {
 	pthread_mutex_t lock;
 	pthread_cond_t cv;
 	size_t turn;                  /* the item whose turn it is to be added */
+	bool busy[2];                 /* a light is being finished from this slot */
 	atomic_int failed;
 	int r;                        /* the first error, in plan order */
 	struct facet_err *err;
@@ -572,22 +612,37 @@ static int decode_item(struct pool *p, size_t i, struct facet_image *img, char *
 	return r < 0 ? r : check_image(p->m, img, path, err);
 }
 
-/* Adds item i in its turn (serially, in plan order); the first error wins. */
+/* Adds item i in its turn (serially, in plan order); the first error wins.
+ * The light it completes is finished after the lock is released, beside
+ * the next adds (those of the next light go to the other slot; the light
+ * after that waits for this slot to be free again). Progress counts the
+ * lights whose frames are all added. */
 static void add_item(struct pool *p, size_t i, const struct facet_image *img, int r,
 		     const struct facet_err *e)
 {
 	const struct plan_item *it = &p->items[i];
+	struct facet_merger *m = p->m;
+	int j = -1, slot = 0;
 
 	pthread_mutex_lock(&p->lock);
 	while (p->turn != i)
 		pthread_cond_wait(&p->cv, &p->lock);
 	if (p->r == 0) {
-		if (r == 0)
-			r = add_frame(p->m, it->light, it->exp, img->type, img->data, p->err);
-		else
+		if (r == 0) {
+			while (it->light >= 0 && p->busy[m->slot])
+				pthread_cond_wait(&p->cv, &p->lock);
+			r = add_frame(m, it->light, it->exp, img->type, img->data, p->err);
+		} else {
 			*p->err = *e;
+		}
+		if (m->pending >= 0) {
+			j = m->pending;
+			slot = m->pending_slot;
+			m->pending = -1;
+			p->busy[slot] = true;
+		}
 		if (r == 0 && it->last && p->progress &&
-		    p->progress((size_t)it->light + 1, (size_t)p->m->cfg->n_lights, p->user))
+		    p->progress((size_t)it->light + 1, (size_t)m->cfg->n_lights, p->user))
 			r = facet_err_set(p->err, -ECANCELED, "merge cancelled");
 		if (r < 0) {
 			p->r = r;
@@ -595,6 +650,13 @@ static void add_item(struct pool *p, size_t i, const struct facet_image *img, in
 		}
 	}
 	p->turn++;
+	pthread_cond_broadcast(&p->cv);
+	pthread_mutex_unlock(&p->lock);
+	if (j < 0)
+		return;
+	finish_compute(m, j, slot);
+	pthread_mutex_lock(&p->lock);
+	p->busy[slot] = false;
 	pthread_cond_broadcast(&p->cv);
 	pthread_mutex_unlock(&p->lock);
 }
@@ -665,9 +727,13 @@ int facet_merger_add_frameset(struct facet_merger *m, const struct facet_framese
 	if ((r = make_plan(fs, m->cfg, m->fpe, &items, &p.n_items, err)) < 0)
 		return r;
 	p.items = items;
+	/* Lights finished beside the adds: a second slot of accumulators. */
+	if (pool_threads(p.n_items) > 1 && m->cur < 0 && slots_alloc(m, m->slot ^ 1) == 0)
+		m->defer = true;
 	pthread_mutex_init(&p.lock, NULL);
 	pthread_cond_init(&p.cv, NULL);
 	r = run_pool(&p);
+	m->defer = false;
 	pthread_cond_destroy(&p.cv);
 	pthread_mutex_destroy(&p.lock);
 	free(items);
