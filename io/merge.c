@@ -115,7 +115,7 @@ static void *signal_alloc(size_t bytes)
 	const size_t huge = (size_t)2 << 20;
 	void *p;
 
-	if (bytes < 2 * huge)
+	if (bytes < huge)
 		return malloc(bytes);
 	p = aligned_alloc(huge, (bytes + huge - 1) / huge * huge);
 #ifdef MADV_HUGEPAGE
