@@ -365,8 +365,8 @@ static int short_error(const struct facet_merger *m, int j, struct facet_err *er
  * merge's sum of (DN - dark), and T, the sum of F t_e over the exposures
  * used. Branch-free, so that it vectorises: a dropped exposure adds +0.0
  * to both, which changes no bit (both start at +0.0, and a sum that
- * starts at +0.0 is never -0.0), in blocks of FINISH_BLOCK pixels (the
- * sums in locals, in L1). */
+ * starts at +0.0 is never -0.0). Any number of exposures: in blocks of
+ * FINISH_BLOCK pixels, the sums in locals (in L1). */
 #define FINISH_BLOCK 512
 static void finish_block(const struct facet_merger *m, int slot, size_t q0, size_t b,
 			 float *restrict S, uint8_t *restrict used)
@@ -399,15 +399,55 @@ static void finish_block(const struct facet_merger *m, int slot, size_t q0, size
 	}
 }
 
+/* The same in one pass, for a number of exposures E the compiler knows
+ * (the common brackets, 1 to 4): the loop over them unrolled, the pixel
+ * loop vectorised, no scratch arrays. */
+static inline __attribute__((always_inline)) void
+finish_pass(const struct facet_merger *m, int slot, size_t n, float *restrict S,
+	    uint8_t *restrict used, const int E)
+{
+	const float *es[4];
+	const uint8_t *et[4];
+	double te[4];
+
+	for (int e = 0; e < E; e++) {
+		es[e] = m->esum[slot][e];
+		et[e] = m->esat[slot][e];
+		te[e] = m->te[e];
+	}
+	for (size_t q = 0; q < n; q++) {
+		double num = 0, T = 0;
+		unsigned u = 0;
+		for (int e = 0; e < E; e++) {
+			const bool ok = !et[e][q];
+			const double v = es[e][q];
+			num += ok ? v : 0.0;
+			T += ok ? te[e] : 0.0;
+			u |= ok ? 1u << e : 0;
+		}
+		const double r = num / T;
+		used[q] = (uint8_t)u;
+		S[q] = u ? (float)r : NAN;
+	}
+}
+
 /* S and used of light j from the sums in slot: reads nothing else that
  * changes, writes only light j's signals (no lock needed). */
 static void finish_compute(const struct facet_merger *m, int j, int slot)
 {
 	const size_t n = m->n, off = (size_t)j * n;
+	float *S = m->s->S + off;
+	uint8_t *used = m->s->used + off;
 
+	switch (m->n_exp) {
+	case 1: finish_pass(m, slot, n, S, used, 1); return;
+	case 2: finish_pass(m, slot, n, S, used, 2); return;
+	case 3: finish_pass(m, slot, n, S, used, 3); return;
+	case 4: finish_pass(m, slot, n, S, used, 4); return;
+	default: break;
+	}
 	for (size_t q = 0; q < n; q += FINISH_BLOCK)
-		finish_block(m, slot, q, n - q < FINISH_BLOCK ? n - q : FINISH_BLOCK, m->s->S + off + q,
-			     m->s->used + off + q);
+		finish_block(m, slot, q, n - q < FINISH_BLOCK ? n - q : FINISH_BLOCK, S + q, used + q);
 }
 
 /* The light in progress has all its frames: finished now, or (defer)

@@ -571,13 +571,13 @@ static void test_streaming_errors(void **state)
 
 /* The merge rule written out the straightforward way (a branch per
  * exposure, T as a running sum of F t_e in exposure order), against the
- * accumulators bit for bit: 3 exposures, 2 frames each, darks, saturation
- * at random pixels and exposures (every used pattern 0..7 occurs), more
- * pixels than one block of the vectorised finish plus a ragged tail. */
-static void test_merge_rule_bitwise(void **state)
+ * accumulators bit for bit: E exposures, 2 frames each, darks, saturation
+ * at random pixels and exposures (for E <= 3 every used pattern occurs),
+ * more pixels than one block of the blocked finish plus a ragged tail. */
+static void merge_rule_bitwise(int E)
 {
-	(void)state;
-	const int w = 37, h = 29, L = 3, F = 2, E = 3;
+	const int w = 37, h = 29, L = 3, F = 2;
+	static const double t_us[5] = { 1000, 4000, 16000, 250, 64000 };
 	const size_t n = (size_t)w * h;
 	struct facet_config *cfg = mkcfg(w, h, L, F, true);
 	struct facet_merger *m;
@@ -585,10 +585,10 @@ static void test_merge_rule_bitwise(void **state)
 	struct facet_err err = { "" };
 	uint16_t *px = malloc((size_t)L * E * F * n * 2), *dk = malloc((size_t)E * 2 * n * 2);
 	uint32_t rng = 777;
-	int seen[8] = { 0 };
+	int seen[32] = { 0 };
 
 	cfg->camera.n_exposures = E;
-	cfg->camera.exposures_us[2] = 16000;
+	memcpy(cfg->camera.exposures_us, t_us, sizeof(t_us));
 	cfg->camera.saturation = 4000;
 	for (size_t i = 0; i < (size_t)E * 2 * n; i++) {
 		rng = rng * 1664525u + 1013904223u;
@@ -635,13 +635,21 @@ static void test_merge_rule_bitwise(void **state)
 			assert_int_equal(s->used[(size_t)j * n + p], u);
 			assert_memory_equal(&s->S[(size_t)j * n + p], &want, sizeof(float));
 		}
-	for (int u = 0; u < 8; u++)
+	for (int u = 0; E <= 3 && u < 1 << E; u++)
 		assert_true(seen[u] > 0);
 	facet_signals_free(s);
 	facet_merger_free(m);
 	free(px);
 	free(dk);
 	freecfg(cfg);
+}
+
+/* 1 to 4 exposures: the one-pass finish for each; 5: the blocked one. */
+static void test_merge_rule_bitwise(void **state)
+{
+	(void)state;
+	for (int E = 1; E <= 5; E++)
+		merge_rule_bitwise(E);
 }
 
 static double now_s(clockid_t clock)
