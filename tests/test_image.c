@@ -532,7 +532,7 @@ static void write_png_bad_filter(const char *p, int w, int h)
 	assert_int_equal(fwrite("\x89PNG\r\n\x1a\n", 1, 8, f), 8);
 	put_chunk(f, "IHDR", ihdr, 13);
 	put_chunk(f, "IDAT", z, (uint32_t)zn);
-	put_chunk(f, "IEND", NULL, 0);
+	put_chunk(f, "IEND", ihdr, 0);       /* no data */
 	fclose(f);
 	libdeflate_free_compressor(c);
 	free(z);
