@@ -219,7 +219,7 @@ check: deps check-layers
 
 # The tests that run several threads (fit, sequencer, daemon worker), under
 # ThreadSanitizer: any report fails them (the program exits 66).
-TSAN_TESTS := test_fit test_sequencer t_daemon_lifecycle.sh
+TSAN_TESTS := test_fit test_sequencer test_merge t_daemon_lifecycle.sh
 check-tsan:
 	$(MAKE) TSAN=1 build-tsan/facet build-tsan/facetd \
 		$(addprefix build-tsan/tests/,$(filter test_%,$(TSAN_TESTS)))

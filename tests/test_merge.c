@@ -704,7 +704,7 @@ static void test_bench_size(void **state)
 	assert_int_equal(s->used[(size_t)(L - 1) * s->npix + p], 3);
 	float sv = s->S[(size_t)(L - 1) * s->npix + p];
 	assert_true(sv > (295 * 5 - 1) / 0.005 && sv < (295 * 5 + 31) / 0.005);
-#if !defined(__SANITIZE_ADDRESS__)
+#if !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 	/* 2 s is the target; CPU time, so a busy shared machine does not fail it.
 	 * Under an emulator (make check-arm64 sets FACET_TEST_EMULATED) the CPU
 	 * time is the emulator's, not the target's: not judged there. */
