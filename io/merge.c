@@ -25,6 +25,16 @@
 
 #include "io/image.h"
 
+/* The per-pixel kernels are built three times on x86-64, picked at load
+ * time (AVX-512, AVX2, baseline), as the fit's are (model/fit_internal.h:
+ * not with clang, not under ThreadSanitizer). merge.o is built with
+ * -ffp-contract=off: every clone performs the same IEEE operations. */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && !defined(__SANITIZE_THREAD__)
+#define MERGE_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define MERGE_CLONES
+#endif
+
 struct facet_merger {
 	const struct facet_config *cfg;
 	char name[FACET_PATH_MAX];
@@ -315,7 +325,8 @@ static int check_image(const struct facet_merger *m, const struct facet_image *i
 			et[q] = (uint8_t)((first ? 0 : et[q]) | (v >= sat));                      \
 		}                                                                                 \
 	}                                                                                         \
-	static void lit_##SUFFIX(const struct facet_merger *m, int e, int k, const T *restrict px) \
+	MERGE_CLONES static void lit_##SUFFIX(const struct facet_merger *m, int e, int k,        \
+					      const T *restrict px)                              \
 	{                                                                                         \
 		const size_t n = m->n;                                                            \
 		const uint32_t *pix = m->pix;                                                     \
@@ -433,7 +444,7 @@ finish_pass(const struct facet_merger *m, int slot, size_t n, float *restrict S,
 
 /* S and used of light j from the sums in slot: reads nothing else that
  * changes, writes only light j's signals (no lock needed). */
-static void finish_compute(const struct facet_merger *m, int j, int slot)
+MERGE_CLONES static void finish_compute(const struct facet_merger *m, int j, int slot)
 {
 	const size_t n = m->n, off = (size_t)j * n;
 	float *S = m->s->S + off;
