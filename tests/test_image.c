@@ -650,12 +650,65 @@ static void test_png_filters(void **state)
 	facet_image_free(&reused);
 }
 
+/* Every way of damaging a small 16-bit frame (cut at every 5th length,
+ * a bit flipped at every 7th byte): the merge's reused-buffer read fails
+ * or succeeds exactly as a fresh read does, with the same message (the
+ * fast path takes only what it has checked, libpng words the rest), and
+ * the buffer keeps serving the next frame. */
+static void test_reuse_hostile(void **state)
+{
+	(void)state;
+	struct facet_image a = make_noisy(61, 17, true, 10, 1), img;
+	struct facet_err e1 = { "" }, e2 = { "" };
+	const char *p = tpath("hostile.png"), *q = tpath("damaged.png");
+	uint8_t *buf;
+	long n;
+	FILE *f;
+
+	write_png_filtered(p, &a, PNG_ALL_FILTERS, false);
+	f = fopen(p, "rb");
+	assert_non_null(f);
+	fseek(f, 0, SEEK_END);
+	n = ftell(f);
+	rewind(f);
+	buf = malloc((size_t)n);
+	assert_int_equal(fread(buf, 1, (size_t)n, f), (size_t)n);
+	fclose(f);
+	for (long k = 0; k < 2 * n; k++) {
+		long cut = k < n ? k : n, flip = k < n ? -1 : k - n;
+		if ((k < n && k % 5) || (k >= n && flip % 7))
+			continue;
+		if (flip >= 0)
+			buf[flip] ^= 0x04;
+		write_bytes(q, buf, (size_t)cut);
+		if (flip >= 0)
+			buf[flip] ^= 0x04;
+		int r1 = read_reuse(q, 61, 17, &reused, &e1);
+		int r2 = facet_image_read_expect(q, 61, 17, "manifest says", &img, &e2);
+		assert_int_equal(r1, r2);
+		if (r1 == 0) {
+			assert_same(&a, &reused);
+			assert_same(&a, &img);
+			facet_image_free(&img);
+		} else {
+			assert_string_equal(e1.msg, e2.msg);
+		}
+	}
+	/* and the buffer still decodes a good frame */
+	assert_int_equal(read_reuse(p, 61, 17, &reused, &e1), 0);
+	assert_same(&a, &reused);
+	facet_image_free(&reused);
+	free(buf);
+	facet_image_free(&a);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
 		cmocka_unit_test(test_png_round_trip),
 		cmocka_unit_test(test_png16_byte_order),
 		cmocka_unit_test(test_png_filters),
+		cmocka_unit_test(test_reuse_hostile),
 		cmocka_unit_test(test_tiff_round_trip),
 		cmocka_unit_test(test_tiff_tiled),
 		cmocka_unit_test(test_pgm_round_trip),
