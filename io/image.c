@@ -87,7 +87,9 @@ static int sink_begin(struct sink *s, int w, int h, int channels, enum facet_sam
 		return 0;
 	if (s->reuse)
 		facet_image_free(s->img);
-	s->img->data = malloc((size_t)w * (size_t)h * sample_size(type));
+	/* h bytes more than the samples: room for a PNG's raw rows (a filter
+	 * byte each), which the fast path inflates into this buffer */
+	s->img->data = malloc((size_t)w * (size_t)h * sample_size(type) + (size_t)h);
 	if (!s->img->data)
 		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
 	s->img->width = w;
@@ -274,7 +276,6 @@ static int png_decode(struct png_ctx *c, png_structp png, png_infop info, struct
  * everything else, with its precise error message, to libpng: returns 1
  * when it declines. Same pixels as libpng (PNG's filters are exact). */
 #define PNG_FAST_MAX_FILE (64u << 20)
-#define PNG_FAST_MAX_RAW (128u << 20)
 
 static uint32_t be32(const uint8_t *p)
 {
@@ -419,19 +420,39 @@ static int png_fast_inflate(uint8_t *m, size_t n, const struct png_layout *L, ui
 	return r;
 }
 
+/* n big-endian 16-bit samples to host order; four at a time (a 64-bit
+ * word, its bytes swapped pairwise) on little-endian hosts. */
+static void be16_to_host(uint16_t *restrict dst, const uint8_t *restrict src, size_t n)
+{
+	size_t x = 0;
+
+#if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+	const uint64_t lo = 0x00ff00ff00ff00ffull;
+	for (; x + 4 <= n; x += 4) {
+		uint64_t v;
+		memcpy(&v, src + 2 * x, 8);
+		v = (v & lo) << 8 | (v >> 8 & lo);
+		memcpy(dst + x, &v, 8);
+	}
+#endif
+	for (; x < n; x++)
+		dst[x] = (uint16_t)(src[2 * x] << 8 | src[2 * x + 1]);
+}
+
 /* Unfilters raw row by row into the sink (host-order samples). Each row
  * is unfiltered in place against a copy of the row above and stored from
  * that copy, so the sink may overwrite raw up to the row it stores (raw
- * at the end of the caller's float buffer: png_read_fast). */
+ * at the end of the caller's float buffer, or in the image's own buffer:
+ * png_read_fast). 16-bit rows go straight into an image's buffer. */
 static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *raw, int *declined)
 {
 	const int bpp = L->depth / 8;
 	const size_t rowbytes = (size_t)L->w * (size_t)bpp;
-	uint16_t *row16 = bpp == 2 ? malloc(L->w * sizeof(uint16_t)) : NULL;
+	uint16_t *row16 = bpp == 2 && s->dst ? malloc(L->w * sizeof(uint16_t)) : NULL;
 	uint8_t *prev = calloc(rowbytes, 1);       /* zeros above the first row */
 	int r = 0;
 
-	if ((bpp == 2 && !row16) || !prev) {
+	if ((bpp == 2 && s->dst && !row16) || !prev) {
 		free(row16);
 		free(prev);
 		return facet_err_set(s->err, -ENOMEM, "%s: out of memory", s->path);
@@ -445,31 +466,40 @@ static int png_fast_rows(struct sink *s, const struct png_layout *L, uint8_t *ra
 		memcpy(prev, row + 1, rowbytes);
 		if (bpp == 1) {
 			r = sink_store(s, 0, (int)y, prev, (int)L->w);
-			continue;
+		} else if (!s->dst) {
+			be16_to_host((uint16_t *)s->img->data + (size_t)y * L->w, prev, L->w);
+		} else {
+			be16_to_host(row16, prev, L->w);
+			r = sink_store(s, 0, (int)y, row16, (int)L->w);
 		}
-		for (uint32_t x = 0; x < L->w; x++)
-			row16[x] = (uint16_t)(prev[2 * x] << 8 | prev[2 * x + 1]);
-		r = sink_store(s, 0, (int)y, row16, (int)L->w);
 	}
 	free(row16);
 	free(prev);
 	return r;
 }
 
-/* Into a float buffer (the merge's frames), the decoder needs no memory of
- * its own: the file is read into the front of the buffer, the pixel data
- * inflated into its end and converted row by row from the top (float row y
- * ends at or before raw row y + 1, and the file's bytes end before raw
- * begins). Elsewhere, or for a file too big for that, it allocates. */
+/* Where the raw rows go, the decoder needs no memory of its own: into a
+ * float buffer, the file is read into the buffer's front and the pixel
+ * data inflated into its end, converted row by row from the top (float
+ * row y ends at or before raw row y + 1, and the file's bytes end before
+ * raw begins); into an image, the pixel data is inflated into the image's
+ * own buffer (sink_begin leaves a byte a row for the filter types) and
+ * stored from the top (sample row y ends before raw row y + 1 begins).
+ * Only the file is held besides: allocated, or for a float buffer with
+ * room for both, in it. A reused buffer (the merge's, one per decode
+ * thread) takes the fast path only for files of at most
+ * FACET_PNG_FAST_REUSE_MAX bytes, so that above that the merge's memory
+ * stays one frame per thread (libpng's row-by-row path). */
 static int png_read_fast(struct sink *s)
 {
 	struct png_layout L = { 0 };
 	size_t n = (size_t)s->file_size, got = 0;
 	size_t area = s->dst ? (size_t)s->want_w * (size_t)s->want_h * sizeof(float) : 0;
-	uint8_t *m = NULL, *raw = NULL, *own_m = NULL, *own_raw = NULL;
+	uint8_t *m = NULL, *raw = NULL, *own_m = NULL;
 	int r = 1, declined = 0;
 
-	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE)
+	if (s->file_size < 8 + 25 + 12 || (uint64_t)s->file_size > PNG_FAST_MAX_FILE ||
+	    (s->reuse && (uint64_t)s->file_size > FACET_PNG_FAST_REUSE_MAX))
 		return 1;
 	/* A size that is not the one expected is libpng's to report, from the
 	 * header, before anything is allocated. */
@@ -498,19 +528,18 @@ static int png_read_fast(struct sink *s)
 	size_t raw_len = (size_t)L.h * ((size_t)L.w * (size_t)(L.depth / 8) + 1);
 	if (s->dst)
 		raw = (uint8_t *)s->dst + area - raw_len;   /* area >= raw_len + file */
-	else if (raw_len > PNG_FAST_MAX_RAW || !(raw = own_raw = malloc(raw_len)))
-		declined = 1;
-	if (!declined && png_fast_inflate(m, n, &L, raw, raw_len) < 0)
+	else
+		raw = s->img->data;                          /* samples + h bytes */
+	if (png_fast_inflate(m, n, &L, raw, raw_len) < 0)
 		declined = 1;
 	if (!declined)
 		r = png_fast_rows(s, &L, raw, &declined);
 	if (declined) {
-		if (!s->dst)
-			facet_image_free(s->img);
+		if (!s->dst && !s->reuse)
+			facet_image_free(s->img);       /* libpng allocates its own */
 		r = 1;
 	}
 out:
-	free(own_raw);
 	free(own_m);
 	return r;
 }
@@ -938,10 +967,7 @@ static int decode_fd(struct sink *s)
 	if (kind == KIND_UNKNOWN)
 		return facet_err_set(s->err, -EINVAL, "%s: %s", s->path,
 				     n == 0 ? "empty file" : "not a PNG, TIFF or PGM (P5) image");
-	/* Not for the merge's reused frame buffers: the fast path holds the
-	 * whole file and the raw rows besides, and the merge's memory is to be
-	 * one frame per decode thread (docs/formats.md). */
-	if (kind == KIND_PNG && !s->reuse && (r = png_read_fast(s)) <= 0)
+	if (kind == KIND_PNG && (r = png_read_fast(s)) <= 0)
 		return r;
 	fd = fcntl(s->fd, F_DUPFD_CLOEXEC, 0);
 	if (fd < 0) {

@@ -569,6 +569,89 @@ static void test_streaming_errors(void **state)
 	freecfg(cfg);
 }
 
+/* The merge rule written out the straightforward way (a branch per
+ * exposure, T as a running sum of F t_e in exposure order), against the
+ * accumulators bit for bit: E exposures, 2 frames each, darks, saturation
+ * at random pixels and exposures (for E <= 3 every used pattern occurs),
+ * more pixels than one block of the blocked finish plus a ragged tail. */
+static void merge_rule_bitwise(int E)
+{
+	const int w = 37, h = 29, L = 3, F = 2;
+	static const double t_us[5] = { 1000, 4000, 16000, 250, 64000 };
+	const size_t n = (size_t)w * h;
+	struct facet_config *cfg = mkcfg(w, h, L, F, true);
+	struct facet_merger *m;
+	struct facet_signals *s;
+	struct facet_err err = { "" };
+	uint16_t *px = malloc((size_t)L * E * F * n * 2), *dk = malloc((size_t)E * 2 * n * 2);
+	uint32_t rng = 777;
+	int seen[32] = { 0 };
+
+	cfg->camera.n_exposures = E;
+	memcpy(cfg->camera.exposures_us, t_us, sizeof(t_us));
+	cfg->camera.saturation = 4000;
+	for (size_t i = 0; i < (size_t)E * 2 * n; i++) {
+		rng = rng * 1664525u + 1013904223u;
+		dk[i] = (uint16_t)(20 + (rng >> 28));
+	}
+	for (size_t i = 0; i < (size_t)L * E * F * n; i++) {
+		rng = rng * 1664525u + 1013904223u;
+		/* one sample in 5 at or above saturation */
+		px[i] = (uint16_t)((rng >> 24) < 52 ? 4000 + (rng & 95) : 15 + (rng >> 21) % 3980);
+	}
+	assert_int_equal(facet_merger_new(cfg, "rule", w, h, 12, NULL, &m, &err), 0);
+	for (int e = 0; e < E; e++)
+		for (int k = 0; k < 2; k++)
+			assert_int_equal(facet_merger_add_u16(m, -1, e, dk + ((size_t)e * 2 + k) * n, "d",
+							       &err), 0);
+	for (int j = 0; j < L; j++)
+		for (int e = 0; e < E; e++)
+			for (int f = 0; f < F; f++)
+				assert_int_equal(facet_merger_add_u16(m, j, e,
+					px + (((size_t)j * E + e) * F + f) * n, "l", &err), 0);
+	assert_int_equal(facet_merger_finish(m, &s, &err), 0);
+	for (int j = 0; j < L; j++)
+		for (size_t p = 0; p < n; p++) {
+			double num = 0, T = 0;
+			unsigned u = 0;
+			for (int e = 0; e < E; e++) {
+				float dark = ((float)dk[(size_t)e * 2 * n + p] +
+					      (float)dk[((size_t)e * 2 + 1) * n + p]) / 2.0f;
+				float sum = 0;
+				bool sat = false;
+				for (int f = 0; f < F; f++) {
+					float v = px[(((size_t)j * E + e) * F + f) * n + p];
+					sum = f ? sum + (v - dark) : v - dark;
+					sat |= v >= 4000;
+				}
+				if (sat)
+					continue;
+				num += sum;
+				T += F * (cfg->camera.exposures_us[e] * 1e-6);
+				u |= 1u << e;
+			}
+			float want = u ? (float)(num / T) : NAN;
+			seen[u]++;
+			assert_int_equal(s->used[(size_t)j * n + p], u);
+			assert_memory_equal(&s->S[(size_t)j * n + p], &want, sizeof(float));
+		}
+	for (int u = 0; E <= 3 && u < 1 << E; u++)
+		assert_true(seen[u] > 0);
+	facet_signals_free(s);
+	facet_merger_free(m);
+	free(px);
+	free(dk);
+	freecfg(cfg);
+}
+
+/* 1 to 4 exposures: the one-pass finish for each; 5: the blocked one. */
+static void test_merge_rule_bitwise(void **state)
+{
+	(void)state;
+	for (int E = 1; E <= 5; E++)
+		merge_rule_bitwise(E);
+}
+
 static double now_s(clockid_t clock)
 {
 	struct timespec t;
@@ -621,7 +704,7 @@ static void test_bench_size(void **state)
 	assert_int_equal(s->used[(size_t)(L - 1) * s->npix + p], 3);
 	float sv = s->S[(size_t)(L - 1) * s->npix + p];
 	assert_true(sv > (295 * 5 - 1) / 0.005 && sv < (295 * 5 + 31) / 0.005);
-#if !defined(__SANITIZE_ADDRESS__)
+#if !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 	/* 2 s is the target; CPU time, so a busy shared machine does not fail it.
 	 * Under an emulator (make check-arm64 sets FACET_TEST_EMULATED) the CPU
 	 * time is the emulator's, not the target's: not judged there. */
@@ -650,6 +733,7 @@ int main(void)
 		cmocka_unit_test(test_masked_equals_full),
 		cmocka_unit_test(test_streaming_equals_frameset),
 		cmocka_unit_test(test_streaming_errors),
+		cmocka_unit_test(test_merge_rule_bitwise),
 		cmocka_unit_test(test_bench_size),
 	};
 	return cmocka_run_group_tests(tests, facet_test_tmpdir_setup, facet_test_tmpdir_teardown);
