@@ -20,9 +20,9 @@
 #include <stdbool.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/mman.h>
 #include <unistd.h>
 
+#include "common/hugemem.h"
 #include "io/image.h"
 
 /* The per-pixel kernels are built three times on x86-64, picked at load
@@ -114,27 +114,6 @@ static int build_index(struct facet_merger *m, const uint8_t *mask)
 	return 0;
 }
 
-/* The signals: written once, front to back, a light at a time. On 2 MiB
- * pages where the kernel offers them to who asks (transparent huge pages,
- * "madvise"): filling the 15 MB of a 320x240 frame's 40 lights then takes
- * a few page faults instead of one per 4 KiB, which cost a tenth of the
- * CPU of such a fit. Only whole 2 MiB pages inside the array are asked for,
- * so the resident size stays that of the bytes written. */
-static void *signal_alloc(size_t bytes)
-{
-	const size_t huge = (size_t)2 << 20;
-	void *p;
-
-	if (bytes < huge)
-		return malloc(bytes);
-	p = aligned_alloc(huge, (bytes + huge - 1) / huge * huge);
-#ifdef MADV_HUGEPAGE
-	if (p)
-		madvise(p, bytes / huge * huge, MADV_HUGEPAGE);
-#endif
-	return p;
-}
-
 static int slots_alloc(struct facet_merger *m, int slot)
 {
 	size_t n = m->n ? m->n : 1;
@@ -158,8 +137,11 @@ static int merger_alloc(struct facet_merger *m)
 	if (slots_alloc(m, 0) < 0)
 		return -ENOMEM;
 	m->done = calloc((size_t)m->cfg->n_lights, 1);
-	s->S = signal_alloc(total * sizeof(float));
-	s->used = signal_alloc(total);
+	/* The signals, written once, front to back, a light at a time, on huge
+	 * pages (common/hugemem.h): the 15 MB of a 320x240 frame's 40 lights
+	 * in a few page faults instead of one per 4 KiB. */
+	s->S = facet_alloc_huge(total * sizeof(float));
+	s->used = facet_alloc_huge(total);
 	return m->done && s->S && s->used ? 0 : -ENOMEM;
 }
 
