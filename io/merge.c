@@ -358,50 +358,16 @@ static int short_error(const struct facet_merger *m, int j, struct facet_err *er
  * merge's sum of (DN - dark), and T, the sum of F t_e over the exposures
  * used. Branch-free, so that it vectorises: a dropped exposure adds +0.0
  * to both, which changes no bit (both start at +0.0, and a sum that
- * starts at +0.0 is never -0.0). Any number of exposures: in blocks of
- * FINISH_BLOCK pixels, the sums in locals (in L1). */
-#define FINISH_BLOCK 512
-static void finish_block(const struct facet_merger *m, int slot, size_t q0, size_t b,
-			 float *restrict S, uint8_t *restrict used)
-{
-	double num[FINISH_BLOCK], T[FINISH_BLOCK];
-	uint8_t u[FINISH_BLOCK];
-
-	for (size_t i = 0; i < b; i++) {
-		num[i] = 0;
-		T[i] = 0;
-		u[i] = 0;
-	}
-	for (int e = 0; e < m->n_exp; e++) {
-		const float *restrict es = m->esum[slot][e] + q0;
-		const uint8_t *restrict et = m->esat[slot][e] + q0;
-		const double te = m->te[e];
-		const uint8_t bit = (uint8_t)(1u << e);
-		for (size_t i = 0; i < b; i++) {
-			const bool ok = !et[i];
-			const double v = es[i];
-			num[i] += ok ? v : 0.0;
-			T[i] += ok ? te : 0.0;
-			u[i] |= ok ? bit : 0;
-		}
-	}
-	for (size_t i = 0; i < b; i++) {
-		const double r = num[i] / T[i];     /* 0 / 0 where u = 0: not stored */
-		used[i] = u[i];
-		S[i] = u[i] ? (float)r : NAN;
-	}
-}
-
-/* The same in one pass, for a number of exposures E the compiler knows
- * (the common brackets, 1 to 4): the loop over them unrolled, the pixel
- * loop vectorised, no scratch arrays. */
+ * starts at +0.0 is never -0.0). One pass over the pixels, called with a
+ * constant E for the common brackets (1 to 4 exposures): the loop over
+ * them unrolled and the pixel loop vectorised; with E = n_exp otherwise. */
 static inline __attribute__((always_inline)) void
 finish_pass(const struct facet_merger *m, int slot, size_t n, float *restrict S,
 	    uint8_t *restrict used, const int E)
 {
-	const float *es[4];
-	const uint8_t *et[4];
-	double te[4];
+	const float *es[FACET_MAX_EXPOSURES];
+	const uint8_t *et[FACET_MAX_EXPOSURES];
+	double te[FACET_MAX_EXPOSURES];
 
 	for (int e = 0; e < E; e++) {
 		es[e] = m->esum[slot][e];
@@ -437,10 +403,8 @@ MERGE_CLONES static void finish_compute(const struct facet_merger *m, int j, int
 	case 2: finish_pass(m, slot, n, S, used, 2); return;
 	case 3: finish_pass(m, slot, n, S, used, 3); return;
 	case 4: finish_pass(m, slot, n, S, used, 4); return;
-	default: break;
+	default: finish_pass(m, slot, n, S, used, m->n_exp); return;
 	}
-	for (size_t q = 0; q < n; q += FINISH_BLOCK)
-		finish_block(m, slot, q, n - q < FINISH_BLOCK ? n - q : FINISH_BLOCK, S + q, used + q);
 }
 
 /* The light in progress has all its frames: finished now, or (defer)
