@@ -18,6 +18,10 @@ http_conf b f.conf "$p1"
 # Highlights at about 2500 DN: a saturation level below them gives the
 # overlay something to paint.
 sed -i 's/^bit_depth = 12$/bit_depth = 12\nsaturation = 2000/' "$T/b/f.conf"
+# A camera with a frame period, as on a bench: the measurement lasts long
+# enough for the page to show its progress (without one it ends in a few
+# polls of the page).
+sed -i 's|^device = frames$|device = frames?period_ms=100|' "$T/b/f.conf"
 start b f.conf || exit 1
 p2=$(free_port)
 tok=browser-test-token-0123456789
