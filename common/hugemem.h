@@ -8,8 +8,8 @@
 #include <stddef.h>
 
 /* 2 MiB-aligned, with the whole 2 MiB pages inside the buffer asked for as
- * huge pages, and the last, partial one when it is at least 3/4 full (the
- * resident size stays within 512 KiB of the bytes written); malloc() when
+ * huge pages, and the last, partial one when it is at least 1/4 full (the
+ * resident size stays within 1.5 MiB of the bytes written); malloc() when
  * there is no such page. Free with free(). */
 void *facet_alloc_huge(size_t bytes);
 

@@ -45,6 +45,7 @@ struct facet_merger {
 	double maxdn, saturation;
 	int fpe, n_exp, bit_depth;
 	float *dark[FACET_MAX_EXPOSURES];       /* mean dark DN, NULL = black_level */
+	float *dark_block;                      /* where the dark[e] lie (plane_floats apart) */
 	size_t n_dark[FACET_MAX_EXPOSURES];
 	bool lit;                               /* a lit frame came: darks are closed */
 	int cur;                                /* light in progress, -1 none */
@@ -55,6 +56,7 @@ struct facet_merger {
 	 * progress fills one while the one before is finished from the other. */
 	float *esum[2][FACET_MAX_EXPOSURES];
 	uint8_t *esat[2][FACET_MAX_EXPOSURES];
+	void *slot_block[2];                    /* where a slot's esum and esat lie */
 	int slot;                               /* the light in progress's */
 	bool defer;                             /* a complete light: pending, not finished */
 	int pending, pending_slot;              /* light to finish (-1 none) and its slot */
@@ -114,19 +116,47 @@ static int build_index(struct facet_merger *m, const uint8_t *mask)
 	return 0;
 }
 
+/* Floats of one per-pixel plane inside a block: n rounded up to a cache
+ * line, so that every plane starts on one. */
+static size_t plane_floats(size_t n)
+{
+	return (n + 15) / 16 * 16;
+}
+
+/* A slot's sums and saturation flags for every exposure in one block on
+ * huge pages (common/hugemem.h): the 768 KB of a 320x240 frame's two
+ * exposures in one page fault instead of 188. */
 static int slots_alloc(struct facet_merger *m, int slot)
 {
-	size_t n = m->n ? m->n : 1;
+	size_t n = m->n ? m->n : 1, pf = plane_floats(n);
+	const size_t ne = (size_t)m->n_exp;
+	char *b;
 
-	for (int e = 0; e < m->n_exp; e++) {
-		if (!m->esum[slot][e])
-			m->esum[slot][e] = malloc(n * sizeof(float));
-		if (!m->esat[slot][e])
-			m->esat[slot][e] = malloc(n);
-		if (!m->esum[slot][e] || !m->esat[slot][e])
-			return -ENOMEM;
+	if (m->slot_block[slot])
+		return 0;
+	b = facet_alloc_huge(ne * pf * (sizeof(float) + 1));
+	if (!b)
+		return -ENOMEM;
+	m->slot_block[slot] = b;
+	for (size_t e = 0; e < ne; e++) {
+		m->esum[slot][e] = (float *)b + e * pf;
+		m->esat[slot][e] = (uint8_t *)((float *)b + ne * pf) + e * pf;
 	}
 	return 0;
+}
+
+/* The mean dark of exposure e, zeroed, in the block that holds all of
+ * them (allocated with the first dark frame: most frame sets have darks
+ * at every exposure or at none). */
+static float *dark_plane(struct facet_merger *m, int e)
+{
+	size_t pf = plane_floats(m->n ? m->n : 1);
+
+	if (!m->dark_block && !(m->dark_block = facet_alloc_huge((size_t)m->n_exp * pf * sizeof(float))))
+		return NULL;
+	m->dark[e] = m->dark_block + (size_t)e * pf;
+	memset(m->dark[e], 0, pf * sizeof(float));
+	return m->dark[e];
 }
 
 static int merger_alloc(struct facet_merger *m)
@@ -200,13 +230,9 @@ void facet_merger_free(struct facet_merger *m)
 {
 	if (!m)
 		return;
-	for (int e = 0; e < FACET_MAX_EXPOSURES; e++) {
-		free(m->dark[e]);
-		for (int k = 0; k < 2; k++) {
-			free(m->esum[k][e]);
-			free(m->esat[k][e]);
-		}
-	}
+	free(m->dark_block);
+	free(m->slot_block[0]);
+	free(m->slot_block[1]);
 	free(m->done);
 	facet_signals_free(m->s);     /* with pix, unless finish handed them over */
 	free(m);
@@ -442,7 +468,7 @@ static int route(struct facet_merger *m, int light, int e, struct facet_err *err
 		if (m->lit)
 			return facet_err_set(err, -EINVAL, "%s: dark frame at %g us after the lit frames",
 					     m->name, m->cfg->camera.exposures_us[e]);
-		if (!m->dark[e] && !(m->dark[e] = calloc(m->n ? m->n : 1, sizeof(float))))
+		if (!m->dark[e] && !dark_plane(m, e))
 			return facet_err_set(err, -ENOMEM, "out of memory for dark frames");
 		return 1;
 	}

@@ -17,6 +17,7 @@
  * (k_d, k_s, sigma), then Levenberg–Marquardt on all five parameters.
  *
  * Weights: 1/var(S_j), var from shot + read noise (io/merge.h). */
+#include "common/hugemem.h"
 #include "model/fit_internal.h"
 
 #include <errno.h>
@@ -418,14 +419,7 @@ void facet_fit_maps_free(struct facet_fit_maps *m)
 {
 	if (!m)
 		return;
-	free(m->sigma);
-	free(m->sigma_err);
-	free(m->kd);
-	free(m->ks);
-	free(m->residual);
-	free(m->chi2_red);
-	free(m->status);
-	free(m->normal);
+	free(m->block);
 	free((void *)m->pix);
 	free(m->usable_per_light);
 	free(m);
@@ -455,6 +449,29 @@ void facet_fit_maps_scatter(const struct facet_fit_maps *m, const float *values,
 		memcpy(out + (m->pix[i] - p0) * c, values + i * c, c * sizeof(float));
 }
 
+/* Every map of n pixels in one block on huge pages (common/hugemem.h):
+ * the fit writes them all, a pixel at a time, and the 1.9 MB of a
+ * 320x240 frame's maps then cost one page fault instead of 470. Planes
+ * start on cache lines. */
+static int maps_alloc(struct facet_fit_maps *m, size_t n, bool normals)
+{
+	const size_t pf = (n + 15) / 16 * 16, planes = normals ? 9 : 6;
+	float *b = facet_alloc_huge((planes * pf) * sizeof(float) + pf);
+
+	if (!b)
+		return -ENOMEM;
+	m->block = b;
+	m->sigma = b;
+	m->sigma_err = b + pf;
+	m->kd = b + 2 * pf;
+	m->ks = b + 3 * pf;
+	m->residual = b + 4 * pf;
+	m->chi2_red = b + 5 * pf;
+	m->normal = normals ? b + 6 * pf : NULL;
+	m->status = (uint8_t *)(b + planes * pf);
+	return 0;
+}
+
 /* Maps over the pixels the signals store: pix copied (the signals are
  * freed before the maps are written), npix values each. */
 static struct facet_fit_maps *maps_new(const struct facet_signals *sig, bool normals)
@@ -478,18 +495,8 @@ static struct facet_fit_maps *maps_new(const struct facet_signals *sig, bool nor
 		m->pix = pix;
 	}
 	npix = npix ? npix : 1;
-	m->sigma = malloc(npix * sizeof(float));
-	m->sigma_err = malloc(npix * sizeof(float));
-	m->kd = malloc(npix * sizeof(float));
-	m->ks = malloc(npix * sizeof(float));
-	m->residual = malloc(npix * sizeof(float));
-	m->chi2_red = malloc(npix * sizeof(float));
-	m->status = malloc(npix);
-	m->usable_per_light = calloc((size_t)n_lights, sizeof(int));
-	if (normals)
-		m->normal = malloc(3 * npix * sizeof(float));
-	if (!m->sigma || !m->sigma_err || !m->kd || !m->ks || !m->residual || !m->chi2_red || !m->status ||
-	    !m->usable_per_light || (normals && !m->normal)) {
+	if (maps_alloc(m, npix, normals) < 0 ||
+	    !(m->usable_per_light = calloc((size_t)n_lights, sizeof(int)))) {
 		facet_fit_maps_free(m);
 		return NULL;
 	}

@@ -82,6 +82,7 @@ struct facet_fit_maps {
 	double max_chi2_red;   /* the goodness-of-fit limit in force */
 	double max_second_lobe_f; /* the second-lobe limit in force */
 	double model_error;    /* the relative model-error floor in force */
+	void *block;           /* where maps_new put the maps (freed with them) */
 };
 
 #endif
