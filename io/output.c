@@ -66,36 +66,115 @@ static float select_kth(float *a, size_t n, size_t k)
 	return a[lo];
 }
 
-/* Linear interpolation between order statistics (numpy's default):
- * position q (n - 1) of a[0..n), searched in a[lo..hi) only: the caller
- * guarantees that the position lies there, that every value of a[0..lo)
- * is <= and every value of a[hi..n) >= those in between, and that a[hi]
- * (hi < n) is the smallest of a[hi..n) (a previous selection), so the
- * order statistics are those of the whole array. a[lo..hi) is reordered. */
-static double percentile_in(float *a, size_t n, size_t lo, size_t hi, double q)
-{
-	double pos = q * (double)(n - 1);
-	size_t k = (size_t)pos;
-	double f = pos - (double)k, v = select_kth(a + lo, hi - lo, k - lo), next;
+/* Order statistics by histogram: the bin of a value, (v - lo) * scale
+ * rounded down, never decreases as v grows, so each bin holds consecutive
+ * order statistics and the k-th smallest value is the (k - first)-th of
+ * its bin. One pass counts the bins, one copies out the few bins that
+ * hold a wanted rank, and the search goes on in those alone: two
+ * branch-free passes instead of the mispredicted compares and swaps of
+ * quickselect over the whole map (6 ms of a 320x240 fit's statistics). */
+#define STAT_BINS 4096
+#define STAT_DIRECT 256         /* at most this many values: select_kth */
 
-	if (f <= 0 || k + 1 >= n)
-		return v;
-	/* after selection, a[k+1..hi) holds the values >= a[k] and a[hi..n)
-	 * only larger ones, a[hi] the smallest: the minimum of a[k+1..hi), or a[hi] */
-	next = k + 1 < hi ? a[k + 1] : a[hi];
-	for (size_t i = k + 2; i < hi; i++)
-		if (a[i] < next)
-			next = a[i];
-	return v + f * (next - v);
+static void order_stats(float *a, size_t n, const size_t *rank, int nr, float *out, int depth);
+
+/* Copies the bins holding the wanted ranks out of a and searches on in
+ * each; rank/out of those in bin b are searched in b's copy. */
+static void order_stats_bins(const float *a, size_t n, double lo, double scale, const uint32_t *count,
+			     const size_t *first, const size_t *rank, int nr, float *out, int depth)
+{
+	uint8_t tag[STAT_BINS] = { 0 };
+	size_t bin_of[8], at[8], total = 0;
+	int nb = 0;
+
+	for (int r = 0; r < nr; r++) {
+		size_t b = 0, hi = STAT_BINS;   /* the last bin whose first rank is <= rank[r] */
+		while (hi - b > 1) {
+			size_t mid = b + (hi - b) / 2;
+			if (first[mid] <= rank[r])
+				b = mid;
+			else
+				hi = mid;
+		}
+		bin_of[r] = b;
+		if (!tag[b]) {
+			tag[b] = (uint8_t)++nb;
+			at[nb - 1] = total;
+			total += count[b];
+		}
+	}
+	float *buf = malloc(total * sizeof(float));
+	size_t end[8];
+	if (!buf) {
+		for (int r = 0; r < nr; r++)
+			out[r] = NAN;
+		return;
+	}
+	for (int t = 0; t < nb; t++)
+		end[t] = at[t];
+	for (size_t i = 0; i < n; i++) {
+		size_t b = (size_t)(((double)a[i] - lo) * scale);
+		b = b < STAT_BINS ? b : STAT_BINS - 1;
+		if (tag[b])
+			buf[end[tag[b] - 1]++] = a[i];
+	}
+	for (int r = 0; r < nr; r++) {
+		size_t b = bin_of[r], k = rank[r] - first[b];
+		order_stats(buf + at[tag[b] - 1], count[b], &k, 1, &out[r], depth + 1);
+	}
+	free(buf);
 }
 
-/* Mean, std and the three percentiles of the m finite values a[0..m)
- * (reordered): the median first, then p05 below it and p95 above it, so
- * the three selections touch about 2 m values instead of 3 m. */
+/* out[r] = the rank[r]-th smallest of a[0..n) (each rank < n, at most
+ * 8); a may be reordered. */
+static void order_stats(float *a, size_t n, const size_t *rank, int nr, float *out, int depth)
+{
+	float mn = a[0], mx = a[0];
+
+	if (n <= STAT_DIRECT || depth >= 4) {
+		for (int r = 0; r < nr; r++)
+			out[r] = select_kth(a, n, rank[r]);
+		return;
+	}
+	for (size_t i = 1; i < n; i++) {
+		mn = a[i] < mn ? a[i] : mn;
+		mx = a[i] > mx ? a[i] : mx;
+	}
+	if (!(mx > mn)) {
+		for (int r = 0; r < nr; r++)
+			out[r] = mn;
+		return;
+	}
+	uint32_t *count = calloc(STAT_BINS, sizeof(uint32_t));
+	size_t *first = malloc(STAT_BINS * sizeof(size_t));
+	if (count && first) {
+		const double lo = mn, scale = STAT_BINS / ((double)mx - lo);
+		for (size_t i = 0; i < n; i++) {
+			size_t b = (size_t)(((double)a[i] - lo) * scale);
+			count[b < STAT_BINS ? b : STAT_BINS - 1]++;
+		}
+		first[0] = 0;
+		for (size_t b = 1; b < STAT_BINS; b++)
+			first[b] = first[b - 1] + count[b - 1];
+		order_stats_bins(a, n, lo, scale, count, first, rank, nr, out, depth);
+	} else {
+		for (int r = 0; r < nr; r++)
+			out[r] = select_kth(a, n, rank[r]);
+	}
+	free(count);
+	free(first);
+}
+
+/* Mean, std and the percentiles 5, 50 and 95 of the m finite values
+ * a[0..m) (reordered), interpolated linearly between order statistics as
+ * numpy's default does: position q (m - 1). */
 static void stat_of_finite(float *a, size_t m, struct facet_stat *out)
 {
-	double sum = 0, ss = 0, mean;
-	size_t k50;
+	static const double q[3] = { 0.5, 0.05, 0.95 };
+	double sum = 0, ss = 0, mean, *dst[3] = { &out->median, &out->p05, &out->p95 };
+	size_t rank[6];
+	float v[6];
+	int nr = 0, at[3];
 
 	out->mean = out->median = out->std = out->p05 = out->p95 = NAN;
 	if (m == 0)
@@ -107,15 +186,17 @@ static void stat_of_finite(float *a, size_t m, struct facet_stat *out)
 		ss += (a[i] - mean) * (a[i] - mean);
 	out->mean = mean;
 	out->std = sqrt(ss / (double)m); /* of the map itself: population form */
-	out->median = percentile_in(a, m, 0, m, 0.5);
-	k50 = (size_t)(0.5 * (double)(m - 1));
-	/* a[0..k50) <= a[k50] <= a[k50+1..m) now: p05 lies below k50 and p95
-	 * above it, except in tiny sets (searched whole); position k50 is
-	 * never moved, so the two searches do not disturb each other. */
-	out->p05 = (size_t)(0.05 * (double)(m - 1)) < k50 ? percentile_in(a, m, 0, k50, 0.05) :
-		   percentile_in(a, m, 0, m, 0.05);
-	out->p95 = (size_t)(0.95 * (double)(m - 1)) > k50 ? percentile_in(a, m, k50 + 1, m, 0.95) :
-		   percentile_in(a, m, 0, m, 0.95);
+	for (int i = 0; i < 3; i++) {
+		size_t k = (size_t)(q[i] * (double)(m - 1));
+		at[i] = nr;
+		rank[nr++] = k;
+		rank[nr++] = k + 1 < m ? k + 1 : k;
+	}
+	order_stats(a, m, rank, nr, v, 0);
+	for (int i = 0; i < 3; i++) {
+		double pos = q[i] * (double)(m - 1), f = pos - (double)rank[at[i]], lo = v[at[i]];
+		*dst[i] = f <= 0 || rank[at[i]] + 1 >= m ? lo : lo + f * (v[at[i] + 1] - lo);
+	}
 }
 
 /* Copies the finite values of v[0..n) to a (a may be v: in place);

@@ -112,6 +112,40 @@ static double sorted_percentile(const float *sorted, size_t n, double q)
 	return f <= 0 || k + 1 >= n ? v : v + f * ((double)sorted[k + 1] - v);
 }
 
+/* Maps whose values crowd into one histogram bin at every level (a
+ * geometric spread over 2^-120..2, a narrow bulk with outliers at 1e30,
+ * ties and -0/+0): the percentiles still equal those of a sorted copy. */
+static void test_stats_crowded(void **state)
+{
+	(void)state;
+	const size_t n = 100003;
+	float *v = malloc(n * sizeof(float)), *sorted = malloc(n * sizeof(float));
+	uint32_t rng = 3;
+	struct facet_stat s;
+
+	assert_non_null(v);
+	assert_non_null(sorted);
+	for (int shape = 0; shape < 2; shape++) {
+		for (size_t i = 0; i < n; i++) {
+			rng = rng * 1664525u + 1013904223u;
+			if (shape == 0)
+				v[i] = ldexpf(1.0f + (float)(rng >> 24) / 256.0f, -(int)(rng % 121));
+			else if (i % 97 == 0)
+				v[i] = (i % 2 ? 1e30f : -1e30f);
+			else
+				v[i] = i % 13 == 0 ? (i % 2 ? 0.0f : -0.0f) : 5.0f + (float)(rng >> 8) * 1e-12f;
+			sorted[i] = v[i];
+		}
+		qsort(sorted, n, sizeof(float), cmpf);
+		facet_stat_compute(v, n, &s);
+		assert_true(s.median == sorted_percentile(sorted, n, 0.5));
+		assert_true(s.p05 == sorted_percentile(sorted, n, 0.05));
+		assert_true(s.p95 == sorted_percentile(sorted, n, 0.95));
+	}
+	free(v);
+	free(sorted);
+}
+
 /* Every size from 1 to 300 (tiny sets where p05 or p95 share the median's
  * position, interpolated positions, heavy ties): the three percentiles,
  * found by one median selection and two searches on either side of it,
@@ -376,6 +410,7 @@ int main(void)
 		cmocka_unit_test(test_stats_known),
 		cmocka_unit_test(test_stats_random),
 		cmocka_unit_test(test_stats_every_size),
+		cmocka_unit_test(test_stats_crowded),
 		cmocka_unit_test(test_report),
 		cmocka_unit_test(test_report_edge_cases),
 	};
