@@ -272,20 +272,21 @@ static int sync_entry(const char *path, const struct stat *sb, int flag, struct 
 	return 0;
 }
 
-/* Starts the write-back of a regular file's dirty pages without waiting
- * (best effort: the fsync that follows is what counts). */
-static int start_writeback(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
+void facet_file_start_writeback(const char *path)
 {
-	int fd;
+	int fd = open(path, O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
 
-	(void)ftw;
-	if (flag != FTW_F || !S_ISREG(sb->st_mode))
-		return 0;
-	fd = open(path, O_RDONLY | O_NOFOLLOW | O_CLOEXEC);
 	if (fd >= 0) {
 		sync_file_range(fd, 0, 0, SYNC_FILE_RANGE_WRITE);
 		close(fd);
 	}
+}
+
+static int start_writeback(const char *path, const struct stat *sb, int flag, struct FTW *ftw)
+{
+	(void)ftw;
+	if (flag == FTW_F && S_ISREG(sb->st_mode))
+		facet_file_start_writeback(path);
 	return 0;
 }
 

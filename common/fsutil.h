@@ -47,6 +47,13 @@ int facet_rmtree(const char *path);
 /* fsync of every regular file and directory under path, path included. */
 int facet_fsync_tree(const char *path);
 
+/* Starts the write-back of a regular file's dirty pages without waiting
+ * for it (best effort: an fsync is what makes them durable). A result's
+ * files get it as soon as each is written, so that the disk writes them
+ * while the others are computed, and the fsyncs of the commit find
+ * little left to wait for. */
+void facet_file_start_writeback(const char *path);
+
 /* A new file (0666 less the umask) holding len bytes of data, inside a
  * temporary directory: not fsync'd here, since facet_tmpdir_commit fsyncs
  * every file of the tree once, after all writes. On failure the file is

@@ -294,6 +294,8 @@ static int write_map(const struct map_ctx *c, const struct map_spec *ms, const f
 					},
 					err);
 	free(desc);
+	if (r == 0)
+		facet_file_start_writeback(path);
 	return r;
 }
 
@@ -690,6 +692,8 @@ static void *preview_thread(void *arg)
 
 	snprintf(path, sizeof(path), "%s/preview.png", j->dir);
 	j->r = write_preview(path, j->cfg, j->maps, j->info, &j->err);
+	if (j->r == 0)
+		facet_file_start_writeback(path);
 	return NULL;
 }
 
