@@ -7,6 +7,7 @@
 #include <jansson.h>
 #include <math.h>
 #include <pthread.h>
+#include <stdatomic.h>
 #include <stdbool.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -304,28 +305,75 @@ static int write_map(const struct map_ctx *c, const struct map_spec *ms, const f
  * channels with normals) on huge pages (common/hugemem.h: 3.8 MB of a
  * 612x512 normal map faulted in page by page cost 5-8 ms) and reused from
  * map to map. */
-static int write_maps(const struct map_ctx *c, const struct facet_fit_maps *m, struct facet_err *err)
+/* Maps of a result: 5, or 6 with the normals. */
+static int map_count(const struct facet_fit_maps *m)
+{
+	return m->normal ? 6 : 5;
+}
+
+/* Map i of m; masked maps are scattered into frame (npix values, times 3
+ * for the normals) first. */
+static int write_map_i(const struct map_ctx *c, const struct facet_fit_maps *m, int i, float *frame,
+		       struct facet_err *err)
 {
 	const float *src[] = { m->sigma, m->sigma_err, m->kd, m->ks, m->residual, m->normal };
+	size_t npix = (size_t)m->width * (size_t)m->height;
+	int ch = i == 5 ? 3 : 1;
+	const float *data = src[i];
+
+	if (m->pix && data) {
+		facet_fit_maps_scatter(m, data, ch, 0, npix, frame);
+		data = frame;
+	}
+	return write_map(c, &map_specs[i], data, m->width, m->height, ch, err);
+}
+
+/* All maps on this thread, masked ones through one scatter frame. */
+static int write_maps(const struct map_ctx *c, const struct facet_fit_maps *m, struct facet_err *err)
+{
 	size_t npix = (size_t)m->width * (size_t)m->height;
 	float *frame = NULL;
 	int r = 0;
 
 	if (m->pix && !(frame = facet_alloc_huge(npix * (m->normal ? 3 : 1) * sizeof(float))))
 		return facet_err_set(err, -ENOMEM, "%s: out of memory", c->dir);
-	for (int i = 0; i < 6 && r == 0; i++) {
-		int ch = i == 5 ? 3 : 1;
-		const float *data = src[i];
-		if (i == 5 && !data)
-			break;
-		if (m->pix && data) {
-			facet_fit_maps_scatter(m, data, ch, 0, npix, frame);
-			data = frame;
-		}
-		r = write_map(c, &map_specs[i], data, m->width, m->height, ch, err);
-	}
+	for (int i = 0; i < map_count(m) && r == 0; i++)
+		r = write_map_i(c, m, i, frame, err);
 	free(frame);
 	return r;
+}
+
+/* Maps of an unmasked result, taken one at a time by the thread that
+ * writes the report and by the preview's once the preview is written:
+ * the deflate of the maps, the longest part, then runs on both cores
+ * whatever the preview costs. (Masked maps go through a full-frame
+ * scatter buffer, which only one thread has: the 5 Mpx memory figure.) */
+struct map_queue {
+	const struct map_ctx *mc;
+	const struct facet_fit_maps *maps;
+	atomic_int next;
+	int r[6];
+	struct facet_err err[6];
+};
+
+static void write_queued_maps(struct map_queue *q)
+{
+	int i;
+
+	while ((i = atomic_fetch_add(&q->next, 1)) < map_count(q->maps))
+		q->r[i] = write_map_i(q->mc, q->maps, i, NULL, &q->err[i]);
+}
+
+/* The first failure in the maps' order. */
+static int queued_maps_result(const struct map_queue *q, struct facet_err *err)
+{
+	for (int i = 0; i < map_count(q->maps); i++)
+		if (q->r[i] < 0) {
+			if (err)
+				*err = q->err[i];
+			return q->r[i];
+		}
+	return 0;
 }
 
 /* ---- report.json --------------------------------------------------------- */
@@ -681,6 +729,7 @@ struct preview_job {
 	const struct facet_config *cfg;
 	const struct facet_fit_maps *maps;
 	const struct facet_report_info *info;
+	struct map_queue *queue;      /* maps to share once the preview is done, or NULL */
 	struct facet_err err;
 	int r;
 };
@@ -694,12 +743,15 @@ static void *preview_thread(void *arg)
 	j->r = write_preview(path, j->cfg, j->maps, j->info, &j->err);
 	if (j->r == 0)
 		facet_file_start_writeback(path);
+	if (j->queue)
+		write_queued_maps(j->queue);
 	return NULL;
 }
 
-/* The preview (cairo drawing and PNG encoding, the longest part) is drawn
- * on a thread of its own while this one writes the maps and the report:
- * all of them only read the maps. The first error in the order maps,
+/* The preview (cairo drawing and PNG encoding) is drawn on a thread of
+ * its own while this one writes the report and the maps (unmasked maps
+ * are shared with the preview's thread once it is done: map_queue); all
+ * of them only read the maps. The first error in the order maps,
  * preview, report is the one reported. */
 int facet_output_write(const char *dir, const struct facet_config *cfg,
 		       const struct facet_fit_maps *maps, const struct facet_report_info *info,
@@ -707,21 +759,32 @@ int facet_output_write(const char *dir, const struct facet_config *cfg,
 {
 	struct preview_job job = { .dir = dir, .cfg = cfg, .maps = maps, .info = info };
 	struct map_ctx mc;
+	struct map_queue q = { .mc = &mc, .maps = maps };
+	struct facet_err err_report = { 0 };
 	pthread_t tid;
 	bool threaded;
-	int r, r_report = 0;
+	int r, r_report;
 
 	if (!maps || !maps->sigma || !maps->status || maps->width <= 0 || maps->height <= 0)
 		return facet_err_set(err, -EINVAL, "%s: no fit maps to write", dir);
 	map_ctx_init(&mc, dir, cfg, info);
+	atomic_init(&q.next, 0);
+	if (!maps->pix)
+		job.queue = &q;
 	threaded = pthread_create(&tid, NULL, preview_thread, &job) == 0;
-	r = write_maps(&mc, maps, err);
-	if (r == 0)
-		r_report = write_report(dir, cfg, maps, info, err);
+	r_report = write_report(dir, cfg, maps, info, &err_report);
+	if (job.queue) {
+		write_queued_maps(&q);
+		r = 0;
+	} else {
+		r = write_maps(&mc, maps, err);
+	}
 	if (!threaded)
 		preview_thread(&job);
 	else
 		pthread_join(tid, NULL);
+	if (job.queue)
+		r = queued_maps_result(&q, err);
 	if (r < 0)
 		return r;
 	if (job.r < 0) {
@@ -729,5 +792,7 @@ int facet_output_write(const char *dir, const struct facet_config *cfg,
 			*err = job.err;
 		return job.r;
 	}
+	if (r_report < 0 && err)
+		*err = err_report;
 	return r_report;
 }
