@@ -8,9 +8,11 @@
 #include <stddef.h>
 
 /* 2 MiB-aligned, with the whole 2 MiB pages inside the buffer asked for as
- * huge pages, and the last, partial one when it is at least 1/4 full (the
- * resident size stays within 1.5 MiB of the bytes written); malloc() when
- * there is no such page. Free with free(). */
+ * huge pages, and the last, partial one when it is at least 3/8 full (a
+ * quarter in a buffer under 2 MiB: 512 KiB of 4 KiB faults cost more
+ * than one huge page), so the resident size stays within 1.25 MiB of the
+ * bytes written (1.5 MiB under 2 MiB); malloc() when there is no such
+ * page. Free with free(). */
 void *facet_alloc_huge(size_t bytes);
 
 #endif
