@@ -7,6 +7,7 @@
 
 #include "cli/args.h"
 #include "cli/commands.h"
+#include "common/hugemem.h"
 
 struct subcommand {
 	const char *name;
@@ -57,6 +58,7 @@ static void usage(FILE *f)
 
 int main(int argc, char **argv)
 {
+	facet_malloc_policy();
 	setlocale(LC_ALL, "");
 	setlocale(LC_NUMERIC, "C"); /* numbers in and out always use "." */
 	if (argc < 2) {

@@ -8,11 +8,22 @@
 #include <stddef.h>
 
 /* 2 MiB-aligned, with the whole 2 MiB pages inside the buffer asked for as
- * huge pages, and the last, partial one when it is at least 3/8 full (a
- * quarter in a buffer under 2 MiB: 512 KiB of 4 KiB faults cost more
+ * huge pages, and the last, partial one when it is at least 3/8 full (an
+ * eighth in a buffer under 2 MiB: 256 KiB of 4 KiB faults cost more
  * than one huge page), so the resident size stays within 1.25 MiB of the
- * bytes written (1.5 MiB under 2 MiB); malloc() when there is no such
+ * bytes written (1.75 MiB under 2 MiB); malloc() when there is no such
  * page. Free with free(). */
 void *facet_alloc_huge(size_t bytes);
+
+/* The allocator's policy in a process that fits frame sets (facet,
+ * facetd): blocks of 1 MiB or more are mappings of their own, returned
+ * to the system when freed, and up to 32 MiB freed at the top of a heap
+ * stay there for reuse. glibc by default raises its mmap threshold (up
+ * to 32 MiB) each time a large block is freed, after which frame-sized
+ * blocks come from the heap and the fragments around them stay resident
+ * (3-7 MiB more at the peak of the 5 Mpx masked fit); and it trims a
+ * heap above 128 KiB, so a freed buffer reused later is faulted in again
+ * page by page. Call once, first thing in main(), before any thread. */
+void facet_malloc_policy(void);
 
 #endif

@@ -15,6 +15,7 @@
 #include <systemd/sd-daemon.h>
 
 #include "common/clock.h"
+#include "common/hugemem.h"
 #include "daemon/archive.h"
 #include "daemon/commands.h"
 #include "daemon/controller.h"
@@ -266,6 +267,7 @@ int main(int argc, char **argv)
 	bool check = false;
 	int c, r;
 
+	facet_malloc_policy();
 	setlocale(LC_ALL, "C");
 	if (getenv("FACETD_DEBUG"))
 		facetd_log_set_max(LOG_DEBUG);

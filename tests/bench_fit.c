@@ -35,6 +35,7 @@
 #include "config/config.h"
 #include "common/clock.h"
 #include "common/fsutil.h"
+#include "common/hugemem.h"
 #include "core/pipeline.h"
 #include "core/render.h"
 #include "io/frameset.h"
@@ -449,6 +450,7 @@ int main(int argc, char **argv)
 	struct facet_frameset *fs = NULL;
 	struct facet_err err = { "" };
 
+	facet_malloc_policy();       /* the allocator of facet and facetd (hugemem.h) */
 	if (argc == 6 && !strcmp(argv[1], "--dump-all"))
 		return dump_subset(argv[2], argv[3], argv[4], argv[5], true) < 0 ? 1 : 0;
 	if (argc != 3) {
