@@ -30,30 +30,44 @@
 
 /* ---- numbers ------------------------------------------------------------- */
 
-/* p02..p98 of the finite values (4096-bin histogram: a display range needs
- * no more), widened when the map is (nearly) flat. */
-static void auto_range(const float *sigma_rad, size_t n, double *lo, double *hi)
+/* The finite values of sigma_rad[0..n), in order, as floats: the colour
+ * range and the statistics need only those (a fifth of the map where the
+ * lobe is seldom sampled), and a buffer touched m values deep costs m / 1024
+ * fresh pages where a map-sized one cost n / 1024. NULL: out of memory. */
+static float *finite_values(const float *sigma_rad, size_t n, size_t *m)
+{
+	float *v = malloc((n ? n : 1) * sizeof(float));
+
+	*m = 0;
+	if (!v)
+		return NULL;
+	for (size_t i = 0; i < n; i++)
+		if (isfinite(sigma_rad[i]))
+			v[(*m)++] = sigma_rad[i];
+	return v;
+}
+
+/* p02..p98 of the m finite values v (4096-bin histogram: a display range
+ * needs no more), widened when the map is (nearly) flat. */
+static void auto_range(const float *v, size_t m, double *lo, double *hi)
 {
 	enum { BINS = 4096 };
 	size_t *hist = calloc(BINS, sizeof(size_t));
 	double mn = INFINITY, mx = -INFINITY, width;
-	size_t m = 0, acc = 0;
+	size_t acc = 0;
 
-	for (size_t i = 0; i < n; i++)
-		if (isfinite(sigma_rad[i])) {
-			mn = fmin(mn, sigma_rad[i] * RAD2DEG);
-			mx = fmax(mx, sigma_rad[i] * RAD2DEG);
-			m++;
-		}
+	for (size_t i = 0; i < m; i++) {
+		mn = fmin(mn, v[i] * RAD2DEG);
+		mx = fmax(mx, v[i] * RAD2DEG);
+	}
 	*lo = m ? mn : 0;
 	*hi = m ? mx : 1;
 	if (hist && m && mx > mn) {
 		width = (mx - mn) / BINS;
-		for (size_t i = 0; i < n; i++)
-			if (isfinite(sigma_rad[i])) {
-				long b = (long)((sigma_rad[i] * RAD2DEG - mn) / width);
-				hist[b < 0 ? 0 : b >= BINS ? BINS - 1 : b]++;
-			}
+		for (size_t i = 0; i < m; i++) {
+			long b = (long)((v[i] * RAD2DEG - mn) / width);
+			hist[b < 0 ? 0 : b >= BINS ? BINS - 1 : b]++;
+		}
 		for (int b = 0; b < BINS; b++) {
 			size_t next = acc + hist[b];
 			if (acc <= m / 50 && next > m / 50)
@@ -277,6 +291,62 @@ static cairo_surface_t *map_surface(const float *sigma, const float *kd, const u
 	return s;
 }
 
+/* The map scaled up by whole pixels straight into the canvas, one canvas
+ * row per map row coloured and copied to the k - 1 rows below: what
+ * cairo's nearest-neighbour paint of map_surface() at an integer scale and
+ * offset gives, pixel for pixel, without a w x h surface of fresh pages and
+ * pixman's generic scaling. false (nothing drawn) where the scale or the
+ * offset is not whole: cairo draws it then. */
+static bool draw_map_direct(cairo_surface_t *canvas, const struct layout *L, const float *sigma,
+			    const float *kd, const uint32_t *pix, size_t n, int w, int h, double lo,
+			    double hi)
+{
+	int k = (int)L->k, x0 = (int)L->map_x, y0 = (int)L->map_y;
+	int stride = cairo_image_surface_get_stride(canvas);
+	unsigned char *data = cairo_image_surface_get_data(canvas);
+	const uint32_t grey = (uint32_t)facet_nan_grey[0] << 16 | (uint32_t)facet_nan_grey[1] << 8 |
+			      facet_nan_grey[2];
+	size_t j = 0, row_bytes = (size_t)w * (size_t)k * 4;
+
+	if (!data || k < 1 || L->k != k || L->map_x != x0 || L->map_y != y0 || x0 < 0 || y0 < 0 ||
+	    x0 + w * k > cairo_image_surface_get_width(canvas) ||
+	    y0 + h * k > cairo_image_surface_get_height(canvas))
+		return false;
+	cairo_surface_flush(canvas);
+	for (int y = 0; y < h; y++) {
+		unsigned char *first = data + (size_t)(y0 + y * k) * (size_t)stride;
+		uint32_t *row = (uint32_t *)(void *)first + x0;
+		if (pix) {
+			for (size_t x = 0; x < (size_t)w * (size_t)k; x++)
+				row[x] = grey;
+			/* pix ascending: the stored pixels of row y come next */
+			for (; j < n && pix[j] / (uint32_t)w == (uint32_t)y; j++) {
+				uint32_t c = map_colour(sigma, kd, j, lo, hi);
+				for (int d = 0; d < k; d++)
+					row[(size_t)(pix[j] % (uint32_t)w) * (size_t)k + (size_t)d] = c;
+			}
+		} else {
+			for (int x = 0; x < w; x++) {
+				uint32_t c = map_colour(sigma, kd, (size_t)y * (size_t)w + (size_t)x, lo, hi);
+				for (int d = 0; d < k; d++)
+					row[(size_t)x * (size_t)k + (size_t)d] = c;
+			}
+		}
+		for (int d = 1; d < k; d++)
+			memcpy(first + (size_t)d * (size_t)stride + (size_t)x0 * 4, row, row_bytes);
+	}
+	cairo_surface_mark_dirty_rectangle(canvas, x0, y0, w * k, h * k);
+	return true;
+}
+
+static void draw_map_border(cairo_t *cr, const struct layout *L)
+{
+	cairo_set_source_rgb(cr, 0.2, 0.2, 0.2);
+	cairo_set_line_width(cr, 1);
+	cairo_rectangle(cr, L->map_x - 0.5, L->map_y - 0.5, L->dw + 1, L->dh + 1);
+	cairo_stroke(cr);
+}
+
 static void draw_map(cairo_t *cr, const struct layout *L, cairo_surface_t *map)
 {
 	cairo_save(cr);
@@ -286,10 +356,6 @@ static void draw_map(cairo_t *cr, const struct layout *L, cairo_surface_t *map)
 	cairo_pattern_set_filter(cairo_get_source(cr), L->k >= 1 ? CAIRO_FILTER_NEAREST : CAIRO_FILTER_GOOD);
 	cairo_paint(cr);
 	cairo_restore(cr);
-	cairo_set_source_rgb(cr, 0.2, 0.2, 0.2);
-	cairo_set_line_width(cr, 1);
-	cairo_rectangle(cr, L->map_x - 0.5, L->map_y - 0.5, L->dw + 1, L->dh + 1);
-	cairo_stroke(cr);
 }
 
 static void draw_colour_bar(cairo_t *cr, const struct layout *L, double lo, double hi)
@@ -366,23 +432,24 @@ struct counts {
 	struct facet_stat deg;
 };
 
-static void count(const float *sigma, const float *kd, size_t n, size_t n_pixels, struct counts *c)
+/* fin: the m finite sigma values (finite_values), made degrees in place. */
+static void count(const float *sigma, const float *kd, size_t n, size_t n_pixels, float *fin,
+		  size_t m, struct counts *c)
 {
-	float *deg = malloc((n ? n : 1) * sizeof(float));
+	size_t k = 0;
 
 	memset(c, 0, sizeof(*c));
 	c->pixels = n_pixels ? n_pixels : n;
-	for (size_t i = 0; i < n; i++) {
+	for (size_t i = 0; i < n; i++)
 		c->fitted += kd ? isfinite(kd[i]) : isfinite(sigma[i]);
-		c->defined += isfinite(sigma[i]);
-		if (deg)
-			deg[i] = (float)(sigma[i] * RAD2DEG);
+	c->defined = m;
+	/* a float of degrees overflows where radians did not: not a value */
+	for (size_t i = 0; i < m; i++) {
+		float d = (float)(fin[i] * RAD2DEG);
+		if (isfinite(d))
+			fin[k++] = d;
 	}
-	if (deg)
-		facet_stat_compute(deg, n, &c->deg);
-	else
-		c->deg.median = c->deg.mean = c->deg.std = c->deg.p05 = c->deg.p95 = NAN;
-	free(deg);
+	facet_stat_compute(fin, k, &c->deg);
 }
 
 static void stats_lines(const struct counts *c, char l1[256], char l2[256])
@@ -504,34 +571,44 @@ static cairo_surface_t *canvas_create(int w, int h, unsigned char **pixels)
 	return cairo_image_surface_create_for_data(*pixels, CAIRO_FORMAT_RGB24, w, h, stride);
 }
 
+/* fin, m: finite_values() of sigma (made degrees by count()). */
 static int draw_all(const char *path, const float *sigma, int w, int h,
-		    const struct facet_preview_info *in, double lo, double hi, struct facet_err *err)
+		    const struct facet_preview_info *in, float *fin, size_t m, double lo, double hi,
+		    struct facet_err *err)
 {
 	char title[256], sub[512], s1[256], s2[256];
 	struct counts cnt;
 	struct layout L;
-	cairo_surface_t *probe = cairo_image_surface_create(CAIRO_FORMAT_RGB24, 1, 1), *canvas, *map;
+	cairo_surface_t *probe = cairo_image_surface_create(CAIRO_FORMAT_RGB24, 1, 1), *canvas,
+			*map = NULL;
 	unsigned char *pixels = NULL;
 	cairo_t *cr = cairo_create(probe);
+	size_t n = in->pix ? in->n_stored : (size_t)w * (size_t)h;
 	int r = 0;
 
-	count(sigma, in->kd, in->pix ? in->n_stored : (size_t)w * (size_t)h,
-	      in->n_pixels ? in->n_pixels : (size_t)w * (size_t)h, &cnt);
+	count(sigma, in->kd, n, in->n_pixels ? in->n_pixels : (size_t)w * (size_t)h, fin, m, &cnt);
 	title_lines(in, title, sub);
 	stats_lines(&cnt, s1, s2);
 	plan(cr, &L, w, h, title, sub, s1, s2);
 	cairo_destroy(cr);
 	cairo_surface_destroy(probe);
 	canvas = canvas_create(L.W, L.H, &pixels);
-	map = map_surface(sigma, in->kd, in->pix, in->n_stored, w, h, lo, hi);
 	cr = cairo_create(canvas);
-	if (cairo_status(cr) != CAIRO_STATUS_SUCCESS || cairo_surface_status(map) != CAIRO_STATUS_SUCCESS) {
+	if (cairo_status(cr) != CAIRO_STATUS_SUCCESS) {
 		r = facet_err_set(err, -ENOMEM, "%s: cannot draw a %dx%d preview", path, L.W, L.H);
 		goto out;
 	}
 	cairo_set_source_rgb(cr, 1, 1, 1);
 	cairo_paint(cr);
-	draw_map(cr, &L, map);
+	if (!draw_map_direct(canvas, &L, sigma, in->kd, in->pix, n, w, h, lo, hi)) {
+		map = map_surface(sigma, in->kd, in->pix, in->n_stored, w, h, lo, hi);
+		if (cairo_surface_status(map) != CAIRO_STATUS_SUCCESS) {
+			r = facet_err_set(err, -ENOMEM, "%s: cannot draw a %dx%d preview", path, L.W, L.H);
+			goto out;
+		}
+		draw_map(cr, &L, map);
+	}
+	draw_map_border(cr, &L);
 	draw_scale_bar(cr, &L, in->pixel_mm);
 	draw_colour_bar(cr, &L, lo, hi);
 	swatch(cr, &L, L.bar_y + L.bar_h + 0.9 * L.fs, facet_nan_grey, "not fitted");
@@ -568,13 +645,21 @@ int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 	static const struct facet_preview_info none = { .pixel_mm = NAN, .lo_deg = NAN, .hi_deg = NAN };
 	const struct facet_preview_info *in = info ? info : &none;
 	double lo = in->lo_deg, hi = in->hi_deg;
+	size_t m;
+	float *fin;
+	int r;
 
 	if (w <= 0 || h <= 0 || w > 65536 || h > 65536)
 		return facet_err_set(err, -EINVAL, "%s: bad preview size %dx%d", path, w, h);
 	pthread_once(&fonts.once, open_fonts);
+	fin = finite_values(sigma_rad, in->pix ? in->n_stored : (size_t)w * (size_t)h, &m);
+	if (!fin)
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
 	if (!isfinite(lo) || !isfinite(hi) || !(hi > lo))
-		auto_range(sigma_rad, in->pix ? in->n_stored : (size_t)w * (size_t)h, &lo, &hi);
-	return draw_all(path, sigma_rad, w, h, in, lo, hi, err);
+		auto_range(fin, m, &lo, &hi);
+	r = draw_all(path, sigma_rad, w, h, in, fin, m, lo, hi, err);
+	free(fin);
+	return r;
 }
 
 int facet_preview_write(const char *path, const float *sigma_rad, int w, int h, double lo_deg,
