@@ -571,13 +571,11 @@ static cairo_surface_t *canvas_create(int w, int h, unsigned char **pixels)
 	return cairo_image_surface_create_for_data(*pixels, CAIRO_FORMAT_RGB24, w, h, stride);
 }
 
-/* fin, m: finite_values() of sigma (made degrees by count()). */
 static int draw_all(const char *path, const float *sigma, int w, int h,
-		    const struct facet_preview_info *in, float *fin, size_t m, double lo, double hi,
+		    const struct facet_preview_info *in, const struct counts *cnt, double lo, double hi,
 		    struct facet_err *err)
 {
 	char title[256], sub[512], s1[256], s2[256];
-	struct counts cnt;
 	struct layout L;
 	cairo_surface_t *probe = cairo_image_surface_create(CAIRO_FORMAT_RGB24, 1, 1), *canvas,
 			*map = NULL;
@@ -586,9 +584,8 @@ static int draw_all(const char *path, const float *sigma, int w, int h,
 	size_t n = in->pix ? in->n_stored : (size_t)w * (size_t)h;
 	int r = 0;
 
-	count(sigma, in->kd, n, in->n_pixels ? in->n_pixels : (size_t)w * (size_t)h, fin, m, &cnt);
 	title_lines(in, title, sub);
-	stats_lines(&cnt, s1, s2);
+	stats_lines(cnt, s1, s2);
 	plan(cr, &L, w, h, title, sub, s1, s2);
 	cairo_destroy(cr);
 	cairo_surface_destroy(probe);
@@ -645,21 +642,21 @@ int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 	static const struct facet_preview_info none = { .pixel_mm = NAN, .lo_deg = NAN, .hi_deg = NAN };
 	const struct facet_preview_info *in = info ? info : &none;
 	double lo = in->lo_deg, hi = in->hi_deg;
-	size_t m;
+	size_t n = in->pix ? in->n_stored : (size_t)w * (size_t)h, m;
+	struct counts cnt;
 	float *fin;
-	int r;
 
 	if (w <= 0 || h <= 0 || w > 65536 || h > 65536)
 		return facet_err_set(err, -EINVAL, "%s: bad preview size %dx%d", path, w, h);
 	pthread_once(&fonts.once, open_fonts);
-	fin = finite_values(sigma_rad, in->pix ? in->n_stored : (size_t)w * (size_t)h, &m);
+	fin = finite_values(sigma_rad, n, &m);
 	if (!fin)
 		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
 	if (!isfinite(lo) || !isfinite(hi) || !(hi > lo))
 		auto_range(fin, m, &lo, &hi);
-	r = draw_all(path, sigma_rad, w, h, in, fin, m, lo, hi, err);
-	free(fin);
-	return r;
+	count(sigma_rad, in->kd, n, in->n_pixels ? in->n_pixels : (size_t)w * (size_t)h, fin, m, &cnt);
+	free(fin);   /* before the drawing, whose allocations may reuse it */
+	return draw_all(path, sigma_rad, w, h, in, &cnt, lo, hi, err);
 }
 
 int facet_preview_write(const char *path, const float *sigma_rad, int w, int h, double lo_deg,
