@@ -291,13 +291,24 @@ static cairo_surface_t *map_surface(const float *sigma, const float *kd, const u
 	return s;
 }
 
+/* Whether the map lies on whole canvas pixels at a whole scale (k >= 1),
+ * inside the canvas: then draw_map_direct() draws it. */
+static bool map_on_pixels(cairo_surface_t *canvas, const struct layout *L, int w, int h)
+{
+	int k = (int)L->k, x0 = (int)L->map_x, y0 = (int)L->map_y;
+
+	return cairo_image_surface_get_data(canvas) && k >= 1 && L->k == k && L->map_x == x0 &&
+	       L->map_y == y0 && x0 >= 0 && y0 >= 0 &&
+	       x0 + w * k <= cairo_image_surface_get_width(canvas) &&
+	       y0 + h * k <= cairo_image_surface_get_height(canvas);
+}
+
 /* The map scaled up by whole pixels straight into the canvas, one canvas
  * row per map row coloured and copied to the k - 1 rows below: what
  * cairo's nearest-neighbour paint of map_surface() at an integer scale and
  * offset gives, pixel for pixel, without a w x h surface of fresh pages and
- * pixman's generic scaling. false (nothing drawn) where the scale or the
- * offset is not whole: cairo draws it then. */
-static bool draw_map_direct(cairo_surface_t *canvas, const struct layout *L, const float *sigma,
+ * pixman's generic scaling. Only where map_on_pixels(). */
+static void draw_map_direct(cairo_surface_t *canvas, const struct layout *L, const float *sigma,
 			    const float *kd, const uint32_t *pix, size_t n, int w, int h, double lo,
 			    double hi)
 {
@@ -308,10 +319,6 @@ static bool draw_map_direct(cairo_surface_t *canvas, const struct layout *L, con
 			      facet_nan_grey[2];
 	size_t j = 0, row_bytes = (size_t)w * (size_t)k * 4;
 
-	if (!data || k < 1 || L->k != k || L->map_x != x0 || L->map_y != y0 || x0 < 0 || y0 < 0 ||
-	    x0 + w * k > cairo_image_surface_get_width(canvas) ||
-	    y0 + h * k > cairo_image_surface_get_height(canvas))
-		return false;
 	cairo_surface_flush(canvas);
 	for (int y = 0; y < h; y++) {
 		unsigned char *first = data + (size_t)(y0 + y * k) * (size_t)stride;
@@ -336,7 +343,22 @@ static bool draw_map_direct(cairo_surface_t *canvas, const struct layout *L, con
 			memcpy(first + (size_t)d * (size_t)stride + (size_t)x0 * 4, row, row_bytes);
 	}
 	cairo_surface_mark_dirty_rectangle(canvas, x0, y0, w * k, h * k);
-	return true;
+}
+
+/* White, except under a map that draw_map_direct() covers (0.6 of the
+ * canvas, written once instead of twice). */
+static void paint_background(cairo_t *cr, const struct layout *L, bool map_on_px)
+{
+	cairo_set_source_rgb(cr, 1, 1, 1);
+	if (!map_on_px) {
+		cairo_paint(cr);
+		return;
+	}
+	cairo_rectangle(cr, 0, 0, L->W, L->map_y);
+	cairo_rectangle(cr, 0, L->map_y + L->dh, L->W, L->H - (L->map_y + L->dh));
+	cairo_rectangle(cr, 0, L->map_y, L->map_x, L->dh);
+	cairo_rectangle(cr, L->map_x + L->dw, L->map_y, L->W - (L->map_x + L->dw), L->dh);
+	cairo_fill(cr);
 }
 
 static void draw_map_border(cairo_t *cr, const struct layout *L)
@@ -583,6 +605,7 @@ static int draw_all(const char *path, const float *sigma, int w, int h,
 	cairo_t *cr = cairo_create(probe);
 	size_t n = in->pix ? in->n_stored : (size_t)w * (size_t)h;
 	int r = 0;
+	bool on_px;
 
 	title_lines(in, title, sub);
 	stats_lines(cnt, s1, s2);
@@ -595,9 +618,11 @@ static int draw_all(const char *path, const float *sigma, int w, int h,
 		r = facet_err_set(err, -ENOMEM, "%s: cannot draw a %dx%d preview", path, L.W, L.H);
 		goto out;
 	}
-	cairo_set_source_rgb(cr, 1, 1, 1);
-	cairo_paint(cr);
-	if (!draw_map_direct(canvas, &L, sigma, in->kd, in->pix, n, w, h, lo, hi)) {
+	on_px = map_on_pixels(canvas, &L, w, h);
+	paint_background(cr, &L, on_px);
+	if (on_px)
+		draw_map_direct(canvas, &L, sigma, in->kd, in->pix, n, w, h, lo, hi);
+	else {
 		map = map_surface(sigma, in->kd, in->pix, in->n_stored, w, h, lo, hi);
 		if (cairo_surface_status(map) != CAIRO_STATUS_SUCCESS) {
 			r = facet_err_set(err, -ENOMEM, "%s: cannot draw a %dx%d preview", path, L.W, L.H);
