@@ -1115,9 +1115,12 @@ static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, in
 	/* RGB is the preview: graphics (flat areas, a map scaled up by whole
 	 * pixels) that deflate compresses best unfiltered — 2.4x faster than
 	 * libpng's adaptive filter choice and 27 % smaller (854x613 preview:
-	 * 6.8 ms, 96 kB vs 16.1 ms, 132 kB). */
-	if (ctype == PNG_COLOR_TYPE_RGB)
+	 * 6.8 ms, 96 kB vs 16.1 ms, 132 kB) — and at level 1, 15 % faster
+	 * than level 3 for 3 % more bytes (3.6 ms, 99 kB vs 4.3 ms, 96 kB). */
+	if (ctype == PNG_COLOR_TYPE_RGB) {
 		png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_NONE);
+		png_set_compression_level(png, 1);
+	}
 	png_write_info(png, info);
 #if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
 	if (depth == 16)
