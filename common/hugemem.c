@@ -35,7 +35,7 @@ void *facet_alloc_huge(size_t bytes)
 void facet_malloc_policy(void)
 {
 #ifdef __GLIBC__
-	mallopt(M_MMAP_THRESHOLD, 1 << 20);
+	mallopt(M_MMAP_THRESHOLD, 4 << 20);
 	mallopt(M_TRIM_THRESHOLD, 32 << 20);
 #endif
 }

@@ -16,9 +16,11 @@
 void *facet_alloc_huge(size_t bytes);
 
 /* The allocator's policy in a process that fits frame sets (facet,
- * facetd): blocks of 1 MiB or more are mappings of their own, returned
- * to the system when freed, and up to 32 MiB freed at the top of a heap
- * stay there for reuse. glibc by default raises its mmap threshold (up
+ * facetd): blocks of 4 MiB or more (frames of 2 Mpx and up, every huge-
+ * page buffer with its alignment) are mappings of their own, returned to
+ * the system when freed, and up to 32 MiB freed at the top of a heap stay
+ * there for reuse (the merge's PNG files of up to 2 MiB, read whole, one
+ * after another). glibc by default raises its mmap threshold (up
  * to 32 MiB) each time a large block is freed, after which frame-sized
  * blocks come from the heap and the fragments around them stay resident
  * (3-7 MiB more at the peak of the 5 Mpx masked fit); and it trims a
