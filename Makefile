@@ -217,9 +217,9 @@ check: deps check-layers
 	scripts/run-tests.sh build build-san
 	$(MAKE) check-tsan
 
-# The tests that run several threads (fit, sequencer, daemon worker), under
+# The tests that run several threads (fit, sequencer, merge, output writers, daemon worker), under
 # ThreadSanitizer: any report fails them (the program exits 66).
-TSAN_TESTS := test_fit test_sequencer test_merge t_daemon_lifecycle.sh
+TSAN_TESTS := test_fit test_sequencer test_merge test_output t_daemon_lifecycle.sh
 check-tsan:
 	$(MAKE) TSAN=1 build-tsan/facet build-tsan/facetd \
 		$(addprefix build-tsan/tests/,$(filter test_%,$(TSAN_TESTS)))
