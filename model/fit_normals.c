@@ -373,13 +373,12 @@ FK_INLINE double usable_max(int n4, const double *w, const double *v)
 }
 
 /* Largest k_s the data can support at sigma (KS_PEAK_RATIO) for the bases
- * b, with smax the brightest usable sample; INFINITY when no usable sample
- * has a specular basis. */
-FK_INLINE double ks_cap(int n4, const struct nbases *b, const double *w, double smax,
-			double sigma)
+ * b, with smax the brightest usable sample and c = facet_c_norm(sigma);
+ * INFINITY when no usable sample has a specular basis. */
+FK_INLINE double ks_cap(int n4, const struct nbases *b, const double *w, double smax, double c)
 {
 	double bmax = usable_max(n4, w, b->B);
-	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * facet_c_norm(sigma)) : INFINITY;
+	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * c) : INFINITY;
 }
 
 static inline void normal_from_tilt(const double n0[3], const double t1[3], const double t2[3],
@@ -407,12 +406,13 @@ struct tilt {
  * so dI/dn = k_d cam E l + q B e (d ln B/dn - t da/dn) on lit samples, and
  * dn/dp = (t1 - n (n.t1)) / |n0 + p t1 + q t2|. The branch switches of G
  * and of n.l are not differentiable; the active branch is used. b->e
- * must hold exp(-a t) at x (chi2_at() left it there). */
+ * must hold exp(-a t) at x (chi2_at() left it there); c is
+ * facet_c_norm(x[2]). */
 FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 			const struct nbases *b, const double v[3], const struct tilt *tf,
-			const double x[5], double J[5][NL])
+			const double x[5], double c, double J[5][NL])
 {
-	const double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
+	const double dc = facet_c_norm_deriv(x[2]);
 	const double t = 1.0 / (x[2] * x[2]), k2 = c * 2.0 / (x[2] * x[2] * x[2]);
 	const double kd = x[0], ks = x[1], q = x[1] * c;
 	const double nv = b->nv, inv_nv = 1.0 / nv;
@@ -548,6 +548,7 @@ FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], doubl
 /* State of the joint fit from one start. */
 struct lm_state {
 	double x[5], chi2, cap;      /* cap: ks_cap() at x */
+	double c;                    /* facet_c_norm(x[2]) */
 	struct nbases *cur, *trial;  /* bases of x's normal; scratch for a step */
 	double *pred, *pred_trial;
 	double M[SPD_MAX][SPD_MAX], g[5];   /* at x */
@@ -585,7 +586,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 	const struct facet_fit_setup *set = job->setup;
 	double lambda = 1e-3;
 
-	jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
+	jacobian(n4, s, f, st->cur, px->v, tf, st->x, st->c, J);
 	normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
 		int accepted = 0, held[5];
@@ -620,12 +621,13 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 			xn[0] = fmax(xn[0], 0.0);
 			xn[2] = fmin(fmax(xn[2], set->sigma_min), set->sigma_max);
 			normal_from_tilt(tf->n0, tf->t1, tf->t2, xn[3], xn[4], nn);
-			double cap = INFINITY;
+			double cap = INFINITY, cn = 0;
 			if (nv_of(nn, px->v) > NV_MIN) {
+				cn = facet_c_norm(xn[2]);
 				normal_bases(n4, s, f, px->v, nn, st->trial);
-				cap = ks_cap(n4, st->trial, w, f->smax, xn[2]);
+				cap = ks_cap(n4, st->trial, w, f->smax, cn);
 				xn[1] = fmin(fmax(xn[1], 0.0), cap);
-				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * facet_c_norm(xn[2]),
+				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * cn,
 					     1.0 / (xn[2] * xn[2]), st->pred_trial);
 			}
 			if (c2 <= st->chi2) {
@@ -634,6 +636,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 				accepted = st->chi2 - c2 > 1e-12 * st->chi2 ? 1 : -1;
 				memcpy(st->x, xn, sizeof(st->x));
 				st->cap = cap;
+				st->c = cn;
 				st->cur = st->trial;
 				st->trial = tb;
 				st->pred = st->pred_trial;
@@ -646,7 +649,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 		}
 		if (!accepted)
 			return;
-		jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
+		jacobian(n4, s, f, st->cur, px->v, tf, st->x, st->c, J);
 		normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 		if (accepted < 0)
 			return;
@@ -664,6 +667,37 @@ struct nwork {
 	struct nbases bases[3];
 };
 
+/* kn consecutive points of the planar start's grid in one pass over the
+ * samples: the first at t (its own exponentials when own, else the square
+ * of e), each further one the square of the one before (exp(-a 2t) =
+ * exp(-a t)^2 on the doubling grid); each point's chi^2 sums in its own
+ * accumulators, so they are those of one pass per point, to the bit. e
+ * keeps the pass's last point. kn is a constant at every call (the
+ * accumulators stay in registers). */
+FK_INLINE void grid_pass(int n4, const struct scratch *v, double *restrict e, int own, double t,
+			 const int kn, double *sAE, double *sEE, double *sSE)
+{
+	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
+	const double *restrict B = v->B, *restrict a = v->a;
+	fk_v4d vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d Aj = fk_load(A + j), Bj = fk_load(B + j), wj = fk_load(w + j);
+		fk_v4d Sj = fk_load(S + j), ej = fk_load(e + j);
+		ej = own ? fk_exp_neg4(-fk_load(a + j) * t) : ej * ej;
+		fk_chi_add(&vAE[0], &vEE[0], &vSE[0], Aj, Bj, wj, Sj, ej);
+		for (int i = 1; i < kn; i++) {
+			ej = ej * ej;
+			fk_chi_add(&vAE[i], &vEE[i], &vSE[i], Aj, Bj, wj, Sj, ej);
+		}
+		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej;
+	}
+	for (int i = 0; i < kn; i++) {
+		sAE[i] = fk_hsum(vAE[i]);
+		sEE[i] = fk_hsum(vEE[i]);
+		sSE[i] = fk_hsum(vSE[i]);
+	}
+}
+
 /* The start of the joint fit at a fixed normal: (k_d, q, t) at the best
  * point of the planar fit's grid in t (docs/fit.md), moved to the vertex
  * of the parabola in log t through it and its neighbours where that lowers
@@ -674,30 +708,51 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
 			    struct planar_result *out)
 {
 	const int n4 = (job->L.n + 3) & ~3, ng = job->n_grid;
-	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
 	double *restrict e = v->ek, d[3];
-	fk_diffuse_sums(n4, A, w, S, d);
+	fk_diffuse_sums(n4, v->A, v->w, v->S, d);
 	const double SS = d[0], SA = d[1], AA = d[2];
-	double chi[MAX_GRID];
-	struct fk_solution sol, best = { 0 };
+	double chi[MAX_GRID + 3] AL32, sAE[MAX_GRID + 3] AL32, sEE[MAX_GRID + 3] AL32;
+	double sSE[MAX_GRID + 3] AL32;
+	struct fk_solution sol, best;
 	int kb = 0;
-	for (int k = 0; k < ng; k++) {
-		struct fk_sums sums;
-		/* exp(-a t_k) = exp(-a t_{k-1})^2 on the doubling grid. */
-		if (k == 0 || job->grid_t[k] != 2.0 * job->grid_t[k - 1])
-			fk_exp_all(n4, v->a, job->grid_t[k], e);
-		else
-			for (int j = 0; j < n4; j += 4) {
-				fk_v4d ej = fk_load(e + j);
-				*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej * ej;
-			}
-		fk_accumulate_chi(n4, A, v->B, w, S, e, &sums);
-		fk_nnls2(SS, SA, AA, &sums, &sol);
-		chi[k] = sol.chi2;
-		if (k == 0 || sol.chi2 < best.chi2) {
-			best = sol;
-			kb = k;
+	/* The grid's chi^2 sums in passes of up to four points (grid_pass),
+	 * each pass starting at a point with its own exponentials or after
+	 * four squarings; then the chi^2, four points at once
+	 * (fk_nnls2_chi2_4 is fk_nnls2's chi^2 lane by lane). */
+	for (int k0 = 0; k0 < ng;) {
+		const int own = k0 == 0 || job->grid_t[k0] != 2.0 * job->grid_t[k0 - 1];
+		int kn = 1;
+		while (kn < 4 && k0 + kn < ng && job->grid_t[k0 + kn] == 2.0 * job->grid_t[k0 + kn - 1])
+			kn++;
+		const double t = job->grid_t[k0];
+		switch (kn) {
+		case 4:
+			grid_pass(n4, v, e, own, t, 4, sAE + k0, sEE + k0, sSE + k0);
+			break;
+		case 3:
+			grid_pass(n4, v, e, own, t, 3, sAE + k0, sEE + k0, sSE + k0);
+			break;
+		case 2:
+			grid_pass(n4, v, e, own, t, 2, sAE + k0, sEE + k0, sSE + k0);
+			break;
+		default:
+			grid_pass(n4, v, e, own, t, 1, sAE + k0, sEE + k0, sSE + k0);
+			break;
 		}
+		k0 += kn;
+	}
+	for (int k = ng; k < ((ng + 3) & ~3); k++)
+		sAE[k] = sEE[k] = sSE[k] = 0;
+	for (int k0 = 0; k0 < ng; k0 += 4)
+		*(fk_v4d *)__builtin_assume_aligned(chi + k0, 32) =
+			fk_nnls2_chi2_4(SS, SA, AA, fk_load(sAE + k0), fk_load(sEE + k0),
+					fk_load(sSE + k0));
+	for (int k = 1; k < ng; k++)
+		if (chi[k] < chi[kb])
+			kb = k;
+	{
+		struct fk_sums sums = { .AE = sAE[kb], .EE = sEE[kb], .SE = sSE[kb] };
+		fk_nnls2(SS, SA, AA, &sums, &best);
 	}
 	out->t = job->grid_t[kb];
 	if (kb > 0 && kb < ng - 1 && job->grid_t[kb + 1] == 2.0 * job->grid_t[kb] &&
@@ -756,10 +811,11 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	st->pred_trial = w->pred[slot1];
 	st->x[0] = pr.kd;
 	st->x[2] = 1.0 / sqrt(pr.t);
-	st->cap = ks_cap(n4, b, w->wall, w->fx.smax, st->x[2]);
-	st->x[1] = fmin(pr.q / facet_c_norm(st->x[2]), st->cap);
+	st->c = facet_c_norm(st->x[2]);
+	st->cap = ks_cap(n4, b, w->wall, w->fx.smax, st->c);
+	st->x[1] = fmin(pr.q / st->c, st->cap);
 	st->x[3] = st->x[4] = 0;
-	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * facet_c_norm(st->x[2]),
+	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * st->c,
 			   1.0 / (st->x[2] * st->x[2]), st->pred);
 	return 0;
 }
@@ -860,7 +916,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	struct scratch view = scratch_view(s, ls.cur, w.wall);
 	chi2_diff = fmin(chi2_diff, diffuse_chi2(n4, ls.cur, w.wall, w.S));
 	double t = 1.0 / (x[2] * x[2]);
-	double q = x[1] * facet_c_norm(x[2]);
+	double q = x[1] * ls.c;
 	const int use[5] = { x[0] > 0, 1, 1, 1, 1 };
 	const int p = 4 + use[0];
 	struct pixel_verdict v;
