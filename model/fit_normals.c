@@ -144,13 +144,13 @@ static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 	t2[2] = n[0] * t1[1] - n[1] * t1[0];
 }
 
-/* The k-th smallest of x[0..m) (x is overwritten): quickselect around
+/* The k-th smallest of x[0..m) (x is overwritten; m <= NL): quickselect around
  * the median of three, each round splitting the values below and above
  * the pivot into two other buffers without a branch (the data decide each
  * comparison, so a branch would be mispredicted half the time; in place,
  * each store would wait for the previous one). The pivot's own copies are
  * only counted, so every round shrinks the range. */
-FK_INLINE double select_kth(double *x, int m, int k)
+FK_INLINE double quickselect(double *x, int m, int k)
 {
 	double b1[NL], b2[NL];
 	double *buf[3] = { x, b1, b2 };
@@ -182,6 +182,68 @@ FK_INLINE double select_kth(double *x, int m, int k)
 	return m == 1 ? v[0] : k == 0 ? fmin(v[0], v[1]) : fmax(v[0], v[1]);
 }
 
+/* Sorts p[0..8) (a sorting network of 19 compare-exchanges). */
+FK_INLINE void sort8(double p[8])
+{
+	static const unsigned char net[19][2] = {
+		{ 0, 2 }, { 1, 3 }, { 4, 6 }, { 5, 7 }, { 0, 4 }, { 1, 5 }, { 2, 6 },
+		{ 3, 7 }, { 0, 1 }, { 2, 3 }, { 4, 5 }, { 6, 7 }, { 2, 4 }, { 3, 5 },
+		{ 1, 4 }, { 3, 6 }, { 1, 2 }, { 3, 4 }, { 5, 6 }
+	};
+	for (int i = 0; i < 19; i++) {
+		double a = p[net[i][0]], b = p[net[i][1]];
+		p[net[i][0]] = a < b ? a : b;
+		p[net[i][1]] = a < b ? b : a;
+	}
+}
+
+/* The k-th smallest of x[0..m) (m <= NL; x is overwritten and must have
+ * room for 3 more values): the same value as quickselect() (the k-th order
+ * statistic is unique), in fewer steps. Eight of the values, sorted, split
+ * the range into nine buckets; one 4-lane pass counts the values below
+ * each, which says the bucket [lo, hi) that holds rank k, and only the
+ * values in it (m / 9 expected) go to quickselect(). */
+FK_INLINE double select_kth(double *x, int m, int k)
+{
+	if (m < 32)
+		return quickselect(x, m, k);
+	double p[8];
+	for (int i = 0; i < 8; i++)
+		p[i] = x[(2 * i + 1) * m / 16];
+	sort8(p);
+	const int m4 = (m + 3) & ~3;
+	for (int j = m; j < m4; j++)
+		x[j] = INFINITY;               /* below no pivot */
+	fk_v4i c[8] = { { 0 } };
+	for (int j = 0; j < m4; j += 4) {
+		fk_v4d v;
+		memcpy(&v, x + j, sizeof(v));
+		for (int i = 0; i < 8; i++)
+			c[i] -= v < p[i];
+	}
+	/* lo = the largest pivot with at most k values below it, hi the next. */
+	double lo = -INFINITY, hi = INFINITY;
+	int below = 0;
+	for (int i = 0; i < 8; i++) {
+		int ci = (int)(c[i][0] + c[i][1] + c[i][2] + c[i][3]);
+		if (ci <= k) {
+			lo = p[i];
+			below = ci;
+		} else {
+			hi = p[i];
+			break;
+		}
+	}
+	double b[NL];
+	int nb = 0;
+	for (int j = 0; j < m; j++) {
+		double e = x[j];
+		b[nb] = e;
+		nb += (e >= lo) & (e < hi);
+	}
+	return quickselect(b, nb, k - below);
+}
+
 /* A lane mask as 0.0 / 1.0. */
 FK_INLINE fk_v4d mask01(__typeof__((fk_v4d){ 0 } < (fk_v4d){ 0 }) m)
 {
@@ -196,7 +258,7 @@ FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, dou
 {
 	const int n4 = (n + 3) & ~3;
 	const fk_v4d zero = { 0 };
-	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL];
+	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL + 3];
 	double b[3] = { 0, 0, 1 };
 	fk_v4d cnt = { 0 };
 
