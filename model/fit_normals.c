@@ -197,8 +197,8 @@ FK_INLINE void sort8(double p[8])
 	}
 }
 
-/* The k-th smallest of x[0..m) (m <= NL; x is overwritten and must have
- * room for 3 more values): the same value as quickselect() (the k-th order
+/* The k-th smallest of x[0..m) (values >= 0, not NaN; m <= NL; x is
+ * overwritten and must have room for 3 more values): the same value as quickselect() (the k-th order
  * statistic is unique), in fewer steps. Eight of the values, sorted, split
  * the range into nine buckets; one 4-lane pass counts the values below
  * each, which says the bucket [lo, hi) that holds rank k, and only the
@@ -234,12 +234,20 @@ FK_INLINE double select_kth(double *x, int m, int k)
 			break;
 		}
 	}
+	/* The values are >= 0 (no NaN), where the bit patterns order as the
+	 * values do: lo <= e < hi is one unsigned comparison. */
+	uint64_t lob = 0, hib;
+	if (lo > 0)
+		memcpy(&lob, &lo, sizeof(lob));
+	memcpy(&hib, &hi, sizeof(hib));
+	const uint64_t span = hib - lob;
 	double b[NL];
 	int nb = 0;
 	for (int j = 0; j < m; j++) {
-		double e = x[j];
-		b[nb] = e;
-		nb += (e >= lo) & (e < hi);
+		uint64_t eb;
+		memcpy(&eb, x + j, sizeof(eb));
+		b[nb] = x[j];
+		nb += eb - lob < span;
 	}
 	return quickselect(b, nb, k - below);
 }
