@@ -266,7 +266,7 @@ FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, dou
 {
 	const int n4 = (n + 3) & ~3;
 	const fk_v4d zero = { 0 };
-	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL + 3];
+	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL] AL32;
 	double b[3] = { 0, 0, 1 };
 	fk_v4d cnt = { 0 };
 
@@ -301,17 +301,21 @@ FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, dou
 			return -1;
 		/* Leave out the samples far above the Lambertian prediction
 		 * (specular) and the ones the current normal says are unlit. */
-		int q = 0;
+		/* |res| of the samples in the fit, +inf for the others: the
+		 * (q/2)-th smallest of all n4 is that of the q in the fit. */
+		const fk_v4i nosign = { INT64_MAX, INT64_MAX, INT64_MAX, INT64_MAX };
+		fk_v4d kept = { 0 };
 		for (int j = 0; j < n4; j += 4) {
 			fk_v4d pred = b[0] * fk_load(s->lx + j) + b[1] * fk_load(s->ly + j) +
 				      b[2] * fk_load(s->lz + j);
-			*(fk_v4d *)__builtin_assume_aligned(res + j, 32) = fk_load(y + j) - pred;
+			fk_v4d rj = fk_load(y + j) - pred, k4 = fk_load(keep + j);
+			*(fk_v4d *)__builtin_assume_aligned(res + j, 32) = rj;
+			*(fk_v4d *)__builtin_assume_aligned(absres + j, 32) =
+				fk_select(k4 > zero, (fk_v4d)((fk_v4i)rj & nosign), zero + INFINITY);
+			kept += k4;
 		}
-		for (int j = 0; j < n; j++) {
-			absres[q] = fabs(res[j]);
-			q += keep[j] != 0;
-		}
-		double mad = select_kth(absres, q, q / 2);
+		const int q = (int)fk_hsum(kept);
+		double mad = select_kth(absres, n4, q / 2);
 		double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
 		const double rmax = 3.0 * mad + 1e-6 * bl, pmin = 0.02 * bl;
 		fk_v4d dropped = { 0 };
