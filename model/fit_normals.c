@@ -182,74 +182,86 @@ FK_INLINE double quickselect(double *x, int m, int k)
 	return m == 1 ? v[0] : k == 0 ? fmin(v[0], v[1]) : fmax(v[0], v[1]);
 }
 
-/* Sorts p[0..8) (a sorting network of 19 compare-exchanges). */
-FK_INLINE void sort8(double p[8])
+/* Counts of the values of x[0..m4) below each of the pivots p[0..8),
+ * four lanes; then the bracket of rank k: *lo, the largest pivot with at
+ * most k values below it (*below of them), and *hi, the smallest with more
+ * (*below_hi): the counts grow with the pivot, so rank k lies in
+ * [*lo, *hi). Pivots need not be values of x. */
+FK_INLINE void count_bracket(const double *x, int m4, int k, const double p[8], double *lo,
+			     int *below, double *hi, int *below_hi)
 {
-	static const unsigned char net[19][2] = {
-		{ 0, 2 }, { 1, 3 }, { 4, 6 }, { 5, 7 }, { 0, 4 }, { 1, 5 }, { 2, 6 },
-		{ 3, 7 }, { 0, 1 }, { 2, 3 }, { 4, 5 }, { 6, 7 }, { 2, 4 }, { 3, 5 },
-		{ 1, 4 }, { 3, 6 }, { 1, 2 }, { 3, 4 }, { 5, 6 }
-	};
-	for (int i = 0; i < 19; i++) {
-		double a = p[net[i][0]], b = p[net[i][1]];
-		p[net[i][0]] = a < b ? a : b;
-		p[net[i][1]] = a < b ? b : a;
+	fk_v4i c[8] = { { 0 } };
+	for (int j = 0; j < m4; j += 4) {
+		fk_v4d v = fk_load(x + j);
+		for (int i = 0; i < 8; i++)
+			c[i] -= v < p[i];
+	}
+	for (int i = 0; i < 8; i++) {
+		int ci = (int)(c[i][0] + c[i][1] + c[i][2] + c[i][3]);
+		int up = (ci <= k) & (p[i] >= *lo), dn = (ci > k) & (p[i] < *hi);
+		*lo = up ? p[i] : *lo;
+		*below = up ? ci : *below;
+		*hi = dn ? p[i] : *hi;
+		*below_hi = dn ? ci : *below_hi;
 	}
 }
 
-/* The k-th smallest of x[0..m) (values >= 0, not NaN; m <= NL; x is
- * overwritten and must have room for 3 more values): the same value as quickselect() (the k-th order
- * statistic is unique), in fewer steps. Eight of the values, sorted, split
- * the range into nine buckets; one 4-lane pass counts the values below
- * each, which says the bucket [lo, hi) that holds rank k, and only the
- * values in it (m / 9 expected) go to quickselect(). */
+/* The k-th smallest of x[0..m) (values >= 0, not NaN; m <= NL; x 32-byte
+ * aligned, overwritten, with room for 3 more values): the same value as
+ * quickselect() (the k-th order statistic is unique), without its
+ * data-dependent branches. Counting passes (count_bracket) narrow the
+ * bracket [lo, hi) of rank k: first with eight of the values as pivots
+ * (about m / 9 values stay inside), then with eight evenly spaced inside
+ * the bracket, until rank k is the smallest or the largest value inside;
+ * one 4-lane pass then finds it (a minimum or a maximum). Ties the
+ * brackets cannot split go to quickselect(). */
 FK_INLINE double select_kth(double *x, int m, int k)
 {
 	if (m < 32)
 		return quickselect(x, m, k);
+	const int m4 = (m + 3) & ~3;
 	double p[8];
 	for (int i = 0; i < 8; i++)
 		p[i] = x[(2 * i + 1) * m / 16];
-	sort8(p);
-	const int m4 = (m + 3) & ~3;
 	for (int j = m; j < m4; j++)
 		x[j] = INFINITY;               /* below no pivot */
-	fk_v4i c[8] = { { 0 } };
-	for (int j = 0; j < m4; j += 4) {
-		fk_v4d v;
-		memcpy(&v, x + j, sizeof(v));
-		for (int i = 0; i < 8; i++)
-			c[i] -= v < p[i];
-	}
-	/* lo = the largest pivot with at most k values below it, hi the next. */
 	double lo = -INFINITY, hi = INFINITY;
-	int below = 0;
-	for (int i = 0; i < 8; i++) {
-		int ci = (int)(c[i][0] + c[i][1] + c[i][2] + c[i][3]);
-		if (ci <= k) {
-			lo = p[i];
-			below = ci;
-		} else {
-			hi = p[i];
+	int below = 0, below_hi = m;
+	count_bracket(x, m4, k, p, &lo, &below, &hi, &below_hi);
+	for (int level = 0; level < 3; level++) {
+		const int r = k - below, in = below_hi - below;
+		if (r == 0 || r == in - 1)
 			break;
+		if (!(lo > -INFINITY && hi < INFINITY))
+			return quickselect(x, m, k);
+		for (int i = 0; i < 8; i++)
+			p[i] = lo + (hi - lo) * ((i + 1) / 9.0);
+		count_bracket(x, m4, k, p, &lo, &below, &hi, &below_hi);
+	}
+	const int r = k - below, in = below_hi - below;
+	const fk_v4d vlo = { lo, lo, lo, lo }, vhi = { hi, hi, hi, hi };
+	const fk_v4d inf = { INFINITY, INFINITY, INFINITY, INFINITY };
+	if (r == 0) {
+		/* the smallest value >= lo */
+		fk_v4d mn = inf;
+		for (int j = 0; j < m4; j += 4) {
+			fk_v4d v = fk_load(x + j);
+			v = fk_select(v >= vlo, v, inf);
+			mn = fk_select(v < mn, v, mn);
 		}
+		return fmin(fmin(mn[0], mn[1]), fmin(mn[2], mn[3]));
 	}
-	/* The values are >= 0 (no NaN), where the bit patterns order as the
-	 * values do: lo <= e < hi is one unsigned comparison. */
-	uint64_t lob = 0, hib;
-	if (lo > 0)
-		memcpy(&lob, &lo, sizeof(lob));
-	memcpy(&hib, &hi, sizeof(hib));
-	const uint64_t span = hib - lob;
-	double b[NL];
-	int nb = 0;
-	for (int j = 0; j < m; j++) {
-		uint64_t eb;
-		memcpy(&eb, x + j, sizeof(eb));
-		b[nb] = x[j];
-		nb += eb - lob < span;
+	if (r == in - 1 && hi < INFINITY) {
+		/* the largest value < hi */
+		fk_v4d mx = -inf;
+		for (int j = 0; j < m4; j += 4) {
+			fk_v4d v = fk_load(x + j);
+			v = fk_select(v < vhi, v, -inf);
+			mx = fk_select(v > mx, v, mx);
+		}
+		return fmax(fmax(mx[0], mx[1]), fmax(mx[2], mx[3]));
 	}
-	return quickselect(b, nb, k - below);
+	return quickselect(x, m, k);
 }
 
 /* A lane mask as 0.0 / 1.0. */
