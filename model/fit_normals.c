@@ -852,7 +852,11 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
 			double x = 0.6931471805599453 * (sh > 0 ? sh - 1.0 : sh);
 			fk_v4d e2 = fk_exp_neg4((fk_v4d){ x, x, x, x });
 			double t = job->grid_t[sh > 0 ? kb + 1 : kb] * e2[0];
-			eval_t(n4, v, t, SS, SA, AA, e, &sol);
+			/* chi^2 and (k_d, q) there: the three sums of the grid (the
+			 * t-derivative of eval_t() is not needed). */
+			struct fk_sums sv = { 0 };
+			grid_pass(n4, v, e, 1, t, 1, &sv.AE, &sv.EE, &sv.SE);
+			fk_nnls2(SS, SA, AA, &sv, &sol);
 			if (sol.chi2 < best.chi2) {
 				best = sol;
 				out->t = t;
