@@ -788,14 +788,13 @@ FK_INLINE void grid_pass(int n4, const struct scratch *v, double *restrict e, in
  * point of the planar fit's grid in t (docs/fit.md), moved to the vertex
  * of the parabola in log t through it and its neighbours where that lowers
  * chi^2. Levenberg–Marquardt refines sigma with the normal, so the
- * planar fit's root search would be spent twice. out->chi2_diffuse is
- * that of v's weights; v->ek is scratch here. */
-FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
+ * planar fit's root search would be spent twice. d: fk_diffuse_sums() of
+ * v's weights (out->chi2_diffuse is theirs); v->ek is scratch here. */
+FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v, const double d[3],
 			    struct planar_result *out)
 {
 	const int n4 = (job->L.n + 3) & ~3, ng = job->n_grid;
-	double *restrict e = v->ek, d[3];
-	fk_diffuse_sums(n4, v->A, v->w, v->S, d);
+	double *restrict e = v->ek;
 	const double SS = d[0], SA = d[1], AA = d[2];
 	double chi[MAX_GRID + 3] AL32, sAE[MAX_GRID + 3] AL32, sEE[MAX_GRID + 3] AL32;
 	double sSE[MAX_GRID + 3] AL32;
@@ -886,12 +885,28 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	if (nv_of(n0, px->v) <= NV_MIN)
 		return -1;
 	normal_bases(n4, s, &w->fx, px->v, n0, b);
-	*chi2_diff = fmin(*chi2_diff, diffuse_chi2(n4, b, w->wall, w->S));
-	/* The planar search uses only samples lit under that normal. */
-	for (int j = 0; j < n4; j++)
-		w->wlit[j] = b->A[j] > 0 ? w->wall[j] : 0;
+	/* The planar search uses only samples lit under that normal (wlit).
+	 * The diffuse sums of both weights in one pass, each as
+	 * fk_diffuse_sums() forms them. */
+	fk_v4d aSS = { 0 }, aSA = { 0 }, aAA = { 0 }, lSS = { 0 }, lSA = { 0 }, lAA = { 0 };
+	const fk_v4d zero = { 0 };
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d Aj = fk_load(b->A + j), Sj = fk_load(w->S + j), wa = fk_load(w->wall + j);
+		fk_v4d wl = fk_select(Aj > zero, wa, zero);
+		*(fk_v4d *)__builtin_assume_aligned(w->wlit + j, 32) = wl;
+		fk_v4d waS = wa * Sj, wlS = wl * Sj;
+		aSS += waS * Sj;
+		aSA += waS * Aj;
+		aAA += wa * Aj * Aj;
+		lSS += wlS * Sj;
+		lSA += wlS * Aj;
+		lAA += wl * Aj * Aj;
+	}
+	const double da[3] = { fk_hsum(aSS), fk_hsum(aSA), fk_hsum(aAA) };
+	const double dl[3] = { fk_hsum(lSS), fk_hsum(lSA), fk_hsum(lAA) };
+	*chi2_diff = fmin(*chi2_diff, da[2] > 0 && da[1] > 0 ? da[0] - da[1] * da[1] / da[2] : da[0]);
 	struct scratch view = scratch_view(s, b, w->wlit);
-	planar_start(job, &view, &pr);
+	planar_start(job, &view, dl, &pr);
 
 	memcpy(tf->n0, n0, sizeof(tf->n0));
 	tangent_basis(tf->n0, tf->t1, tf->t2);
