@@ -144,13 +144,13 @@ static inline void tangent_basis(const double n[3], double t1[3], double t2[3])
 	t2[2] = n[0] * t1[1] - n[1] * t1[0];
 }
 
-/* The k-th smallest of x[0..m) (x is overwritten): quickselect around
+/* The k-th smallest of x[0..m) (x is overwritten; m <= NL): quickselect around
  * the median of three, each round splitting the values below and above
  * the pivot into two other buffers without a branch (the data decide each
  * comparison, so a branch would be mispredicted half the time; in place,
  * each store would wait for the previous one). The pivot's own copies are
  * only counted, so every round shrinks the range. */
-FK_INLINE double select_kth(double *x, int m, int k)
+FK_INLINE double quickselect(double *x, int m, int k)
 {
 	double b1[NL], b2[NL];
 	double *buf[3] = { x, b1, b2 };
@@ -182,6 +182,88 @@ FK_INLINE double select_kth(double *x, int m, int k)
 	return m == 1 ? v[0] : k == 0 ? fmin(v[0], v[1]) : fmax(v[0], v[1]);
 }
 
+/* Counts of the values of x[0..m4) below each of the pivots p[0..8),
+ * four lanes; then the bracket of rank k: *lo, the largest pivot with at
+ * most k values below it (*below of them), and *hi, the smallest with more
+ * (*below_hi): the counts grow with the pivot, so rank k lies in
+ * [*lo, *hi). Pivots need not be values of x. */
+FK_INLINE void count_bracket(const double *x, int m4, int k, const double p[8], double *lo,
+			     int *below, double *hi, int *below_hi)
+{
+	fk_v4i c[8] = { { 0 } };
+	for (int j = 0; j < m4; j += 4) {
+		fk_v4d v = fk_load(x + j);
+		for (int i = 0; i < 8; i++)
+			c[i] -= v < p[i];
+	}
+	for (int i = 0; i < 8; i++) {
+		int ci = (int)(c[i][0] + c[i][1] + c[i][2] + c[i][3]);
+		int up = (ci <= k) & (p[i] >= *lo), dn = (ci > k) & (p[i] < *hi);
+		*lo = up ? p[i] : *lo;
+		*below = up ? ci : *below;
+		*hi = dn ? p[i] : *hi;
+		*below_hi = dn ? ci : *below_hi;
+	}
+}
+
+/* The k-th smallest of x[0..m) (values >= 0, not NaN; m <= NL; x 32-byte
+ * aligned, overwritten, with room for 3 more values): the same value as
+ * quickselect() (the k-th order statistic is unique), without its
+ * data-dependent branches. Counting passes (count_bracket) narrow the
+ * bracket [lo, hi) of rank k: first with eight of the values as pivots
+ * (about m / 9 values stay inside), then with eight evenly spaced inside
+ * the bracket, until rank k is the smallest or the largest value inside;
+ * one 4-lane pass then finds it (a minimum or a maximum). Ties the
+ * brackets cannot split go to quickselect(). */
+FK_INLINE double select_kth(double *x, int m, int k)
+{
+	if (m < 32)
+		return quickselect(x, m, k);
+	const int m4 = (m + 3) & ~3;
+	double p[8];
+	for (int i = 0; i < 8; i++)
+		p[i] = x[(2 * i + 1) * m / 16];
+	for (int j = m; j < m4; j++)
+		x[j] = INFINITY;               /* below no pivot */
+	double lo = -INFINITY, hi = INFINITY;
+	int below = 0, below_hi = m;
+	count_bracket(x, m4, k, p, &lo, &below, &hi, &below_hi);
+	for (int level = 0; level < 3; level++) {
+		const int r = k - below, in = below_hi - below;
+		if (r == 0 || r == in - 1)
+			break;
+		if (!(lo > -INFINITY && hi < INFINITY))
+			return quickselect(x, m, k);
+		for (int i = 0; i < 8; i++)
+			p[i] = lo + (hi - lo) * ((i + 1) / 9.0);
+		count_bracket(x, m4, k, p, &lo, &below, &hi, &below_hi);
+	}
+	const int r = k - below, in = below_hi - below;
+	const fk_v4d vlo = { lo, lo, lo, lo }, vhi = { hi, hi, hi, hi };
+	const fk_v4d inf = { INFINITY, INFINITY, INFINITY, INFINITY };
+	if (r == 0) {
+		/* the smallest value >= lo */
+		fk_v4d mn = inf;
+		for (int j = 0; j < m4; j += 4) {
+			fk_v4d v = fk_load(x + j);
+			v = fk_select(v >= vlo, v, inf);
+			mn = fk_select(v < mn, v, mn);
+		}
+		return fmin(fmin(mn[0], mn[1]), fmin(mn[2], mn[3]));
+	}
+	if (r == in - 1 && hi < INFINITY) {
+		/* the largest value < hi */
+		fk_v4d mx = -inf;
+		for (int j = 0; j < m4; j += 4) {
+			fk_v4d v = fk_load(x + j);
+			v = fk_select(v < vhi, v, -inf);
+			mx = fk_select(v > mx, v, mx);
+		}
+		return fmax(fmax(mx[0], mx[1]), fmax(mx[2], mx[3]));
+	}
+	return quickselect(x, m, k);
+}
+
 /* A lane mask as 0.0 / 1.0. */
 FK_INLINE fk_v4d mask01(__typeof__((fk_v4d){ 0 } < (fk_v4d){ 0 }) m)
 {
@@ -196,7 +278,7 @@ FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, dou
 {
 	const int n4 = (n + 3) & ~3;
 	const fk_v4d zero = { 0 };
-	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL];
+	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL] AL32;
 	double b[3] = { 0, 0, 1 };
 	fk_v4d cnt = { 0 };
 
@@ -231,17 +313,21 @@ FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, dou
 			return -1;
 		/* Leave out the samples far above the Lambertian prediction
 		 * (specular) and the ones the current normal says are unlit. */
-		int q = 0;
+		/* |res| of the samples in the fit, +inf for the others: the
+		 * (q/2)-th smallest of all n4 is that of the q in the fit. */
+		const fk_v4i nosign = { INT64_MAX, INT64_MAX, INT64_MAX, INT64_MAX };
+		fk_v4d kept = { 0 };
 		for (int j = 0; j < n4; j += 4) {
 			fk_v4d pred = b[0] * fk_load(s->lx + j) + b[1] * fk_load(s->ly + j) +
 				      b[2] * fk_load(s->lz + j);
-			*(fk_v4d *)__builtin_assume_aligned(res + j, 32) = fk_load(y + j) - pred;
+			fk_v4d rj = fk_load(y + j) - pred, k4 = fk_load(keep + j);
+			*(fk_v4d *)__builtin_assume_aligned(res + j, 32) = rj;
+			*(fk_v4d *)__builtin_assume_aligned(absres + j, 32) =
+				fk_select(k4 > zero, (fk_v4d)((fk_v4i)rj & nosign), zero + INFINITY);
+			kept += k4;
 		}
-		for (int j = 0; j < n; j++) {
-			absres[q] = fabs(res[j]);
-			q += keep[j] != 0;
-		}
-		double mad = select_kth(absres, q, q / 2);
+		const int q = (int)fk_hsum(kept);
+		double mad = select_kth(absres, n4, q / 2);
 		double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
 		const double rmax = 3.0 * mad + 1e-6 * bl, pmin = 0.02 * bl;
 		fk_v4d dropped = { 0 };
@@ -373,13 +459,12 @@ FK_INLINE double usable_max(int n4, const double *w, const double *v)
 }
 
 /* Largest k_s the data can support at sigma (KS_PEAK_RATIO) for the bases
- * b, with smax the brightest usable sample; INFINITY when no usable sample
- * has a specular basis. */
-FK_INLINE double ks_cap(int n4, const struct nbases *b, const double *w, double smax,
-			double sigma)
+ * b, with smax the brightest usable sample and c = facet_c_norm(sigma);
+ * INFINITY when no usable sample has a specular basis. */
+FK_INLINE double ks_cap(int n4, const struct nbases *b, const double *w, double smax, double c)
 {
 	double bmax = usable_max(n4, w, b->B);
-	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * facet_c_norm(sigma)) : INFINITY;
+	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * c) : INFINITY;
 }
 
 static inline void normal_from_tilt(const double n0[3], const double t1[3], const double t2[3],
@@ -407,12 +492,13 @@ struct tilt {
  * so dI/dn = k_d cam E l + q B e (d ln B/dn - t da/dn) on lit samples, and
  * dn/dp = (t1 - n (n.t1)) / |n0 + p t1 + q t2|. The branch switches of G
  * and of n.l are not differentiable; the active branch is used. b->e
- * must hold exp(-a t) at x (chi2_at() left it there). */
+ * must hold exp(-a t) at x (chi2_at() left it there); c is
+ * facet_c_norm(x[2]). */
 FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 			const struct nbases *b, const double v[3], const struct tilt *tf,
-			const double x[5], double J[5][NL])
+			const double x[5], double c, double J[5][NL])
 {
-	const double c = facet_c_norm(x[2]), dc = facet_c_norm_deriv(x[2]);
+	const double dc = facet_c_norm_deriv(x[2]);
 	const double t = 1.0 / (x[2] * x[2]), k2 = c * 2.0 / (x[2] * x[2] * x[2]);
 	const double kd = x[0], ks = x[1], q = x[1] * c;
 	const double nv = b->nv, inv_nv = 1.0 / nv;
@@ -548,6 +634,7 @@ FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], doubl
 /* State of the joint fit from one start. */
 struct lm_state {
 	double x[5], chi2, cap;      /* cap: ks_cap() at x */
+	double c;                    /* facet_c_norm(x[2]) */
 	struct nbases *cur, *trial;  /* bases of x's normal; scratch for a step */
 	double *pred, *pred_trial;
 	double M[SPD_MAX][SPD_MAX], g[5];   /* at x */
@@ -585,7 +672,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 	const struct facet_fit_setup *set = job->setup;
 	double lambda = 1e-3;
 
-	jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
+	jacobian(n4, s, f, st->cur, px->v, tf, st->x, st->c, J);
 	normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
 		int accepted = 0, held[5];
@@ -620,12 +707,13 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 			xn[0] = fmax(xn[0], 0.0);
 			xn[2] = fmin(fmax(xn[2], set->sigma_min), set->sigma_max);
 			normal_from_tilt(tf->n0, tf->t1, tf->t2, xn[3], xn[4], nn);
-			double cap = INFINITY;
+			double cap = INFINITY, cn = 0;
 			if (nv_of(nn, px->v) > NV_MIN) {
+				cn = facet_c_norm(xn[2]);
 				normal_bases(n4, s, f, px->v, nn, st->trial);
-				cap = ks_cap(n4, st->trial, w, f->smax, xn[2]);
+				cap = ks_cap(n4, st->trial, w, f->smax, cn);
 				xn[1] = fmin(fmax(xn[1], 0.0), cap);
-				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * facet_c_norm(xn[2]),
+				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * cn,
 					     1.0 / (xn[2] * xn[2]), st->pred_trial);
 			}
 			if (c2 <= st->chi2) {
@@ -634,6 +722,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 				accepted = st->chi2 - c2 > 1e-12 * st->chi2 ? 1 : -1;
 				memcpy(st->x, xn, sizeof(st->x));
 				st->cap = cap;
+				st->c = cn;
 				st->cur = st->trial;
 				st->trial = tb;
 				st->pred = st->pred_trial;
@@ -646,7 +735,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 		}
 		if (!accepted)
 			return;
-		jacobian(n4, s, f, st->cur, px->v, tf, st->x, J);
+		jacobian(n4, s, f, st->cur, px->v, tf, st->x, st->c, J);
 		normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
 		if (accepted < 0)
 			return;
@@ -664,40 +753,91 @@ struct nwork {
 	struct nbases bases[3];
 };
 
+/* kn consecutive points of the planar start's grid in one pass over the
+ * samples: the first at t (its own exponentials when own, else the square
+ * of e), each further one the square of the one before (exp(-a 2t) =
+ * exp(-a t)^2 on the doubling grid); each point's chi^2 sums in its own
+ * accumulators, so they are those of one pass per point, to the bit. e
+ * keeps the pass's last point. kn is a constant at every call (the
+ * accumulators stay in registers). */
+FK_INLINE void grid_pass(int n4, const struct scratch *v, double *restrict e, int own, double t,
+			 const int kn, double *sAE, double *sEE, double *sSE)
+{
+	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
+	const double *restrict B = v->B, *restrict a = v->a;
+	fk_v4d vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d Aj = fk_load(A + j), Bj = fk_load(B + j), wj = fk_load(w + j);
+		fk_v4d Sj = fk_load(S + j), ej = fk_load(e + j);
+		ej = own ? fk_exp_neg4(-fk_load(a + j) * t) : ej * ej;
+		fk_chi_add(&vAE[0], &vEE[0], &vSE[0], Aj, Bj, wj, Sj, ej);
+		for (int i = 1; i < kn; i++) {
+			ej = ej * ej;
+			fk_chi_add(&vAE[i], &vEE[i], &vSE[i], Aj, Bj, wj, Sj, ej);
+		}
+		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej;
+	}
+	for (int i = 0; i < kn; i++) {
+		sAE[i] = fk_hsum(vAE[i]);
+		sEE[i] = fk_hsum(vEE[i]);
+		sSE[i] = fk_hsum(vSE[i]);
+	}
+}
+
 /* The start of the joint fit at a fixed normal: (k_d, q, t) at the best
  * point of the planar fit's grid in t (docs/fit.md), moved to the vertex
  * of the parabola in log t through it and its neighbours where that lowers
  * chi^2. Levenberg–Marquardt refines sigma with the normal, so the
- * planar fit's root search would be spent twice. out->chi2_diffuse is
- * that of v's weights; v->ek is scratch here. */
-FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
+ * planar fit's root search would be spent twice. d: fk_diffuse_sums() of
+ * v's weights (out->chi2_diffuse is theirs); v->ek is scratch here. */
+FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v, const double d[3],
 			    struct planar_result *out)
 {
 	const int n4 = (job->L.n + 3) & ~3, ng = job->n_grid;
-	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
-	double *restrict e = v->ek, d[3];
-	fk_diffuse_sums(n4, A, w, S, d);
+	double *restrict e = v->ek;
 	const double SS = d[0], SA = d[1], AA = d[2];
-	double chi[MAX_GRID];
-	struct fk_solution sol, best = { 0 };
+	double chi[MAX_GRID + 3] AL32, sAE[MAX_GRID + 3] AL32, sEE[MAX_GRID + 3] AL32;
+	double sSE[MAX_GRID + 3] AL32;
+	struct fk_solution sol, best;
 	int kb = 0;
-	for (int k = 0; k < ng; k++) {
-		struct fk_sums sums;
-		/* exp(-a t_k) = exp(-a t_{k-1})^2 on the doubling grid. */
-		if (k == 0 || job->grid_t[k] != 2.0 * job->grid_t[k - 1])
-			fk_exp_all(n4, v->a, job->grid_t[k], e);
-		else
-			for (int j = 0; j < n4; j += 4) {
-				fk_v4d ej = fk_load(e + j);
-				*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej * ej;
-			}
-		fk_accumulate_chi(n4, A, v->B, w, S, e, &sums);
-		fk_nnls2(SS, SA, AA, &sums, &sol);
-		chi[k] = sol.chi2;
-		if (k == 0 || sol.chi2 < best.chi2) {
-			best = sol;
-			kb = k;
+	/* The grid's chi^2 sums in passes of up to four points (grid_pass),
+	 * each pass starting at a point with its own exponentials or after
+	 * four squarings; then the chi^2, four points at once
+	 * (fk_nnls2_chi2_4 is fk_nnls2's chi^2 lane by lane). */
+	for (int k0 = 0; k0 < ng;) {
+		const int own = k0 == 0 || job->grid_t[k0] != 2.0 * job->grid_t[k0 - 1];
+		int kn = 1;
+		while (kn < 4 && k0 + kn < ng && job->grid_t[k0 + kn] == 2.0 * job->grid_t[k0 + kn - 1])
+			kn++;
+		const double t = job->grid_t[k0];
+		switch (kn) {
+		case 4:
+			grid_pass(n4, v, e, own, t, 4, sAE + k0, sEE + k0, sSE + k0);
+			break;
+		case 3:
+			grid_pass(n4, v, e, own, t, 3, sAE + k0, sEE + k0, sSE + k0);
+			break;
+		case 2:
+			grid_pass(n4, v, e, own, t, 2, sAE + k0, sEE + k0, sSE + k0);
+			break;
+		default:
+			grid_pass(n4, v, e, own, t, 1, sAE + k0, sEE + k0, sSE + k0);
+			break;
 		}
+		k0 += kn;
+	}
+	for (int k = ng; k < ((ng + 3) & ~3); k++)
+		sAE[k] = sEE[k] = sSE[k] = 0;
+	for (int k0 = 0; k0 < ng; k0 += 4)
+		*(fk_v4d *)__builtin_assume_aligned(chi + k0, 32) =
+			fk_nnls2_chi2_4(SS, SA, AA, fk_load(sAE + k0), fk_load(sEE + k0),
+					fk_load(sSE + k0));
+	for (int k = 1; k < ng; k++)
+		if (chi[k] < chi[kb])
+			kb = k;
+	{
+		struct fk_sums sums = { .AE = sAE[kb], .EE = sEE[kb], .SE = sSE[kb] };
+		fk_nnls2(SS, SA, AA, &sums, &best);
 	}
 	out->t = job->grid_t[kb];
 	if (kb > 0 && kb < ng - 1 && job->grid_t[kb + 1] == 2.0 * job->grid_t[kb] &&
@@ -711,7 +851,11 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v,
 			double x = 0.6931471805599453 * (sh > 0 ? sh - 1.0 : sh);
 			fk_v4d e2 = fk_exp_neg4((fk_v4d){ x, x, x, x });
 			double t = job->grid_t[sh > 0 ? kb + 1 : kb] * e2[0];
-			eval_t(n4, v, t, SS, SA, AA, e, &sol);
+			/* chi^2 and (k_d, q) there: the three sums of the grid (the
+			 * t-derivative of eval_t() is not needed). */
+			struct fk_sums sv = { 0 };
+			grid_pass(n4, v, e, 1, t, 1, &sv.AE, &sv.EE, &sv.SE);
+			fk_nnls2(SS, SA, AA, &sv, &sol);
 			if (sol.chi2 < best.chi2) {
 				best = sol;
 				out->t = t;
@@ -741,12 +885,28 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	if (nv_of(n0, px->v) <= NV_MIN)
 		return -1;
 	normal_bases(n4, s, &w->fx, px->v, n0, b);
-	*chi2_diff = fmin(*chi2_diff, diffuse_chi2(n4, b, w->wall, w->S));
-	/* The planar search uses only samples lit under that normal. */
-	for (int j = 0; j < n4; j++)
-		w->wlit[j] = b->A[j] > 0 ? w->wall[j] : 0;
+	/* The planar search uses only samples lit under that normal (wlit).
+	 * The diffuse sums of both weights in one pass, each as
+	 * fk_diffuse_sums() forms them. */
+	fk_v4d aSS = { 0 }, aSA = { 0 }, aAA = { 0 }, lSS = { 0 }, lSA = { 0 }, lAA = { 0 };
+	const fk_v4d zero = { 0 };
+	for (int j = 0; j < n4; j += 4) {
+		fk_v4d Aj = fk_load(b->A + j), Sj = fk_load(w->S + j), wa = fk_load(w->wall + j);
+		fk_v4d wl = fk_select(Aj > zero, wa, zero);
+		*(fk_v4d *)__builtin_assume_aligned(w->wlit + j, 32) = wl;
+		fk_v4d waS = wa * Sj, wlS = wl * Sj;
+		aSS += waS * Sj;
+		aSA += waS * Aj;
+		aAA += wa * Aj * Aj;
+		lSS += wlS * Sj;
+		lSA += wlS * Aj;
+		lAA += wl * Aj * Aj;
+	}
+	const double da[3] = { fk_hsum(aSS), fk_hsum(aSA), fk_hsum(aAA) };
+	const double dl[3] = { fk_hsum(lSS), fk_hsum(lSA), fk_hsum(lAA) };
+	*chi2_diff = fmin(*chi2_diff, da[2] > 0 && da[1] > 0 ? da[0] - da[1] * da[1] / da[2] : da[0]);
 	struct scratch view = scratch_view(s, b, w->wlit);
-	planar_start(job, &view, &pr);
+	planar_start(job, &view, dl, &pr);
 
 	memcpy(tf->n0, n0, sizeof(tf->n0));
 	tangent_basis(tf->n0, tf->t1, tf->t2);
@@ -756,10 +916,11 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	st->pred_trial = w->pred[slot1];
 	st->x[0] = pr.kd;
 	st->x[2] = 1.0 / sqrt(pr.t);
-	st->cap = ks_cap(n4, b, w->wall, w->fx.smax, st->x[2]);
-	st->x[1] = fmin(pr.q / facet_c_norm(st->x[2]), st->cap);
+	st->c = facet_c_norm(st->x[2]);
+	st->cap = ks_cap(n4, b, w->wall, w->fx.smax, st->c);
+	st->x[1] = fmin(pr.q / st->c, st->cap);
 	st->x[3] = st->x[4] = 0;
-	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * facet_c_norm(st->x[2]),
+	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * st->c,
 			   1.0 / (st->x[2] * st->x[2]), st->pred);
 	return 0;
 }
@@ -860,7 +1021,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	struct scratch view = scratch_view(s, ls.cur, w.wall);
 	chi2_diff = fmin(chi2_diff, diffuse_chi2(n4, ls.cur, w.wall, w.S));
 	double t = 1.0 / (x[2] * x[2]);
-	double q = x[1] * facet_c_norm(x[2]);
+	double q = x[1] * ls.c;
 	const int use[5] = { x[0] > 0, 1, 1, 1, 1 };
 	const int p = 4 + use[0];
 	struct pixel_verdict v;
