@@ -460,13 +460,10 @@ static int maps_alloc(struct facet_fit_maps *m, size_t n, bool normals)
 
 	if (!b)
 		return -ENOMEM;
+	float **plane[] = { &m->sigma, &m->sigma_err, &m->kd, &m->ks, &m->residual, &m->chi2_red };
 	m->block = b;
-	m->sigma = b;
-	m->sigma_err = b + pf;
-	m->kd = b + 2 * pf;
-	m->ks = b + 3 * pf;
-	m->residual = b + 4 * pf;
-	m->chi2_red = b + 5 * pf;
+	for (size_t i = 0; i < sizeof(plane) / sizeof(plane[0]); i++)
+		*plane[i] = b + i * pf;
 	m->normal = normals ? b + 6 * pf : NULL;
 	m->status = (uint8_t *)(b + planes * pf);
 	return 0;

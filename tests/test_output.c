@@ -112,19 +112,33 @@ static double sorted_percentile(const float *sorted, size_t n, double q)
 	return f <= 0 || k + 1 >= n ? v : v + f * ((double)sorted[k + 1] - v);
 }
 
+/* The three percentiles of v[0..n) equal those of a sorted copy, exactly. */
+static void assert_percentiles_sorted(const float *v, size_t n)
+{
+	float *sorted = malloc(n * sizeof(float));
+	struct facet_stat s;
+
+	assert_non_null(sorted);
+	memcpy(sorted, v, n * sizeof(float));
+	qsort(sorted, n, sizeof(float), cmpf);
+	facet_stat_compute(v, n, &s);
+	assert_true(s.median == sorted_percentile(sorted, n, 0.5));
+	assert_true(s.p05 == sorted_percentile(sorted, n, 0.05));
+	assert_true(s.p95 == sorted_percentile(sorted, n, 0.95));
+	free(sorted);
+}
+
 /* Maps whose values crowd into one histogram bin at every level (a
  * geometric spread over 2^-120..2, a narrow bulk with outliers at 1e30,
- * ties and -0/+0): the percentiles still equal those of a sorted copy. */
+ * ties and -0/+0). */
 static void test_stats_crowded(void **state)
 {
 	(void)state;
 	const size_t n = 100003;
-	float *v = malloc(n * sizeof(float)), *sorted = malloc(n * sizeof(float));
+	float *v = malloc(n * sizeof(float));
 	uint32_t rng = 3;
-	struct facet_stat s;
 
 	assert_non_null(v);
-	assert_non_null(sorted);
 	for (int shape = 0; shape < 2; shape++) {
 		for (size_t i = 0; i < n; i++) {
 			rng = rng * 1664525u + 1013904223u;
@@ -134,40 +148,26 @@ static void test_stats_crowded(void **state)
 				v[i] = (i % 2 ? 1e30f : -1e30f);
 			else
 				v[i] = i % 13 == 0 ? (i % 2 ? 0.0f : -0.0f) : 5.0f + (float)(rng >> 8) * 1e-12f;
-			sorted[i] = v[i];
 		}
-		qsort(sorted, n, sizeof(float), cmpf);
-		facet_stat_compute(v, n, &s);
-		assert_true(s.median == sorted_percentile(sorted, n, 0.5));
-		assert_true(s.p05 == sorted_percentile(sorted, n, 0.05));
-		assert_true(s.p95 == sorted_percentile(sorted, n, 0.95));
+		assert_percentiles_sorted(v, n);
 	}
 	free(v);
-	free(sorted);
 }
 
 /* Every size from 1 to 300 (tiny sets where p05 or p95 share the median's
- * position, interpolated positions, heavy ties): the three percentiles,
- * found by one median selection and two searches on either side of it,
- * equal those of a sorted copy exactly. */
+ * position, interpolated positions, heavy ties). */
 static void test_stats_every_size(void **state)
 {
 	(void)state;
-	float v[300], sorted[300];
+	float v[300];
 	uint32_t rng = 11;
-	struct facet_stat s;
 
 	for (size_t n = 1; n <= 300; n++) {
 		for (size_t i = 0; i < n; i++) {
 			rng = rng * 1664525u + 1013904223u;
 			v[i] = (float)(rng >> 20) * (n % 3 == 0 ? 1.0f : 0.001f);   /* ties when n % 3 */
-			sorted[i] = v[i];
 		}
-		qsort(sorted, n, sizeof(float), cmpf);
-		facet_stat_compute(v, n, &s);
-		assert_true(s.median == sorted_percentile(sorted, n, 0.5));
-		assert_true(s.p05 == sorted_percentile(sorted, n, 0.05));
-		assert_true(s.p95 == sorted_percentile(sorted, n, 0.95));
+		assert_percentiles_sorted(v, n);
 	}
 }
 
