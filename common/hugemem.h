@@ -8,11 +8,12 @@
 #include <stddef.h>
 
 /* 2 MiB-aligned, with the whole 2 MiB pages inside the buffer asked for as
- * huge pages, and the last, partial one when it is at least 3/8 full (an
- * eighth in a buffer under 2 MiB: 256 KiB of 4 KiB faults cost more
- * than one huge page), so the resident size stays within 1.25 MiB of the
- * bytes written (1.75 MiB under 2 MiB); malloc() when there is no such
- * page. Free with free(). */
+ * huge pages, and the last, partial one when it is at least 3/4 full (the
+ * resident size stays within 512 KiB of the bytes written); malloc() when
+ * there is no such page. Free with free(). Small buffers are better
+ * joined into one block than rounded up: a 2 MiB page costs one fault
+ * where 512 4 KiB pages cost 512 (11-14 us each on this project's VM,
+ * ~0.14 ms for the huge page). */
 void *facet_alloc_huge(size_t bytes);
 
 /* The allocator's policy in a process that fits frame sets (facet,

@@ -45,7 +45,8 @@ struct facet_merger {
 	double maxdn, saturation;
 	int fpe, n_exp, bit_depth;
 	float *dark[FACET_MAX_EXPOSURES];       /* mean dark DN, NULL = black_level */
-	float *dark_block;                      /* where the dark[e] lie (plane_floats apart) */
+	float *dark_plane[FACET_MAX_EXPOSURES]; /* where dark[e] goes when exposure e has darks */
+	float *acc_block;                       /* where the darks, esum and esat lie */
 	size_t n_dark[FACET_MAX_EXPOSURES];
 	bool lit;                               /* a lit frame came: darks are closed */
 	int cur;                                /* light in progress, -1 none */
@@ -56,7 +57,6 @@ struct facet_merger {
 	 * progress fills one while the one before is finished from the other. */
 	float *esum[2][FACET_MAX_EXPOSURES];
 	uint8_t *esat[2][FACET_MAX_EXPOSURES];
-	void *slot_block[2];                    /* where a slot's esum and esat lie */
 	int slot;                               /* the light in progress's */
 	bool defer;                             /* a complete light: pending, not finished */
 	int pending, pending_slot;              /* light to finish (-1 none) and its slot */
@@ -123,39 +123,36 @@ static size_t plane_floats(size_t n)
 	return (n + 15) / 16 * 16;
 }
 
-/* A slot's sums and saturation flags for every exposure in one block on
- * huge pages (common/hugemem.h): the 768 KB of a 320x240 frame's two
- * exposures in one page fault instead of 188. */
-static int slots_alloc(struct facet_merger *m, int slot)
+/* The per-pixel accumulators in one block (common/hugemem.h): the dark
+ * means of every exposure, then both slots' sums and saturation flags;
+ * 2.1 MB at 320x240 with two exposures, a huge page instead of 530 page
+ * faults. The second slot, used only while a frame set is decoded in
+ * parallel, is never touched otherwise (and then costs no memory unless
+ * it shares a huge page). */
+static int accumulators_alloc(struct facet_merger *m)
 {
-	size_t n = m->n ? m->n : 1, pf = plane_floats(n);
-	const size_t ne = (size_t)m->n_exp;
-	char *b;
+	const size_t pf = plane_floats(m->n ? m->n : 1), ne = (size_t)m->n_exp;
+	float *f = facet_alloc_huge(ne * pf * (3 * sizeof(float) + 2));
+	uint8_t *b = (uint8_t *)(f + 3 * ne * pf);
 
-	if (m->slot_block[slot])
-		return 0;
-	b = facet_alloc_huge(ne * pf * (sizeof(float) + 1));
-	if (!b)
+	if (!f)
 		return -ENOMEM;
-	m->slot_block[slot] = b;
+	m->acc_block = f;
 	for (size_t e = 0; e < ne; e++) {
-		m->esum[slot][e] = (float *)b + e * pf;
-		m->esat[slot][e] = (uint8_t *)((float *)b + ne * pf) + e * pf;
+		m->dark_plane[e] = f + e * pf;
+		for (int k = 0; k < 2; k++) {
+			m->esum[k][e] = f + ((size_t)(1 + k) * ne + e) * pf;
+			m->esat[k][e] = b + ((size_t)k * ne + e) * pf;
+		}
 	}
 	return 0;
 }
 
-/* The mean dark of exposure e, zeroed, in the block that holds all of
- * them (allocated with the first dark frame: most frame sets have darks
- * at every exposure or at none). */
+/* The mean dark of exposure e, zeroed, when its first dark frame comes. */
 static float *dark_plane(struct facet_merger *m, int e)
 {
-	size_t pf = plane_floats(m->n ? m->n : 1);
-
-	if (!m->dark_block && !(m->dark_block = facet_alloc_huge((size_t)m->n_exp * pf * sizeof(float))))
-		return NULL;
-	m->dark[e] = m->dark_block + (size_t)e * pf;
-	memset(m->dark[e], 0, pf * sizeof(float));
+	m->dark[e] = m->dark_plane[e];
+	memset(m->dark[e], 0, plane_floats(m->n ? m->n : 1) * sizeof(float));
 	return m->dark[e];
 }
 
@@ -164,7 +161,7 @@ static int merger_alloc(struct facet_merger *m)
 	size_t n = m->n ? m->n : 1, total = (size_t)m->cfg->n_lights * n;
 	struct facet_signals *s = m->s;
 
-	if (slots_alloc(m, 0) < 0)
+	if (accumulators_alloc(m) < 0)
 		return -ENOMEM;
 	m->done = calloc((size_t)m->cfg->n_lights, 1);
 	/* The signals, written once, front to back, a light at a time, on huge
@@ -230,9 +227,7 @@ void facet_merger_free(struct facet_merger *m)
 {
 	if (!m)
 		return;
-	free(m->dark_block);
-	free(m->slot_block[0]);
-	free(m->slot_block[1]);
+	free(m->acc_block);
 	free(m->done);
 	facet_signals_free(m->s);     /* with pix, unless finish handed them over */
 	free(m);
@@ -468,8 +463,8 @@ static int route(struct facet_merger *m, int light, int e, struct facet_err *err
 		if (m->lit)
 			return facet_err_set(err, -EINVAL, "%s: dark frame at %g us after the lit frames",
 					     m->name, m->cfg->camera.exposures_us[e]);
-		if (!m->dark[e] && !dark_plane(m, e))
-			return facet_err_set(err, -ENOMEM, "out of memory for dark frames");
+		if (!m->dark[e])
+			dark_plane(m, e);
 		return 1;
 	}
 	if (!m->lit)
@@ -751,7 +746,7 @@ int facet_merger_add_frameset(struct facet_merger *m, const struct facet_framese
 		return r;
 	p.items = items;
 	/* Lights finished beside the adds: a second slot of accumulators. */
-	if (pool_threads(p.n_items) > 1 && m->cur < 0 && slots_alloc(m, m->slot ^ 1) == 0)
+	if (pool_threads(p.n_items) > 1 && m->cur < 0)
 		m->defer = true;
 	pthread_mutex_init(&p.lock, NULL);
 	pthread_cond_init(&p.cv, NULL);

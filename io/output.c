@@ -214,7 +214,7 @@ static size_t keep_finite(const float *v, size_t n, float *a)
 
 void facet_stat_compute(const float *v, size_t n, struct facet_stat *out)
 {
-	float *a = facet_alloc_huge((n ? n : 1) * sizeof(float));
+	float *a = malloc((n ? n : 1) * sizeof(float));
 
 	out->mean = out->median = out->std = out->p05 = out->p95 = NAN;
 	if (!a)
@@ -466,7 +466,7 @@ static size_t gather(const struct facet_fit_maps *m, enum quantity q, float *buf
 int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_stats *out)
 {
 	size_t npix = stored(m);
-	float *buf = facet_alloc_huge((npix ? npix : 1) * sizeof(float));
+	float *buf = malloc((npix ? npix : 1) * sizeof(float));
 	struct facet_stat *dst[Q_COUNT] = { &out->sigma_deg, &out->beta_rms_deg, &out->sdq,
 					    &out->ks, &out->kd, &out->residual_rel };
 
