@@ -45,8 +45,7 @@ struct facet_merger {
 	double maxdn, saturation;
 	int fpe, n_exp, bit_depth;
 	float *dark[FACET_MAX_EXPOSURES];       /* mean dark DN, NULL = black_level */
-	float *dark_plane[FACET_MAX_EXPOSURES]; /* where dark[e] goes when exposure e has darks */
-	float *acc_block;                       /* where the darks, esum and esat lie */
+	float *acc_block;                       /* the darks (plane e for exposure e), esum, esat */
 	size_t n_dark[FACET_MAX_EXPOSURES];
 	bool lit;                               /* a lit frame came: darks are closed */
 	int cur;                                /* light in progress, -1 none */
@@ -133,13 +132,12 @@ static int accumulators_alloc(struct facet_merger *m)
 {
 	const size_t pf = plane_floats(m->n ? m->n : 1), ne = (size_t)m->n_exp;
 	float *f = facet_alloc_huge(ne * pf * (3 * sizeof(float) + 2));
-	uint8_t *b = (uint8_t *)(f + 3 * ne * pf);
 
 	if (!f)
 		return -ENOMEM;
 	m->acc_block = f;
+	uint8_t *b = (uint8_t *)(f + 3 * ne * pf);
 	for (size_t e = 0; e < ne; e++) {
-		m->dark_plane[e] = f + e * pf;
 		for (int k = 0; k < 2; k++) {
 			m->esum[k][e] = f + ((size_t)(1 + k) * ne + e) * pf;
 			m->esat[k][e] = b + ((size_t)k * ne + e) * pf;
@@ -148,12 +146,14 @@ static int accumulators_alloc(struct facet_merger *m)
 	return 0;
 }
 
-/* The mean dark of exposure e, zeroed, when its first dark frame comes. */
-static float *dark_plane(struct facet_merger *m, int e)
+/* The mean dark of exposure e (plane e of the block), zeroed, when its
+ * first dark frame comes. */
+static void open_dark(struct facet_merger *m, int e)
 {
-	m->dark[e] = m->dark_plane[e];
-	memset(m->dark[e], 0, plane_floats(m->n ? m->n : 1) * sizeof(float));
-	return m->dark[e];
+	size_t pf = plane_floats(m->n ? m->n : 1);
+
+	m->dark[e] = m->acc_block + (size_t)e * pf;
+	memset(m->dark[e], 0, pf * sizeof(float));
 }
 
 static int merger_alloc(struct facet_merger *m)
@@ -464,7 +464,7 @@ static int route(struct facet_merger *m, int light, int e, struct facet_err *err
 			return facet_err_set(err, -EINVAL, "%s: dark frame at %g us after the lit frames",
 					     m->name, m->cfg->camera.exposures_us[e]);
 		if (!m->dark[e])
-			dark_plane(m, e);
+			open_dark(m, e);
 		return 1;
 	}
 	if (!m->lit)

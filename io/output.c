@@ -300,11 +300,6 @@ static int write_map(const struct map_ctx *c, const struct map_spec *ms, const f
 	return r;
 }
 
-/* The maps are full-frame files (NaN outside the stored pixels): each is
- * scattered into one frame buffer, allocated once for the largest (three
- * channels with normals) on huge pages (common/hugemem.h: 3.8 MB of a
- * 612x512 normal map faulted in page by page cost 5-8 ms) and reused from
- * map to map. */
 /* Maps of a result: 5, or 6 with the normals. */
 static int map_count(const struct facet_fit_maps *m)
 {
@@ -328,26 +323,14 @@ static int write_map_i(const struct map_ctx *c, const struct facet_fit_maps *m, 
 	return write_map(c, &map_specs[i], data, m->width, m->height, ch, err);
 }
 
-/* All maps on this thread, masked ones through one scatter frame. */
-static int write_maps(const struct map_ctx *c, const struct facet_fit_maps *m, struct facet_err *err)
-{
-	size_t npix = (size_t)m->width * (size_t)m->height;
-	float *frame = NULL;
-	int r = 0;
-
-	if (m->pix && !(frame = facet_alloc_huge(npix * (m->normal ? 3 : 1) * sizeof(float))))
-		return facet_err_set(err, -ENOMEM, "%s: out of memory", c->dir);
-	for (int i = 0; i < map_count(m) && r == 0; i++)
-		r = write_map_i(c, m, i, frame, err);
-	free(frame);
-	return r;
-}
-
-/* Maps of an unmasked result, taken one at a time by the thread that
- * writes the report and by the preview's once the preview is written:
- * the deflate of the maps, the longest part, then runs on both cores
- * whatever the preview costs. (Masked maps go through a full-frame
- * scatter buffer, which only one thread has: the 5 Mpx memory figure.) */
+/* The maps, taken one at a time by the thread that writes the report
+ * and, for an unmasked result, by the preview's once the preview is
+ * written: the deflate of the maps, the longest part, then runs on both
+ * cores whatever the preview costs. Masked maps are full-frame files (NaN
+ * outside the stored pixels) scattered into a frame buffer that only the
+ * report's thread has (the 5 Mpx memory figure): allocated once for the
+ * largest (three channels with normals), on huge pages (3.8 MB of a
+ * 612x512 normal map faulted in page by page cost 5-8 ms). */
 struct map_queue {
 	const struct map_ctx *mc;
 	const struct facet_fit_maps *maps;
@@ -356,12 +339,13 @@ struct map_queue {
 	struct facet_err err[6];
 };
 
-static void write_queued_maps(struct map_queue *q)
+/* frame: the scatter buffer of masked maps, NULL for unmasked ones. */
+static void write_queued_maps(struct map_queue *q, float *frame)
 {
 	int i;
 
 	while ((i = atomic_fetch_add(&q->next, 1)) < map_count(q->maps))
-		q->r[i] = write_map_i(q->mc, q->maps, i, NULL, &q->err[i]);
+		q->r[i] = write_map_i(q->mc, q->maps, i, frame, &q->err[i]);
 }
 
 /* The first failure in the maps' order. */
@@ -488,15 +472,12 @@ int facet_fit_stats_compute(const struct facet_fit_maps *m, struct facet_fit_sta
 	return 0;
 }
 
-static json_t *stats_json(const struct facet_fit_maps *m, const struct facet_fit_stats *given,
-			  struct facet_fit_stats *out)
+static json_t *stats_json(const struct facet_fit_maps *m, struct facet_fit_stats *out)
 {
 	struct facet_fit_stats st;
 	json_t *o;
 
-	if (given)
-		st = *given;
-	else if (facet_fit_stats_compute(m, &st) < 0)
+	if (facet_fit_stats_compute(m, &st) < 0)
 		return NULL;
 	if (out)
 		*out = st;
@@ -630,7 +611,7 @@ static json_t *report_json(const struct facet_config *cfg, const struct facet_fi
 			 "counts", "pixels", (json_int_t)m->n_pixels, "fitted", (json_int_t)m->n_fitted,
 			 "sigma_defined", (json_int_t)m->n_sigma_defined,
 			 "nan_reasons", nan_reasons_json(m),
-			 "stats", stats_json(m, info->stats, info->stats_out),
+			 "stats", stats_json(m, info->stats_out),
 			 "units", "sigma_alpha_deg", "deg", "beta_rms_deg", "deg", "sdq", "1",
 			 "k_d", "DN/s", "k_s", "DN/s", "residual_rel", "1",
 			 "usable_samples_per_light", per_light_json(cfg, m),
@@ -744,7 +725,7 @@ static void *preview_thread(void *arg)
 	if (j->r == 0)
 		facet_file_start_writeback(path);
 	if (j->queue)
-		write_queued_maps(j->queue);
+		write_queued_maps(j->queue, NULL);
 	return NULL;
 }
 
@@ -761,6 +742,8 @@ int facet_output_write(const char *dir, const struct facet_config *cfg,
 	struct map_ctx mc;
 	struct map_queue q = { .mc = &mc, .maps = maps };
 	struct facet_err err_report = { 0 };
+	size_t npix = (size_t)maps->width * (size_t)maps->height;
+	float *frame = NULL;
 	pthread_t tid;
 	bool threaded;
 	int r, r_report;
@@ -771,20 +754,17 @@ int facet_output_write(const char *dir, const struct facet_config *cfg,
 	atomic_init(&q.next, 0);
 	if (!maps->pix)
 		job.queue = &q;
+	else if (!(frame = facet_alloc_huge(npix * (maps->normal ? 3 : 1) * sizeof(float))))
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", dir);
 	threaded = pthread_create(&tid, NULL, preview_thread, &job) == 0;
 	r_report = write_report(dir, cfg, maps, info, &err_report);
-	if (job.queue) {
-		write_queued_maps(&q);
-		r = 0;
-	} else {
-		r = write_maps(&mc, maps, err);
-	}
+	write_queued_maps(&q, frame);
 	if (!threaded)
 		preview_thread(&job);
 	else
 		pthread_join(tid, NULL);
-	if (job.queue)
-		r = queued_maps_result(&q, err);
+	free(frame);
+	r = queued_maps_result(&q, err);
 	if (r < 0)
 		return r;
 	if (job.r < 0) {

@@ -25,11 +25,10 @@ struct facet_report_info {
 	const char *acquisition_json;  /* a JSON object text, inserted as "acquisition" */
 	const char *const *warnings;
 	size_t n_warnings;
-	/* facet_fit_stats_compute() of the maps when the caller has them
-	 * already, else NULL: computed here, on the writing thread while the
-	 * preview is drawn beside it, and copied to stats_out when that is
-	 * set (the pipeline's summary: one computation, off the critical path). */
-	const struct facet_fit_stats *stats;
+	/* Where to copy the statistics of report.json (facet_fit_stats_compute()
+	 * of the maps, computed on the writing thread while the preview is
+	 * drawn beside it), or NULL: the pipeline's summary takes them from
+	 * there (one computation, off the critical path). */
 	struct facet_fit_stats *stats_out;
 };
 

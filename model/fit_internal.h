@@ -81,6 +81,13 @@ struct fit_job {
 };
 
 
+/* chi^2 of the best diffuse-only model (k_s = 0, k_d >= 0) from
+ * fk_diffuse_sums()'s d = (sum w S^2, sum w S A, sum w A^2). */
+FK_INLINE double diffuse_chi2_of(const double d[3])
+{
+	return d[2] > 0 && d[1] > 0 ? d[0] - d[1] * d[1] / d[2] : d[0];
+}
+
 struct pixel_in {
 	double P[3], v[3], cam;
 	double n[3];               /* surface normal used */
@@ -345,8 +352,8 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		SS = d[0];
 		SA = d[1];
 		AA = d[2];
+		out->chi2_diffuse = diffuse_chi2_of(d);
 	}
-	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
 	/* Grid: one exp per sample at t_min, then squaring. Only chi2 is
 	 * needed to rank the grid points; the derivative sums are computed
 	 * afterwards at the best point and the neighbour of the bracket, from

@@ -240,20 +240,6 @@ FK_INLINE void fk_diffuse_sums(int n4, const double *A, const double *w, const d
 	d[2] = fk_hsum(vAA);
 }
 
-/* The sums of fk_accumulate_chi_v, reduced: for a search that needs one
- * point's chi^2 at a time (the normal fit's grid). */
-FK_INLINE void fk_accumulate_chi(int n, const double *restrict A, const double *restrict B,
-				 const double *restrict w, const double *restrict S,
-				 const double *restrict e, struct fk_sums *out)
-{
-	fk_v4d AE, EE, SE;
-	fk_accumulate_chi_v(n, A, B, w, S, e, &AE, &EE, &SE);
-	out->AE = fk_hsum(AE);
-	out->EE = fk_hsum(EE);
-	out->SE = fk_hsum(SE);
-	out->aAE = out->aEE = out->aSE = 0;
-}
-
 /* The horizontal sums of four vectors at once, lane k = fk_hsum(v[k]),
  * with the same additions in the same order as fk_hsum. */
 FK_INLINE fk_v4d fk_hsum4(fk_v4d v0, fk_v4d v1, fk_v4d v2, fk_v4d v3)

@@ -436,7 +436,7 @@ FK_INLINE double diffuse_chi2(int n4, const struct nbases *b, const double *w, c
 {
 	double d[3];
 	fk_diffuse_sums(n4, b->A, w, S, d);
-	return d[2] > 0 && d[1] > 0 ? d[0] - d[1] * d[1] / d[2] : d[0];
+	return diffuse_chi2_of(d);
 }
 
 /* max(m, x) lane by lane. */
@@ -865,7 +865,7 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v, 
 	out->kd = best.kd;
 	out->q = best.q;
 	out->chi2 = best.chi2;
-	out->chi2_diffuse = AA > 0 && SA > 0 ? SS - SA * SA / AA : SS;
+	out->chi2_diffuse = diffuse_chi2_of(d);
 	out->ek_valid = 0;
 	out->at_bound = 0;
 }
@@ -904,7 +904,7 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	}
 	const double da[3] = { fk_hsum(aSS), fk_hsum(aSA), fk_hsum(aAA) };
 	const double dl[3] = { fk_hsum(lSS), fk_hsum(lSA), fk_hsum(lAA) };
-	*chi2_diff = fmin(*chi2_diff, da[2] > 0 && da[1] > 0 ? da[0] - da[1] * da[1] / da[2] : da[0]);
+	*chi2_diff = fmin(*chi2_diff, diffuse_chi2_of(da));
 	struct scratch view = scratch_view(s, b, w->wlit);
 	planar_start(job, &view, dl, &pr);
 
