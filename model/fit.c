@@ -164,33 +164,29 @@ FK_INLINE int gather_signal(const struct fit_job *job, size_t col, struct scratc
 		T[j] = ok ? mask_T[used] : 0.0;
 		N[j] = ok ? mask_N[used] : 0.0;
 	}
+	/* Pads up to whole vectors: no sample (T = 0 gives w = 0 below). */
+	for (int j = n; j < FK_ROUND(n); j++)
+		Sj[j] = T[j] = N[j] = 0.0;
 	/* var(S) T^2 = S T / g + N read_var + (f S T)^2, with S floored at 0
 	 * so a negative (dark-subtracted) sample does not lower the variance;
 	 * vectorised (one division per sample). Pads have T = 0 -> w = 0.
 	 * snr2 keeps the largest S^2 / var_noise (no floor) for the signal test. */
 	const double inv_g = 1.0 / sig->electrons_per_dn, rv = sig->read_var_dn2;
 	const double f2 = job->setup->model_error * job->setup->model_error;
-	const fk_v4d zero = { 0 };
-	fk_v4d snr_hit = { 0 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d Tj = fk_load(T + j), S4 = fk_load(Sj + j);
-		fk_v4d Sp = (fk_v4d)((__typeof__(zero < S4))(S4 > zero) & (__typeof__(zero < S4))S4);
-		fk_v4d ST = Sp * Tj;
-		fk_v4d noise_T2 = ST * inv_g + fk_load(N + j) * rv;
-		fk_v4d num = Tj * Tj, var_T2 = noise_T2 + f2 * ST * ST;
-		fk_v4d valid = (fk_v4d)((Tj > zero) & (var_T2 > zero));
-		fk_v4d safe = (fk_v4d)(((__typeof__(zero < S4))valid & (__typeof__(zero < S4))var_T2) |
-				       (~(__typeof__(zero < S4))valid & (__typeof__(zero < S4))(zero + 1.0)));
-		fk_v4d wj = num / safe;
-		*(fk_v4d *)__builtin_assume_aligned(w + j, 32) =
-			(fk_v4d)((__typeof__(zero < S4))valid & (__typeof__(zero < S4))wj);
-		fk_v4d safe_n = (fk_v4d)(((__typeof__(zero < S4))valid & (__typeof__(zero < S4))noise_T2) |
-					 (~(__typeof__(zero < S4))valid & (__typeof__(zero < S4))(zero + 1.0)));
-		fk_v4d wnj = num / safe_n;
-		*(fk_v4d *)__builtin_assume_aligned(s->wn + j, 32) =
-			(fk_v4d)((__typeof__(zero < S4))valid & (__typeof__(zero < S4))wnj);
-		snr_hit += (fk_v4d)((__typeof__(zero < S4))((ST * ST > 25.0 * noise_T2) & (Tj > zero)) &
-				    (__typeof__(zero < S4))(zero + 1.0));
+	const fk_vd zero = { 0 }, one = fk_splat(1.0);
+	fk_vd snr_hit = { 0 };
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd Tj = fk_load(T + j), S4 = fk_load(Sj + j);
+		fk_vd Sp = (fk_vd)(fk_gt(S4, zero) & (fk_vi)S4);
+		fk_vd ST = Sp * Tj;
+		fk_vd noise_T2 = ST * inv_g + fk_load(N + j) * rv;
+		fk_vd num = Tj * Tj, var_T2 = noise_T2 + f2 * ST * ST;
+		fk_vi valid = fk_gt(Tj, zero) & fk_gt(var_T2, zero);
+		fk_vd wj = num / fk_select(valid, var_T2, one);
+		fk_store(w + j, (fk_vd)(valid & (fk_vi)wj));
+		fk_vd wnj = num / fk_select(valid, noise_T2, one);
+		fk_store(s->wn + j, (fk_vd)(valid & (fk_vi)wnj));
+		snr_hit += (fk_vd)(fk_gt(ST * ST, 25.0 * noise_T2) & fk_gt(Tj, zero) & (fk_vi)one);
 	}
 	*signal = fk_hsum(snr_hit) > 0;
 	return count;
@@ -210,9 +206,9 @@ FK_INLINE double sigma_std_error(int n, const struct scratch *s, double kd, doub
 	int use_kd = kd > 0;
 	struct gram3 gm = { 0 };
 	const double k2 = c * 2.0 / (sigma * sigma * sigma);
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d Be = fk_load(s->B + j) * fk_load(s->ek + j), w = fk_load(s->w + j);
-		fk_v4d J0 = fk_load(s->A + j), J1 = c * Be, J2 = ks * Be * (dc + k2 * fk_load(s->a + j));
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd Be = fk_load(s->B + j) * fk_load(s->ek + j), w = fk_load(s->w + j);
+		fk_vd J0 = fk_load(s->A + j), J1 = c * Be, J2 = ks * Be * (dc + k2 * fk_load(s->a + j));
 		gram3_add(&gm, w, J0, J1, J2);
 	}
 	double M[SPD_MAX][SPD_MAX];

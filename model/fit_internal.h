@@ -8,8 +8,8 @@
 #define FACET_MODEL_FIT_INTERNAL_H
 
 /* The hot loops are built three times on x86-64, picked at load time:
- * x86-64-v4 (AVX-512: the same 4-lane code with 32 vector and 8 mask
- * registers, ~25% faster), x86-64-v3 (AVX2/FMA) and baseline. Only with
+ * x86-64-v4 (AVX-512: one register per 8-lane vector, 32 vector and 8
+ * mask registers), x86-64-v3 (AVX2/FMA) and baseline. Only with
  * gcc (clang's clones do not link across the two files) and not under
  * ThreadSanitizer (its ifunc resolver would run before the TSan runtime
  * is up). The fit objects are built with -ffp-contract=off, so every clone
@@ -310,14 +310,14 @@ FK_INLINE double golden_min(int n, struct scratch *s, double SS, double SA, doub
  * to 0 before they can become denormal), and its chi^2 sums in the same
  * pass. */
 FK_INLINE void grid_square_chi(int n, const struct scratch *s, const double *restrict ep,
-			       double *restrict e, fk_v4d *vAE, fk_v4d *vEE, fk_v4d *vSE)
+			       double *restrict e, fk_vd *vAE, fk_vd *vEE, fk_vd *vSE)
 {
-	const fk_v4d tiny = { 1e-200, 1e-200, 1e-200, 1e-200 };
-	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d e2 = fk_load(ep + j) * fk_load(ep + j);
-		e2 = fk_select(e2 >= tiny, e2, tiny - tiny);
-		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = e2;
+	const fk_vd tiny = fk_splat(1e-200);
+	fk_vd AE = { 0 }, EE = { 0 }, SE = { 0 };
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd e2 = fk_load(ep + j) * fk_load(ep + j);
+		e2 = fk_select(fk_ge(e2, tiny), e2, tiny - tiny);
+		fk_store(e + j, e2);
 		fk_chi_add(&AE, &EE, &SE, fk_load(s->A + j), fk_load(s->B + j), fk_load(s->w + j),
 			   fk_load(s->S + j), e2);
 	}
@@ -363,7 +363,7 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	fk_exp_all(n, a, job->grid_t[0], s->gridE);
 	double chi[MAX_GRID] __attribute__((aligned(32)));
 	for (int k0 = 0; k0 < job->n_grid; k0 += 4) {
-		fk_v4d vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
+		fk_vd vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
 		for (int k = k0; k < k0 + 4 && k < job->n_grid; k++) {
 			double *restrict e = s->gridE + (size_t)k * stride;
 			/* t_max, the last point, is a doubling only when the range is
@@ -447,12 +447,11 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 
 FK_INLINE double residual_rel(int n, const struct scratch *s, double kd, double q)
 {
-	fk_v4d ss = { 0 }, sum = { 0 }, cnt = { 0 };
-	const fk_v4d zero = { 0 }, one = { 1, 1, 1, 1 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d used = (fk_v4d)((__typeof__(zero < one))(fk_load(s->w + j) > zero) &
-				       (__typeof__(zero < one))one);
-		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
+	fk_vd ss = { 0 }, sum = { 0 }, cnt = { 0 };
+	const fk_vd zero = { 0 }, one = fk_splat(1.0);
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd used = (fk_vd)(fk_gt(fk_load(s->w + j), zero) & (fk_vi)one);
+		fk_vd r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
 			   q * fk_load(s->B + j) * fk_load(s->ek + j);
 		ss += used * r * r;
 		sum += used * fk_load(s->S + j);
@@ -483,22 +482,22 @@ struct pixel_out {
 };
 
 /* Brightest usable sample and largest lit specular basis of a pixel
- * (weights w, bases B of the current normal), four lanes: a maximum does
+ * (weights w, bases B of the current normal), FK_LANES lanes: a maximum does
  * not depend on the order. Pads (w = 0) count for nothing. */
 FK_INLINE void peak_scales(int n, const struct scratch *s, const double *w, double *smax,
 			   double *bmax)
 {
-	const fk_v4d zero = { 0 };
-	fk_v4d va = zero, vb = zero;
-	for (int j = 0; j < n; j += 4) {
-		fk_v4i used = fk_load(w + j) > zero;
-		fk_v4d Sj = fk_select(used, fk_load(s->S + j), zero);
-		fk_v4d Bj = fk_select(used, fk_load(s->B + j), zero);
-		va = fk_select(Sj > va, Sj, va);
-		vb = fk_select(Bj > vb, Bj, vb);
+	const fk_vd zero = { 0 };
+	fk_vd va = zero, vb = zero;
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vi used = fk_gt(fk_load(w + j), zero);
+		fk_vd Sj = fk_select(used, fk_load(s->S + j), zero);
+		fk_vd Bj = fk_select(used, fk_load(s->B + j), zero);
+		va = fk_select(fk_gt(Sj, va), Sj, va);
+		vb = fk_select(fk_gt(Bj, vb), Bj, vb);
 	}
 	double a = 0, b = 0;
-	for (int l = 0; l < 4; l++) {
+	for (int l = 0; l < FK_LANES; l++) {
 		a = va[l] > a ? va[l] : a;
 		b = vb[l] > b ? vb[l] : b;
 	}
@@ -510,11 +509,16 @@ FK_INLINE void peak_scales(int n, const struct scratch *s, const double *w, doub
 FK_INLINE int peak_samples(int n, const struct scratch *s, const double *w, double t)
 {
 	const double amax = 0.5 * PEAK_ALPHA * PEAK_ALPHA / t;   /* a = alpha^2 / 2 */
-	const fk_v4d zero = { 0 };
-	fk_v4i k = { 0 };
-	for (int j = 0; j < n; j += 4)
-		k -= (fk_load(w + j) > zero) & (fk_load(s->B + j) > zero) & (fk_load(s->a + j) <= amax);
-	return (int)(k[0] + k[1] + k[2] + k[3]);
+	const fk_vd zero = { 0 };
+	const fk_vd vamax = fk_splat(amax);
+	fk_vi k = { 0 };
+	for (int j = 0; j < n; j += FK_LANES)
+		k -= fk_gt(fk_load(w + j), zero) & fk_gt(fk_load(s->B + j), zero) &
+		     fk_le(fk_load(s->a + j), vamax);
+	long long total = 0;
+	for (int l = 0; l < FK_LANES; l++)
+		total += k[l];
+	return (int)total;
 }
 
 /* What the fit of one pixel determined. */
@@ -560,12 +564,12 @@ FK_INLINE int sigma_verdict(const struct facet_fit_setup *st, const struct pixel
  * mismatch below, computed once for the two. e_j must be in s->ek. */
 FK_INLINE double noise_chi2(int n, const struct scratch *s, const double *w, double kd, double q)
 {
-	const fk_v4d zero = { 0 };
-	fk_v4d chi2n = { 0 };
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
+	const fk_vd zero = { 0 };
+	fk_vd chi2n = { 0 };
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd r = fk_load(s->S + j) - kd * fk_load(s->A + j) -
 			   q * fk_load(s->B + j) * fk_load(s->ek + j);
-		fk_v4d wn = fk_select(fk_load(w + j) > zero, fk_load(s->wn + j), zero);
+		fk_vd wn = fk_select(fk_gt(fk_load(w + j), zero), fk_load(s->wn + j), zero);
 		chi2n += wn * r * r;
 	}
 	return fk_hsum(chi2n);
@@ -612,13 +616,13 @@ FK_INLINE int structured_residual(int n, const struct scratch *s, const double *
 	return var > 0 && (runs - mu) / sqrt(var) < -3.0;
 }
 
-/* Lower triangle of a weighted 3x3 Gram matrix sum_j w c c^T, four lanes
+/* Lower triangle of a weighted 3x3 Gram matrix sum_j w c c^T, FK_LANES lanes
  * (the standard error of model/fit.c and second_lobe_f()). */
 struct gram3 {
-	fk_v4d m00, m10, m11, m20, m21, m22;
+	fk_vd m00, m10, m11, m20, m21, m22;
 };
 
-FK_INLINE void gram3_add(struct gram3 *g, fk_v4d w, fk_v4d c0, fk_v4d c1, fk_v4d c2)
+FK_INLINE void gram3_add(struct gram3 *g, fk_vd w, fk_vd c0, fk_vd c1, fk_vd c2)
 {
 	g->m00 += w * c0 * c0;
 	g->m10 += w * c1 * c0;
@@ -656,7 +660,7 @@ FK_INLINE void gram3_sum(const struct gram3 *g, double M[SPD_MAX][SPD_MAX])
 FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, double t,
 				int dof, double chi2n)
 {
-	double eb[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(32)));
+	double eb[FACET_FIT_MAX_LIGHTS] __attribute__((aligned(64)));
 	double best = 0;
 	/* Only where the residuals exceed the noise (reduced chi^2 under the
 	 * noise-only weights above 2, as structured_residual()): a structured
@@ -667,18 +671,18 @@ FK_INLINE double second_lobe_f(int n, const struct scratch *s, const double *w, 
 	fk_exp_all(n, s->a, t / (double)(1 << (2 * SECOND_LOBE_WIDTHS)), eb);
 	for (int k = SECOND_LOBE_WIDTHS; k >= 1; k--) {
 		struct gram3 g = { 0 };
-		fk_v4d b0 = { 0 }, b1 = { 0 }, b2 = { 0 }, ss = { 0 };
-		for (int j = 0; j < n; j += 4) {
-			fk_v4d wj = fk_load(w + j), Sj = fk_load(s->S + j), Bj = fk_load(s->B + j);
-			fk_v4d c0 = fk_load(s->A + j), c1 = Bj * fk_load(s->ek + j), e4 = fk_load(eb + j);
-			fk_v4d c2 = Bj * e4, wS = wj * Sj;
+		fk_vd b0 = { 0 }, b1 = { 0 }, b2 = { 0 }, ss = { 0 };
+		for (int j = 0; j < n; j += FK_LANES) {
+			fk_vd wj = fk_load(w + j), Sj = fk_load(s->S + j), Bj = fk_load(s->B + j);
+			fk_vd c0 = fk_load(s->A + j), c1 = Bj * fk_load(s->ek + j), e4 = fk_load(eb + j);
+			fk_vd c2 = Bj * e4, wS = wj * Sj;
 			gram3_add(&g, wj, c0, c1, c2);
 			b0 += wS * c0;
 			b1 += wS * c1;
 			b2 += wS * c2;
 			ss += wS * Sj;
 			e4 *= e4;
-			*(fk_v4d *)__builtin_assume_aligned(eb + j, 32) = e4 * e4;
+			fk_store(eb + j, e4 * e4);
 		}
 		double M[SPD_MAX][SPD_MAX];
 		gram3_sum(&g, M);

@@ -78,24 +78,101 @@ struct fk_sums {
 	double AE, EE, SE, aAE, aEE, aSE;
 };
 
-/* Four lanes of partial sums, written with GCC vector extensions: without
- * -ffast-math the compiler may not reorder a scalar floating-point
- * reduction, so it would never vectorise one. The arrays are padded to a
- * multiple of 4 with zero weights and 64-byte aligned (see scratch_init). */
+/* FK_LANES lanes of partial sums, written with GCC vector extensions:
+ * without -ffast-math the compiler may not reorder a scalar floating-point
+ * reduction, so it would never vectorise one. Eight lanes: one AVX-512
+ * register, which this project's CPU (AMD Zen 5, full-width 512-bit units)
+ * executes at the rate of a 256-bit one, so a step over 40 lights takes 5
+ * vector iterations instead of 10 (a root-search evaluation: 88 -> 50 ns).
+ * The AVX2 and baseline clones split each vector into two or four
+ * registers and perform the same operations lane by lane, so every clone
+ * (and aarch64) still gives the same bits. The arrays are padded to a
+ * multiple of FK_LANES with zero weights (see scratch_init); loads and
+ * stores do not assume more than 8-byte alignment. */
+#define FK_LANES 8
+typedef double fk_vd __attribute__((vector_size(8 * FK_LANES)));
+typedef long long fk_vi __attribute__((vector_size(8 * FK_LANES)));
+typedef double fk_vd_u __attribute__((vector_size(8 * FK_LANES), aligned(8)));
+
+/* Four values side by side: the grid's four points at a time. */
 typedef double fk_v4d __attribute__((vector_size(32)));
+typedef long long fk_v4i __attribute__((vector_size(32)));
 
+/* n rounded up to whole vectors. */
+#define FK_ROUND(n) (((n) + FK_LANES - 1) & ~(FK_LANES - 1))
 
-FK_INLINE double fk_hsum(fk_v4d v)
+/* The upper half added to the lower: the first step of every horizontal
+ * sum, so that they all add in the same order. */
+FK_INLINE fk_v4d fk_fold(fk_vd v)
 {
-	return (v[0] + v[1]) + (v[2] + v[3]);
+	return __builtin_shufflevector(v, v, 0, 1, 2, 3) + __builtin_shufflevector(v, v, 4, 5, 6, 7);
 }
 
-FK_INLINE fk_v4d fk_load(const double *p)
+FK_INLINE double fk_hsum(fk_vd v)
 {
-	return *(const fk_v4d *)__builtin_assume_aligned(p, 32);
+	fk_v4d h = fk_fold(v);
+	return (h[0] + h[1]) + (h[2] + h[3]);
 }
 
-/* exp(x) for x <= 0 on four lanes, relative error < 1e-15 (4.4e-16 at
+FK_INLINE fk_vd fk_load(const double *p)
+{
+	return *(const fk_vd_u *)p;
+}
+
+FK_INLINE void fk_store(double *p, fk_vd v)
+{
+	*(fk_vd_u *)p = v;
+}
+
+/* The halves of v, and two halves as one vector. */
+FK_INLINE fk_v4d fk_lo(fk_vd v)
+{
+	return __builtin_shufflevector(v, v, 0, 1, 2, 3);
+}
+
+FK_INLINE fk_v4d fk_hi(fk_vd v)
+{
+	return __builtin_shufflevector(v, v, 4, 5, 6, 7);
+}
+
+FK_INLINE fk_vi fk_cat(fk_v4i lo, fk_v4i hi)
+{
+	return __builtin_shufflevector(lo, hi, 0, 1, 2, 3, 4, 5, 6, 7);
+}
+
+/* Lane-wise a > b, a >= b, a < b, a <= b as masks (all bits set where
+ * true), each made of two four-lane comparisons: GCC 12 lowers the vector
+ * operations of a function for the baseline target before it makes the
+ * per-CPU clones, and an eight-lane comparison written directly then runs
+ * lane by lane, in scalar code, even in the AVX-512 clone (a four-lane one
+ * becomes one vcmppd). */
+FK_INLINE fk_vi fk_gt(fk_vd a, fk_vd b)
+{
+	return fk_cat(fk_lo(a) > fk_lo(b), fk_hi(a) > fk_hi(b));
+}
+
+FK_INLINE fk_vi fk_ge(fk_vd a, fk_vd b)
+{
+	return fk_cat(fk_lo(a) >= fk_lo(b), fk_hi(a) >= fk_hi(b));
+}
+
+FK_INLINE fk_vi fk_lt(fk_vd a, fk_vd b)
+{
+	return fk_gt(b, a);
+}
+
+FK_INLINE fk_vi fk_le(fk_vd a, fk_vd b)
+{
+	return fk_ge(b, a);
+}
+
+/* v with every lane x. */
+FK_INLINE fk_vd fk_splat(double x)
+{
+	return (fk_vd){ 0 } + x;
+}
+
+/* exp(x) for x <= 0 on every lane, relative error < 1e-15 (4.4e-16 at
  * most against expl, tests/test_fit.c); exp(x) = 0 below -300 so no
  * denormal ever reaches the accumulations (they would cost ~100 cycles
  * each on x86). Range reduction x = k ln2 + r with the round-to-integer
@@ -105,51 +182,51 @@ FK_INLINE fk_v4d fk_load(const double *p)
  * replaces), evaluated by Estrin's scheme: four independent pairs, so the
  * dependent chain is 5 multiply-adds instead of 10 (a fit step's 40
  * exponentials take ~25% less time). 2^k is built in the exponent bits.
- * Vector extensions make it 4-wide wherever the clone has AVX2. */
-typedef long long fk_v4i __attribute__((vector_size(32)));
+ * Vector extensions make it FK_LANES wide. */
 
-FK_INLINE fk_v4d fk_exp_neg4(fk_v4d x)
+
+FK_INLINE fk_vd fk_exp_neg(fk_vd x)
 {
-	const fk_v4d shift = { 0x1.8p52, 0x1.8p52, 0x1.8p52, 0x1.8p52 };
-	const fk_v4d lo = { -300.0, -300.0, -300.0, -300.0 };
-	fk_v4i below = x < lo;
-	fk_v4d xc = (fk_v4d)((below & (fk_v4i)lo) | (~below & (fk_v4i)x));
-	fk_v4d kd = xc * 1.4426950408889634 + shift;
-	fk_v4d k = kd - shift;
-	fk_v4d r = xc - k * 0x1.62e42fefa3800p-1 - k * 0x1.ef35793c76730p-45;
-	fk_v4d r2 = r * r, r4 = r2 * r2;
-	fk_v4d q01 = 0.49999999999998324 + r * 0.16666666666611554;
-	fk_v4d q23 = 0.041666666668136447 + r * 0.0083333333708700674;
-	fk_v4d q45 = 0.0013888888516236323 + r * 0.00019841185236264331;
-	fk_v4d q67 = 2.480193170810392e-05 + r * 2.7634990756978247e-06;
-	fk_v4d q = (q01 + r2 * q23) + r4 * ((q45 + r2 * q67) + r4 * 2.7476800484095515e-07);
-	fk_v4d p = 1.0 + (r + r2 * q);
-	fk_v4i sbits = ((fk_v4i)kd + 1023) << 52;
-	fk_v4d res = p * (fk_v4d)sbits;
-	return (fk_v4d)(~below & (fk_v4i)res);
+	const fk_vd shift = fk_splat(0x1.8p52);
+	const fk_vd lo = fk_splat(-300.0);
+	fk_vi below = fk_lt(x, lo);
+	fk_vd xc = (fk_vd)((below & (fk_vi)lo) | (~below & (fk_vi)x));
+	fk_vd kd = xc * 1.4426950408889634 + shift;
+	fk_vd k = kd - shift;
+	fk_vd r = xc - k * 0x1.62e42fefa3800p-1 - k * 0x1.ef35793c76730p-45;
+	fk_vd r2 = r * r, r4 = r2 * r2;
+	fk_vd q01 = 0.49999999999998324 + r * 0.16666666666611554;
+	fk_vd q23 = 0.041666666668136447 + r * 0.0083333333708700674;
+	fk_vd q45 = 0.0013888888516236323 + r * 0.00019841185236264331;
+	fk_vd q67 = 2.480193170810392e-05 + r * 2.7634990756978247e-06;
+	fk_vd q = (q01 + r2 * q23) + r4 * ((q45 + r2 * q67) + r4 * 2.7476800484095515e-07);
+	fk_vd p = 1.0 + (r + r2 * q);
+	fk_vi sbits = ((fk_vi)kd + 1023) << 52;
+	fk_vd res = p * (fk_vd)sbits;
+	return (fk_vd)(~below & (fk_vi)res);
 }
 
 /* e[j] = exp(-a[j] t) over the padded length (pads have a = 0, e = 1,
  * and weight 0, so they add nothing). */
 FK_INLINE void fk_exp_all(int n, const double *restrict a, double t, double *restrict e)
 {
-	for (int j = 0; j < n; j += 4)
-		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = fk_exp_neg4(-fk_load(a + j) * t);
+	for (int j = 0; j < n; j += FK_LANES)
+		fk_store(e + j, fk_exp_neg(-fk_load(a + j) * t));
 }
 
-/* Four-lane partial sums of struct fk_sums, one block of four samples at
+/* FK_LANES-lane partial sums of struct fk_sums, one block of FK_LANES samples at
  * a time: the step shared by the loops below, so that a loop computing e
  * on the way (fk_exp_accumulate) performs the same operations. */
 struct fk_vsums {
-	fk_v4d AE, EE, SE, aAE, aEE, aSE;
+	fk_vd AE, EE, SE, aAE, aEE, aSE;
 };
 
-FK_INLINE void fk_vsums_add(struct fk_vsums *v, fk_v4d A, fk_v4d B, fk_v4d a, fk_v4d w,
-			    fk_v4d S, fk_v4d e)
+FK_INLINE void fk_vsums_add(struct fk_vsums *v, fk_vd A, fk_vd B, fk_vd a, fk_vd w,
+			    fk_vd S, fk_vd e)
 {
-	fk_v4d E = B * e;
-	fk_v4d wE = w * E;
-	fk_v4d wAE = wE * A, wEE = wE * E, wSE = wE * S;
+	fk_vd E = B * e;
+	fk_vd wE = w * E;
+	fk_vd wAE = wE * A, wEE = wE * E, wSE = wE * S;
 	v->AE += wAE;
 	v->EE += wEE;
 	v->SE += wSE;
@@ -174,7 +251,7 @@ FK_INLINE void fk_accumulate(int n, const double *restrict A, const double *rest
 			     struct fk_sums *out)
 {
 	struct fk_vsums v = { .AE = { 0 } };   /* all zero */
-	for (int j = 0; j < n; j += 4)
+	for (int j = 0; j < n; j += FK_LANES)
 		fk_vsums_add(&v, fk_load(A + j), fk_load(B + j), fk_load(a + j), fk_load(w + j),
 			     fk_load(S + j), fk_load(e + j));
 	fk_vsums_reduce(&v, out);
@@ -188,34 +265,34 @@ FK_INLINE void fk_exp_accumulate(int n, const double *restrict A, const double *
 				 struct fk_sums *out)
 {
 	struct fk_vsums v = { .AE = { 0 } };   /* all zero */
-	for (int j = 0; j < n; j += 4) {
-		fk_v4d aj = fk_load(a + j), ej = fk_exp_neg4(-aj * t);
-		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej;
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd aj = fk_load(a + j), ej = fk_exp_neg(-aj * t);
+		fk_store(e + j, ej);
 		fk_vsums_add(&v, fk_load(A + j), fk_load(B + j), aj, fk_load(w + j), fk_load(S + j),
 			     ej);
 	}
 	fk_vsums_reduce(&v, out);
 }
 
-/* One block of four samples of the three sums chi^2 needs. */
-FK_INLINE void fk_chi_add(fk_v4d *AE, fk_v4d *EE, fk_v4d *SE, fk_v4d A, fk_v4d B, fk_v4d w,
-			  fk_v4d S, fk_v4d e)
+/* One block of FK_LANES samples of the three sums chi^2 needs. */
+FK_INLINE void fk_chi_add(fk_vd *AE, fk_vd *EE, fk_vd *SE, fk_vd A, fk_vd B, fk_vd w,
+			  fk_vd S, fk_vd e)
 {
-	fk_v4d E = B * e;
-	fk_v4d wE = w * E;
+	fk_vd E = B * e;
+	fk_vd wE = w * E;
 	*AE += wE * A;
 	*EE += wE * E;
 	*SE += wE * S;
 }
 
-/* The three sums chi^2 needs, as four-lane partial sums (fk_hsum gives
+/* The three sums chi^2 needs, as FK_LANES-lane partial sums (fk_hsum gives
  * the sums). */
 FK_INLINE void fk_accumulate_chi_v(int n, const double *restrict A, const double *restrict B,
 				   const double *restrict w, const double *restrict S,
-				   const double *restrict e, fk_v4d *vAE, fk_v4d *vEE, fk_v4d *vSE)
+				   const double *restrict e, fk_vd *vAE, fk_vd *vEE, fk_vd *vSE)
 {
-	fk_v4d AE = { 0 }, EE = { 0 }, SE = { 0 };
-	for (int j = 0; j < n; j += 4)
+	fk_vd AE = { 0 }, EE = { 0 }, SE = { 0 };
+	for (int j = 0; j < n; j += FK_LANES)
 		fk_chi_add(&AE, &EE, &SE, fk_load(A + j), fk_load(B + j), fk_load(w + j),
 			   fk_load(S + j), fk_load(e + j));
 	*vAE = AE;
@@ -225,12 +302,12 @@ FK_INLINE void fk_accumulate_chi_v(int n, const double *restrict A, const double
 
 /* The diffuse sums sum w S^2, sum w S A, sum w A^2 (d[0..2]) of the
  * planar search and the normal fit's starts. */
-FK_INLINE void fk_diffuse_sums(int n4, const double *A, const double *w, const double *S,
+FK_INLINE void fk_diffuse_sums(int n, const double *A, const double *w, const double *S,
 			       double d[3])
 {
-	fk_v4d vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
+	fk_vd vSS = { 0 }, vSA = { 0 }, vAA = { 0 };
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd wS = fk_load(w + j) * fk_load(S + j), Aj = fk_load(A + j);
 		vSS += wS * fk_load(S + j);
 		vSA += wS * Aj;
 		vAA += fk_load(w + j) * Aj * Aj;
@@ -242,8 +319,9 @@ FK_INLINE void fk_diffuse_sums(int n4, const double *A, const double *w, const d
 
 /* The horizontal sums of four vectors at once, lane k = fk_hsum(v[k]),
  * with the same additions in the same order as fk_hsum. */
-FK_INLINE fk_v4d fk_hsum4(fk_v4d v0, fk_v4d v1, fk_v4d v2, fk_v4d v3)
+FK_INLINE fk_v4d fk_hsum4(fk_vd w0, fk_vd w1, fk_vd w2, fk_vd w3)
 {
+	fk_v4d v0 = fk_fold(w0), v1 = fk_fold(w1), v2 = fk_fold(w2), v3 = fk_fold(w3);
 	fk_v4d p01 = __builtin_shufflevector(v0, v1, 0, 4, 2, 6) +
 		     __builtin_shufflevector(v0, v1, 1, 5, 3, 7);
 	fk_v4d p23 = __builtin_shufflevector(v2, v3, 0, 4, 2, 6) +
@@ -254,7 +332,12 @@ FK_INLINE fk_v4d fk_hsum4(fk_v4d v0, fk_v4d v1, fk_v4d v2, fk_v4d v3)
 }
 
 /* (mask ? a : b) per lane, mask from a vector comparison. */
-FK_INLINE fk_v4d fk_select(fk_v4i mask, fk_v4d a, fk_v4d b)
+FK_INLINE fk_vd fk_select(fk_vi mask, fk_vd a, fk_vd b)
+{
+	return (fk_vd)((mask & (fk_vi)a) | (~mask & (fk_vi)b));
+}
+
+FK_INLINE fk_v4d fk_select4(fk_v4i mask, fk_v4d a, fk_v4d b)
 {
 	return (fk_v4d)((mask & (fk_v4i)a) | (~mask & (fk_v4i)b));
 }
@@ -274,11 +357,11 @@ FK_INLINE fk_v4d fk_nnls2_chi2_4(double SS, double SA, double AA, fk_v4d AE, fk_
 	/* Boundary candidates, as in fk_nnls2: kd alone, or q alone. */
 	double kd1 = AA > 0 && SA > 0 ? SA / AA : 0;
 	double c1 = SS - kd1 * SA;
-	fk_v4d q2 = fk_select((EE > zero) & (SE > zero), SE / EE, zero);
+	fk_v4d q2 = fk_select4((EE > zero) & (SE > zero), SE / EE, zero);
 	fk_v4d c2 = SS - q2 * SE;
 	fk_v4d c1v = zero + c1;
-	fk_v4d best = fk_select(inner, best_in, fk_select(c1v <= c2, c1v, c2));
-	return fk_select(best > zero, best, zero);
+	fk_v4d best = fk_select4(inner, best_in, fk_select4(c1v <= c2, c1v, c2));
+	return fk_select4(best > zero, best, zero);
 }
 
 /* The 2x2 non-negative least squares for (kd, q) given the sums; returns

@@ -18,13 +18,13 @@
  * a refused step restores nothing), with acos by a rational kernel
  * (fk_acos_rat); chi^2 keeps its exponentials for the Jacobian at the same
  * point; the Jacobian, the normal matrix, chi^2 and photometric stereo
- * are 4-lane loops, and the 5x5 steps are L D L^T solves. */
+ * are FK_LANES-lane loops, and the 5x5 steps are L D L^T solves. */
 
 #include "model/fit_internal.h"
 
 #define LM_MAX_ITER 25
 #define NL FACET_FIT_MAX_LIGHTS
-#define AL32 __attribute__((aligned(32)))
+#define AL64 __attribute__((aligned(64)))
 
 /* Steps that tilt the normal to n.v <= NV_MIN are refused (the camera
  * could not see such a facet). */
@@ -36,31 +36,31 @@ FK_INLINE double nv_of(const double n[3], const double v[3])
 }
 
 /* What does not depend on the normal, per sample: the unit half vector,
- * 2 / (v.h), cam E and cam E F / 4 (F at l.h). Padded to 4 like the scratch
+ * 2 / (v.h), cam E and cam E F / 4 (F at l.h). Padded to whole vectors like the scratch
  * (pads have E = 0, so both products are 0 there). */
 struct nfixed {
-	double hx[NL] AL32, hy[NL] AL32, hz[NL] AL32;
-	double two_vh[NL] AL32;
-	double cE[NL] AL32, cEF[NL] AL32;
+	double hx[NL] AL64, hy[NL] AL64, hz[NL] AL64;
+	double two_vh[NL] AL64;
+	double cE[NL] AL64, cEF[NL] AL64;
 	double smax;                /* brightest usable sample */
 };
 
 /* The model bases of one normal: A, B, a as model_bases() defines them,
  * n.l, n.h, alpha for the Jacobian, and exp(-a t) at the last chi2_at(). */
 struct nbases {
-	double A[NL] AL32, B[NL] AL32, a[NL] AL32;
-	double nl[NL] AL32, nh[NL] AL32, al[NL] AL32, e[NL] AL32;
+	double A[NL] AL64, B[NL] AL64, a[NL] AL64;
+	double nl[NL] AL64, nh[NL] AL64, al[NL] AL64, e[NL] AL64;
 	double n[3], nv;
 };
 
-FK_INLINE void pixel_fixed(int n4, const struct scratch *s, const struct pixel_in *px,
+FK_INLINE void pixel_fixed(int np, const struct scratch *s, const struct pixel_in *px,
 			   double eta_n, double eta_k, struct nfixed *f)
 {
 	const double vx = px->v[0], vy = px->v[1], vz = px->v[2], cam = px->cam;
 	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
 	const double *restrict Ej = s->E;
 #pragma GCC ivdep
-	for (int j = 0; j < n4; j++) {
+	for (int j = 0; j < np; j++) {
 		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
 		double hx = lx + vx, hy = ly + vy, hz = lz + vz;
 		double hinv = 1.0 / sqrt(hx * hx + hy * hy + hz * hz);
@@ -80,7 +80,7 @@ FK_INLINE void pixel_fixed(int n4, const struct scratch *s, const struct pixel_i
 }
 
 /* Bases for unit normal nrm (n.v > NV_MIN); I = 0 where n.l <= 0. */
-FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed *f,
+FK_INLINE void normal_bases(int np, const struct scratch *s, const struct nfixed *f,
 			    const double v[3], const double nrm[3], struct nbases *b)
 {
 	const double nx = nrm[0], ny = nrm[1], nz = nrm[2];
@@ -91,7 +91,7 @@ FK_INLINE void normal_bases(int n4, const struct scratch *s, const struct nfixed
 	b->n[2] = nz;
 	b->nv = nv;
 #pragma GCC ivdep
-	for (int j = 0; j < n4; j++) {
+	for (int j = 0; j < np; j++) {
 		double nl = nx * Lx[j] + ny * Ly[j] + nz * Lz[j];
 		double nh = nx * f->hx[j] + ny * f->hy[j] + nz * f->hz[j];
 		double mn = nv < nl ? nv : nl;
@@ -182,22 +182,42 @@ FK_INLINE double quickselect(double *x, int m, int k)
 	return m == 1 ? v[0] : k == 0 ? fmin(v[0], v[1]) : fmax(v[0], v[1]);
 }
 
-/* Counts of the values of x[0..m4) below each of the pivots p[0..8),
- * four lanes; then the bracket of rank k: *lo, the largest pivot with at
+/* The smallest and the largest lane of v. */
+FK_INLINE double lanes_min(fk_vd v)
+{
+	double m = v[0];
+	for (int l = 1; l < FK_LANES; l++)
+		m = fmin(m, v[l]);
+	return m;
+}
+
+FK_INLINE double lanes_max(fk_vd v)
+{
+	double m = v[0];
+	for (int l = 1; l < FK_LANES; l++)
+		m = fmax(m, v[l]);
+	return m;
+}
+
+/* Counts of the values of x[0..mp) below each of the pivots p[0..8),
+ * FK_LANES lanes; then the bracket of rank k: *lo, the largest pivot with at
  * most k values below it (*below of them), and *hi, the smallest with more
  * (*below_hi): the counts grow with the pivot, so rank k lies in
  * [*lo, *hi). Pivots need not be values of x. */
-FK_INLINE void count_bracket(const double *x, int m4, int k, const double p[8], double *lo,
+FK_INLINE void count_bracket(const double *x, int mp, int k, const double p[8], double *lo,
 			     int *below, double *hi, int *below_hi)
 {
-	fk_v4i c[8] = { { 0 } };
-	for (int j = 0; j < m4; j += 4) {
-		fk_v4d v = fk_load(x + j);
+	fk_vi c[8] = { { 0 } };
+	for (int j = 0; j < mp; j += FK_LANES) {
+		fk_vd v = fk_load(x + j);
 		for (int i = 0; i < 8; i++)
-			c[i] -= v < p[i];
+			c[i] -= fk_lt(v, fk_splat(p[i]));
 	}
 	for (int i = 0; i < 8; i++) {
-		int ci = (int)(c[i][0] + c[i][1] + c[i][2] + c[i][3]);
+		long long ci_sum = 0;
+		for (int l = 0; l < FK_LANES; l++)
+			ci_sum += c[i][l];
+		int ci = (int)ci_sum;
 		int up = (ci <= k) & (p[i] >= *lo), dn = (ci > k) & (p[i] < *hi);
 		*lo = up ? p[i] : *lo;
 		*below = up ? ci : *below;
@@ -206,28 +226,28 @@ FK_INLINE void count_bracket(const double *x, int m4, int k, const double p[8], 
 	}
 }
 
-/* The k-th smallest of x[0..m) (values >= 0, not NaN; m <= NL; x 32-byte
- * aligned, overwritten, with room for 3 more values): the same value as
+/* The k-th smallest of x[0..m) (values >= 0, not NaN; m <= NL; x
+ * overwritten, with room for FK_LANES - 1 more values): the same value as
  * quickselect() (the k-th order statistic is unique), without its
  * data-dependent branches. Counting passes (count_bracket) narrow the
  * bracket [lo, hi) of rank k: first with eight of the values as pivots
  * (about m / 9 values stay inside), then with eight evenly spaced inside
  * the bracket, until rank k is the smallest or the largest value inside;
- * one 4-lane pass then finds it (a minimum or a maximum). Ties the
+ * one vector pass then finds it (a minimum or a maximum). Ties the
  * brackets cannot split go to quickselect(). */
 FK_INLINE double select_kth(double *x, int m, int k)
 {
 	if (m < 32)
 		return quickselect(x, m, k);
-	const int m4 = (m + 3) & ~3;
+	const int mp = FK_ROUND(m);
 	double p[8];
 	for (int i = 0; i < 8; i++)
 		p[i] = x[(2 * i + 1) * m / 16];
-	for (int j = m; j < m4; j++)
+	for (int j = m; j < mp; j++)
 		x[j] = INFINITY;               /* below no pivot */
 	double lo = -INFINITY, hi = INFINITY;
 	int below = 0, below_hi = m;
-	count_bracket(x, m4, k, p, &lo, &below, &hi, &below_hi);
+	count_bracket(x, mp, k, p, &lo, &below, &hi, &below_hi);
 	for (int level = 0; level < 3; level++) {
 		const int r = k - below, in = below_hi - below;
 		if (r == 0 || r == in - 1)
@@ -236,72 +256,69 @@ FK_INLINE double select_kth(double *x, int m, int k)
 			return quickselect(x, m, k);
 		for (int i = 0; i < 8; i++)
 			p[i] = lo + (hi - lo) * ((i + 1) / 9.0);
-		count_bracket(x, m4, k, p, &lo, &below, &hi, &below_hi);
+		count_bracket(x, mp, k, p, &lo, &below, &hi, &below_hi);
 	}
 	const int r = k - below, in = below_hi - below;
-	const fk_v4d vlo = { lo, lo, lo, lo }, vhi = { hi, hi, hi, hi };
-	const fk_v4d inf = { INFINITY, INFINITY, INFINITY, INFINITY };
+	const fk_vd vlo = fk_splat(lo), vhi = fk_splat(hi), inf = fk_splat(INFINITY);
 	if (r == 0) {
 		/* the smallest value >= lo */
-		fk_v4d mn = inf;
-		for (int j = 0; j < m4; j += 4) {
-			fk_v4d v = fk_load(x + j);
-			v = fk_select(v >= vlo, v, inf);
-			mn = fk_select(v < mn, v, mn);
+		fk_vd mn = inf;
+		for (int j = 0; j < mp; j += FK_LANES) {
+			fk_vd v = fk_load(x + j);
+			v = fk_select(fk_ge(v, vlo), v, inf);
+			mn = fk_select(fk_lt(v, mn), v, mn);
 		}
-		return fmin(fmin(mn[0], mn[1]), fmin(mn[2], mn[3]));
+		return lanes_min(mn);
 	}
 	if (r == in - 1 && hi < INFINITY) {
 		/* the largest value < hi */
-		fk_v4d mx = -inf;
-		for (int j = 0; j < m4; j += 4) {
-			fk_v4d v = fk_load(x + j);
-			v = fk_select(v < vhi, v, -inf);
-			mx = fk_select(v > mx, v, mx);
+		fk_vd mx = -inf;
+		for (int j = 0; j < mp; j += FK_LANES) {
+			fk_vd v = fk_load(x + j);
+			v = fk_select(fk_lt(v, vhi), v, -inf);
+			mx = fk_select(fk_gt(v, mx), v, mx);
 		}
-		return fmax(fmax(mx[0], mx[1]), fmax(mx[2], mx[3]));
+		return lanes_max(mx);
 	}
 	return quickselect(x, m, k);
 }
 
 /* A lane mask as 0.0 / 1.0. */
-FK_INLINE fk_v4d mask01(__typeof__((fk_v4d){ 0 } < (fk_v4d){ 0 }) m)
+FK_INLINE fk_vd mask01(fk_vi m)
 {
-	const fk_v4d one = { 1, 1, 1, 1 };
-	return (fk_v4d)(m & (__typeof__(m))one);
+	return (fk_vd)(m & (fk_vi)fk_splat(1.0));
 }
 
-/* Photometric stereo with trimming, in 4-lane loops over the padded
+/* Photometric stereo with trimming, in vector loops over the padded
  * samples (pads have w = 0 and are never kept). keep[] is 1.0 for the
  * samples in the fit. */
 FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, double nout[3])
 {
-	const int n4 = (n + 3) & ~3;
-	const fk_v4d zero = { 0 };
-	double keep[NL] AL32, y[NL] AL32, res[NL] AL32, absres[NL] AL32;
+	const int np = FK_ROUND(n);
+	const fk_vd zero = { 0 };
+	double keep[NL] AL64, y[NL] AL64, res[NL] AL64, absres[NL] AL64;
 	double b[3] = { 0, 0, 1 };
-	fk_v4d cnt = { 0 };
+	fk_vd cnt = { 0 };
 
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d S4 = fk_load(s->S + j), E4 = fk_load(s->E + j);
-		__typeof__(zero < zero) k = (fk_load(s->w + j) > zero) & (S4 > zero) & (E4 > zero);
-		fk_v4d den = (fk_v4d)((k & (__typeof__(k))(cam * E4)) |
-				      (~k & (__typeof__(k))(zero + 1.0)));
-		fk_v4d k01 = mask01(k);
-		*(fk_v4d *)__builtin_assume_aligned(keep + j, 32) = k01;
-		*(fk_v4d *)__builtin_assume_aligned(y + j, 32) = k01 * (S4 / den);
+	for (int j = 0; j < np; j += FK_LANES) {
+		fk_vd S4 = fk_load(s->S + j), E4 = fk_load(s->E + j);
+		fk_vi k = fk_gt(fk_load(s->w + j), zero) & fk_gt(S4, zero) & fk_gt(E4, zero);
+		fk_vd den = fk_select(k, cam * E4, zero + 1.0);
+		fk_vd k01 = mask01(k);
+		fk_store(keep + j, k01);
+		fk_store(y + j, k01 * (S4 / den));
 		cnt += k01;
 	}
 	int m = (int)fk_hsum(cnt);
 	for (int round = 0; round < 4; round++) {
 		double M[SPD_MAX][SPD_MAX];
 		struct gram3 g = { 0 };
-		fk_v4d r0 = { 0 }, r1 = { 0 }, r2 = { 0 };
+		fk_vd r0 = { 0 }, r1 = { 0 }, r2 = { 0 };
 		if (m < 3)
 			return -1;
-		for (int j = 0; j < n4; j += 4) {
-			fk_v4d k4 = fk_load(keep + j), ky = k4 * fk_load(y + j);
-			fk_v4d lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
+		for (int j = 0; j < np; j += FK_LANES) {
+			fk_vd k4 = fk_load(keep + j), ky = k4 * fk_load(y + j);
+			fk_vd lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
 			gram3_add(&g, k4, lx, ly, lz);
 			r0 += ky * lx;
 			r1 += ky * ly;
@@ -314,28 +331,27 @@ FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, dou
 		/* Leave out the samples far above the Lambertian prediction
 		 * (specular) and the ones the current normal says are unlit. */
 		/* |res| of the samples in the fit, +inf for the others: the
-		 * (q/2)-th smallest of all n4 is that of the q in the fit. */
-		const fk_v4i nosign = { INT64_MAX, INT64_MAX, INT64_MAX, INT64_MAX };
-		fk_v4d kept = { 0 };
-		for (int j = 0; j < n4; j += 4) {
-			fk_v4d pred = b[0] * fk_load(s->lx + j) + b[1] * fk_load(s->ly + j) +
+		 * (q/2)-th smallest of all np is that of the q in the fit. */
+		const fk_vi nosign = (fk_vi){ 0 } + INT64_MAX;
+		fk_vd kept = { 0 };
+		for (int j = 0; j < np; j += FK_LANES) {
+			fk_vd pred = b[0] * fk_load(s->lx + j) + b[1] * fk_load(s->ly + j) +
 				      b[2] * fk_load(s->lz + j);
-			fk_v4d rj = fk_load(y + j) - pred, k4 = fk_load(keep + j);
-			*(fk_v4d *)__builtin_assume_aligned(res + j, 32) = rj;
-			*(fk_v4d *)__builtin_assume_aligned(absres + j, 32) =
-				fk_select(k4 > zero, (fk_v4d)((fk_v4i)rj & nosign), zero + INFINITY);
+			fk_vd rj = fk_load(y + j) - pred, k4 = fk_load(keep + j);
+			fk_store(res + j, rj);
+			fk_store(absres + j, fk_select(fk_gt(k4, zero), (fk_vd)((fk_vi)rj & nosign), zero + INFINITY));
 			kept += k4;
 		}
 		const int q = (int)fk_hsum(kept);
-		double mad = select_kth(absres, n4, q / 2);
+		double mad = select_kth(absres, np, q / 2);
 		double bl = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
-		const double rmax = 3.0 * mad + 1e-6 * bl, pmin = 0.02 * bl;
-		fk_v4d dropped = { 0 };
-		for (int j = 0; j < n4; j += 4) {
-			fk_v4d lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
-			fk_v4d pred = b[0] * lx + b[1] * ly + b[2] * lz, k4 = fk_load(keep + j);
-			fk_v4d drop = k4 * mask01((fk_load(res + j) > rmax) | (pred <= pmin));
-			*(fk_v4d *)__builtin_assume_aligned(keep + j, 32) = k4 - drop;
+		const fk_vd vrmax = fk_splat(3.0 * mad + 1e-6 * bl), vpmin = fk_splat(0.02 * bl);
+		fk_vd dropped = { 0 };
+		for (int j = 0; j < np; j += FK_LANES) {
+			fk_vd lx = fk_load(s->lx + j), ly = fk_load(s->ly + j), lz = fk_load(s->lz + j);
+			fk_vd pred = b[0] * lx + b[1] * ly + b[2] * lz, k4 = fk_load(keep + j);
+			fk_vd drop = k4 * mask01(fk_gt(fk_load(res + j), vrmax) | fk_le(pred, vpmin));
+			fk_store(keep + j, k4 - drop);
 			dropped += drop;
 		}
 		int nd = (int)fk_hsum(dropped);
@@ -367,18 +383,17 @@ static void photometric_or_z(int n, const struct scratch *s, double cam, double 
  * vector of the three samples brightest relative to their irradiance. */
 FK_INLINE int peak_half_vector(int n, const struct scratch *s, const struct nfixed *f, double nout[3])
 {
-	const int n4 = (n + 3) & ~3;
-	const fk_v4d zero = { 0 };
+	const int np = FK_ROUND(n);
+	const fk_vd zero = { 0 };
 	int top[3] = { -1, -1, -1 };
-	double val[3] = { -INFINITY, -INFINITY, -INFINITY }, ys[NL] AL32;
+	double val[3] = { -INFINITY, -INFINITY, -INFINITY }, ys[NL] AL64;
 	/* S / E where usable, -inf elsewhere (never among the top three). */
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d E4 = fk_load(s->E + j);
-		__typeof__(zero < zero) use = (fk_load(s->w + j) > zero) & (E4 > zero);
-		fk_v4d den = (fk_v4d)((use & (__typeof__(use))E4) | (~use & (__typeof__(use))(zero + 1.0)));
-		fk_v4d y = fk_load(s->S + j) / den;
-		*(fk_v4d *)__builtin_assume_aligned(ys + j, 32) =
-			(fk_v4d)((use & (__typeof__(use))y) | (~use & (__typeof__(use))(zero - INFINITY)));
+	for (int j = 0; j < np; j += FK_LANES) {
+		fk_vd E4 = fk_load(s->E + j);
+		fk_vi use = fk_gt(fk_load(s->w + j), zero) & fk_gt(E4, zero);
+		fk_vd den = fk_select(use, E4, zero + 1.0);
+		fk_vd y = fk_load(s->S + j) / den;
+		fk_store(ys + j, fk_select(use, y, zero - INFINITY));
 	}
 	for (int j = 0; j < n; j++) {
 		double y = ys[j];
@@ -415,55 +430,54 @@ FK_INLINE int peak_half_vector(int n, const struct scratch *s, const struct nfix
 }
 
 /* chi^2 over all gathered samples and the predictions (arrays padded to
- * 4); b->e receives exp(-a t). */
-FK_INLINE double chi2_at(int n4, struct nbases *b, const double *w, const double *S,
+ * whole vectors); b->e receives exp(-a t). */
+FK_INLINE double chi2_at(int np, struct nbases *b, const double *w, const double *S,
 			 double kd, double q, double t, double *pred)
 {
-	fk_v4d chi2 = { 0 };
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d e = fk_exp_neg4(-fk_load(b->a + j) * t);
-		fk_v4d I = kd * fk_load(b->A + j) + q * fk_load(b->B + j) * e;
-		fk_v4d r = fk_load(S + j) - I;
-		*(fk_v4d *)__builtin_assume_aligned(b->e + j, 32) = e;
-		*(fk_v4d *)__builtin_assume_aligned(pred + j, 32) = I;
+	fk_vd chi2 = { 0 };
+	for (int j = 0; j < np; j += FK_LANES) {
+		fk_vd e = fk_exp_neg(-fk_load(b->a + j) * t);
+		fk_vd I = kd * fk_load(b->A + j) + q * fk_load(b->B + j) * e;
+		fk_vd r = fk_load(S + j) - I;
+		fk_store(b->e + j, e);
+		fk_store(pred + j, I);
 		chi2 += fk_load(w + j) * r * r;
 	}
 	return fk_hsum(chi2);
 }
 
 /* chi^2 of the best diffuse-only model (k_s = 0) for the bases b. */
-FK_INLINE double diffuse_chi2(int n4, const struct nbases *b, const double *w, const double *S)
+FK_INLINE double diffuse_chi2(int np, const struct nbases *b, const double *w, const double *S)
 {
 	double d[3];
-	fk_diffuse_sums(n4, b->A, w, S, d);
+	fk_diffuse_sums(np, b->A, w, S, d);
 	return diffuse_chi2_of(d);
 }
 
 /* max(m, x) lane by lane. */
-FK_INLINE fk_v4d v4_max(fk_v4d m, fk_v4d x)
+FK_INLINE fk_vd vec_max(fk_vd m, fk_vd x)
 {
-	__typeof__(m < m) gt = x > m;
-	return (fk_v4d)((gt & (__typeof__(gt))x) | (~gt & (__typeof__(gt))m));
+	return fk_select(fk_gt(x, m), x, m);
 }
 
 /* max(0, the largest v over the usable samples (w > 0)). */
-FK_INLINE double usable_max(int n4, const double *w, const double *v)
+FK_INLINE double usable_max(int np, const double *w, const double *v)
 {
-	const fk_v4d zero = { 0 };
-	fk_v4d m = zero;
-	for (int j = 0; j < n4; j += 4) {
-		__typeof__(zero < zero) use = fk_load(w + j) > zero;
-		m = v4_max(m, (fk_v4d)(use & (__typeof__(use))fk_load(v + j)));
+	const fk_vd zero = { 0 };
+	fk_vd m = zero;
+	for (int j = 0; j < np; j += FK_LANES) {
+		fk_vi use = fk_gt(fk_load(w + j), zero);
+		m = vec_max(m, (fk_vd)(use & (fk_vi)fk_load(v + j)));
 	}
-	return fmax(fmax(m[0], m[1]), fmax(m[2], m[3]));
+	return lanes_max(m);
 }
 
 /* Largest k_s the data can support at sigma (KS_PEAK_RATIO) for the bases
  * b, with smax the brightest usable sample and c = facet_c_norm(sigma);
  * INFINITY when no usable sample has a specular basis. */
-FK_INLINE double ks_cap(int n4, const struct nbases *b, const double *w, double smax, double c)
+FK_INLINE double ks_cap(int np, const struct nbases *b, const double *w, double smax, double c)
 {
-	double bmax = usable_max(n4, w, b->B);
+	double bmax = usable_max(np, w, b->B);
 	return bmax > 0 ? KS_PEAK_RATIO * smax / (bmax * c) : INFINITY;
 }
 
@@ -494,7 +508,7 @@ struct tilt {
  * and of n.l are not differentiable; the active branch is used. b->e
  * must hold exp(-a t) at x (chi2_at() left it there); c is
  * facet_c_norm(x[2]). */
-FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
+FK_INLINE void jacobian(int np, const struct scratch *s, const struct nfixed *f,
 			const struct nbases *b, const double v[3], const struct tilt *tf,
 			const double x[5], double c, double J[5][NL])
 {
@@ -518,7 +532,7 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 
 	const double *restrict ek = b->e;
 #pragma GCC ivdep
-	for (int j = 0; j < n4; j++) {
+	for (int j = 0; j < np; j++) {
 		double e = ek[j], B = b->B[j], Be = B * e, nl = b->nl[j], nh = b->nh[j];
 		double hx = f->hx[j], hy = f->hy[j], hz = f->hz[j];
 		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
@@ -551,19 +565,19 @@ FK_INLINE void jacobian(int n4, const struct scratch *s, const struct nfixed *f,
 }
 
 /* Weighted normal matrix M = J^T W J and gradient g = J^T W (S - pred). */
-FK_INLINE void normal_matrix(int n4, const double J[5][NL], const double *w, const double *S,
+FK_INLINE void normal_matrix(int np, const double J[5][NL], const double *w, const double *S,
 			     const double *pred, double M[SPD_MAX][SPD_MAX], double g[5])
 {
-	fk_v4d acc[5][5], gacc[5];
+	fk_vd acc[5][5], gacc[5];
 	memset(acc, 0, sizeof(acc));
 	memset(gacc, 0, sizeof(gacc));
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d w4 = fk_load(w + j), wr = w4 * (fk_load(S + j) - fk_load(pred + j));
-		fk_v4d Jv[5];
+	for (int j = 0; j < np; j += FK_LANES) {
+		fk_vd w4 = fk_load(w + j), wr = w4 * (fk_load(S + j) - fk_load(pred + j));
+		fk_vd Jv[5];
 		for (int a = 0; a < 5; a++)
 			Jv[a] = fk_load(J[a] + j);
 		for (int a = 0; a < 5; a++) {
-			fk_v4d wJ = w4 * Jv[a];
+			fk_vd wJ = w4 * Jv[a];
 			gacc[a] += Jv[a] * wr;
 			for (int c = a; c < 5; c++)
 				acc[a][c] += wJ * Jv[c];
@@ -668,12 +682,12 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 		      const struct pixel_in *px, const struct tilt *tf, const double *w,
 		      const double *S, struct lm_state *st, double J[5][NL])
 {
-	const int n = job->L.n, n4 = (n + 3) & ~3;
+	const int n = job->L.n, np = FK_ROUND(n);
 	const struct facet_fit_setup *set = job->setup;
 	double lambda = 1e-3;
 
-	jacobian(n4, s, f, st->cur, px->v, tf, st->x, st->c, J);
-	normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
+	jacobian(np, s, f, st->cur, px->v, tf, st->x, st->c, J);
+	normal_matrix(np, J, w, S, st->pred, st->M, st->g);
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
 		int accepted = 0, held[5];
 		held_params(st, set, st->g, held);
@@ -710,10 +724,10 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 			double cap = INFINITY, cn = 0;
 			if (nv_of(nn, px->v) > NV_MIN) {
 				cn = facet_c_norm(xn[2]);
-				normal_bases(n4, s, f, px->v, nn, st->trial);
-				cap = ks_cap(n4, st->trial, w, f->smax, cn);
+				normal_bases(np, s, f, px->v, nn, st->trial);
+				cap = ks_cap(np, st->trial, w, f->smax, cn);
 				xn[1] = fmin(fmax(xn[1], 0.0), cap);
-				c2 = chi2_at(n4, st->trial, w, S, xn[0], xn[1] * cn,
+				c2 = chi2_at(np, st->trial, w, S, xn[0], xn[1] * cn,
 					     1.0 / (xn[2] * xn[2]), st->pred_trial);
 			}
 			if (c2 <= st->chi2) {
@@ -735,8 +749,8 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 		}
 		if (!accepted)
 			return;
-		jacobian(n4, s, f, st->cur, px->v, tf, st->x, st->c, J);
-		normal_matrix(n4, J, w, S, st->pred, st->M, st->g);
+		jacobian(np, s, f, st->cur, px->v, tf, st->x, st->c, J);
+		normal_matrix(np, J, w, S, st->pred, st->M, st->g);
 		if (accepted < 0)
 			return;
 	}
@@ -746,9 +760,9 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
  * bases of up to three normals (two for the running fit, one holding the
  * best result so far). */
 struct nwork {
-	double wall[NL] AL32, wlit[NL] AL32, S[NL] AL32;
-	double pred[3][NL] AL32;
-	double J[5][NL] AL32;
+	double wall[NL] AL64, wlit[NL] AL64, S[NL] AL64;
+	double pred[3][NL] AL64;
+	double J[5][NL] AL64;
 	struct nfixed fx;
 	struct nbases bases[3];
 };
@@ -760,22 +774,22 @@ struct nwork {
  * accumulators, so they are those of one pass per point, to the bit. e
  * keeps the pass's last point. kn is a constant at every call (the
  * accumulators stay in registers). */
-FK_INLINE void grid_pass(int n4, const struct scratch *v, double *restrict e, int own, double t,
+FK_INLINE void grid_pass(int np, const struct scratch *v, double *restrict e, int own, double t,
 			 const int kn, double *sAE, double *sEE, double *sSE)
 {
 	const double *restrict w = v->w, *restrict S = v->S, *restrict A = v->A;
 	const double *restrict B = v->B, *restrict a = v->a;
-	fk_v4d vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d Aj = fk_load(A + j), Bj = fk_load(B + j), wj = fk_load(w + j);
-		fk_v4d Sj = fk_load(S + j), ej = fk_load(e + j);
-		ej = own ? fk_exp_neg4(-fk_load(a + j) * t) : ej * ej;
+	fk_vd vAE[4] = { { 0 } }, vEE[4] = { { 0 } }, vSE[4] = { { 0 } };
+	for (int j = 0; j < np; j += FK_LANES) {
+		fk_vd Aj = fk_load(A + j), Bj = fk_load(B + j), wj = fk_load(w + j);
+		fk_vd Sj = fk_load(S + j), ej = fk_load(e + j);
+		ej = own ? fk_exp_neg(-fk_load(a + j) * t) : ej * ej;
 		fk_chi_add(&vAE[0], &vEE[0], &vSE[0], Aj, Bj, wj, Sj, ej);
 		for (int i = 1; i < kn; i++) {
 			ej = ej * ej;
 			fk_chi_add(&vAE[i], &vEE[i], &vSE[i], Aj, Bj, wj, Sj, ej);
 		}
-		*(fk_v4d *)__builtin_assume_aligned(e + j, 32) = ej;
+		fk_store(e + j, ej);
 	}
 	for (int i = 0; i < kn; i++) {
 		sAE[i] = fk_hsum(vAE[i]);
@@ -793,11 +807,11 @@ FK_INLINE void grid_pass(int n4, const struct scratch *v, double *restrict e, in
 FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v, const double d[3],
 			    struct planar_result *out)
 {
-	const int n4 = (job->L.n + 3) & ~3, ng = job->n_grid;
+	const int np = FK_ROUND(job->L.n), ng = job->n_grid;
 	double *restrict e = v->ek;
 	const double SS = d[0], SA = d[1], AA = d[2];
-	double chi[MAX_GRID + 3] AL32, sAE[MAX_GRID + 3] AL32, sEE[MAX_GRID + 3] AL32;
-	double sSE[MAX_GRID + 3] AL32;
+	double chi[MAX_GRID + 3] AL64, sAE[MAX_GRID + 3] AL64, sEE[MAX_GRID + 3] AL64;
+	double sSE[MAX_GRID + 3] AL64;
 	struct fk_solution sol, best;
 	int kb = 0;
 	/* The grid's chi^2 sums in passes of up to four points (grid_pass),
@@ -812,16 +826,16 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v, 
 		const double t = job->grid_t[k0];
 		switch (kn) {
 		case 4:
-			grid_pass(n4, v, e, own, t, 4, sAE + k0, sEE + k0, sSE + k0);
+			grid_pass(np, v, e, own, t, 4, sAE + k0, sEE + k0, sSE + k0);
 			break;
 		case 3:
-			grid_pass(n4, v, e, own, t, 3, sAE + k0, sEE + k0, sSE + k0);
+			grid_pass(np, v, e, own, t, 3, sAE + k0, sEE + k0, sSE + k0);
 			break;
 		case 2:
-			grid_pass(n4, v, e, own, t, 2, sAE + k0, sEE + k0, sSE + k0);
+			grid_pass(np, v, e, own, t, 2, sAE + k0, sEE + k0, sSE + k0);
 			break;
 		default:
-			grid_pass(n4, v, e, own, t, 1, sAE + k0, sEE + k0, sSE + k0);
+			grid_pass(np, v, e, own, t, 1, sAE + k0, sEE + k0, sSE + k0);
 			break;
 		}
 		k0 += kn;
@@ -829,9 +843,9 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v, 
 	for (int k = ng; k < ((ng + 3) & ~3); k++)
 		sAE[k] = sEE[k] = sSE[k] = 0;
 	for (int k0 = 0; k0 < ng; k0 += 4)
-		*(fk_v4d *)__builtin_assume_aligned(chi + k0, 32) =
-			fk_nnls2_chi2_4(SS, SA, AA, fk_load(sAE + k0), fk_load(sEE + k0),
-					fk_load(sSE + k0));
+		*(fk_v4d *)(chi + k0) = fk_nnls2_chi2_4(SS, SA, AA, *(const fk_v4d *)(sAE + k0),
+							*(const fk_v4d *)(sEE + k0),
+							*(const fk_v4d *)(sSE + k0));
 	for (int k = 1; k < ng; k++)
 		if (chi[k] < chi[kb])
 			kb = k;
@@ -849,12 +863,12 @@ FK_INLINE void planar_start(const struct fit_job *job, const struct scratch *v, 
 		if (curv > 0) {
 			double sh = fmin(fmax(0.5 * (chi[kb - 1] - chi[kb + 1]) / curv, -1.0), 1.0);
 			double x = 0.6931471805599453 * (sh > 0 ? sh - 1.0 : sh);
-			fk_v4d e2 = fk_exp_neg4((fk_v4d){ x, x, x, x });
+			fk_vd e2 = fk_exp_neg(fk_splat(x));
 			double t = job->grid_t[sh > 0 ? kb + 1 : kb] * e2[0];
 			/* chi^2 and (k_d, q) there: the three sums of the grid (the
 			 * t-derivative of eval_t() is not needed). */
 			struct fk_sums sv = { 0 };
-			grid_pass(n4, v, e, 1, t, 1, &sv.AE, &sv.EE, &sv.SE);
+			grid_pass(np, v, e, 1, t, 1, &sv.AE, &sv.EE, &sv.SE);
 			fk_nnls2(SS, SA, AA, &sv, &sol);
 			if (sol.chi2 < best.chi2) {
 				best = sol;
@@ -878,23 +892,23 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 		       struct nwork *w, const double n0[3], int slot0, int slot1,
 		       struct tilt *tf, struct lm_state *st, double *chi2_diff)
 {
-	const int n = job->L.n, n4 = (n + 3) & ~3;
+	const int n = job->L.n, np = FK_ROUND(n);
 	struct planar_result pr;
 	struct nbases *b = &w->bases[slot0];
 
 	if (nv_of(n0, px->v) <= NV_MIN)
 		return -1;
-	normal_bases(n4, s, &w->fx, px->v, n0, b);
+	normal_bases(np, s, &w->fx, px->v, n0, b);
 	/* The planar search uses only samples lit under that normal (wlit).
 	 * The diffuse sums of both weights in one pass, each as
 	 * fk_diffuse_sums() forms them. */
-	fk_v4d aSS = { 0 }, aSA = { 0 }, aAA = { 0 }, lSS = { 0 }, lSA = { 0 }, lAA = { 0 };
-	const fk_v4d zero = { 0 };
-	for (int j = 0; j < n4; j += 4) {
-		fk_v4d Aj = fk_load(b->A + j), Sj = fk_load(w->S + j), wa = fk_load(w->wall + j);
-		fk_v4d wl = fk_select(Aj > zero, wa, zero);
-		*(fk_v4d *)__builtin_assume_aligned(w->wlit + j, 32) = wl;
-		fk_v4d waS = wa * Sj, wlS = wl * Sj;
+	fk_vd aSS = { 0 }, aSA = { 0 }, aAA = { 0 }, lSS = { 0 }, lSA = { 0 }, lAA = { 0 };
+	const fk_vd zero = { 0 };
+	for (int j = 0; j < np; j += FK_LANES) {
+		fk_vd Aj = fk_load(b->A + j), Sj = fk_load(w->S + j), wa = fk_load(w->wall + j);
+		fk_vd wl = fk_select(fk_gt(Aj, zero), wa, zero);
+		fk_store(w->wlit + j, wl);
+		fk_vd waS = wa * Sj, wlS = wl * Sj;
 		aSS += waS * Sj;
 		aSA += waS * Aj;
 		aAA += wa * Aj * Aj;
@@ -917,10 +931,10 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	st->x[0] = pr.kd;
 	st->x[2] = 1.0 / sqrt(pr.t);
 	st->c = facet_c_norm(st->x[2]);
-	st->cap = ks_cap(n4, b, w->wall, w->fx.smax, st->c);
+	st->cap = ks_cap(np, b, w->wall, w->fx.smax, st->c);
 	st->x[1] = fmin(pr.q / st->c, st->cap);
 	st->x[3] = st->x[4] = 0;
-	st->chi2 = chi2_at(n4, b, w->wall, w->S, st->x[0], st->x[1] * st->c,
+	st->chi2 = chi2_at(np, b, w->wall, w->S, st->x[0], st->x[1] * st->c,
 			   1.0 / (st->x[2] * st->x[2]), st->pred);
 	return 0;
 }
@@ -944,19 +958,19 @@ FACET_FIT_CLONES
 void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
 			    int n_usable, struct pixel_out *o)
 {
-	const int n = job->L.n, n4 = (n + 3) & ~3;
+	const int n = job->L.n, np = FK_ROUND(n);
 	const struct facet_fit_setup *st = job->setup;
 	struct nwork w;
 	struct lm_state ls, ls2;
 	struct tilt tf, tf2;
 	double chi2_diff = INFINITY, cand[3];
 
-	/* Copies padded to a multiple of 4 with zero weight (the 4-lane loops
+	/* Copies padded to whole vectors with zero weight (the vector loops
 	 * read the pads; scratch arrays are zero there already). */
-	memcpy(w.wall, s->w, sizeof(double) * (size_t)n4);
-	memcpy(w.S, s->S, sizeof(double) * (size_t)n4);
-	pixel_fixed(n4, s, px, st->eta_n, st->eta_k, &w.fx);
-	w.fx.smax = usable_max(n4, w.wall, w.S);
+	memcpy(w.wall, s->w, sizeof(double) * (size_t)np);
+	memcpy(w.S, s->S, sizeof(double) * (size_t)np);
+	pixel_fixed(np, s, px, st->eta_n, st->eta_k, &w.fx);
+	w.fx.smax = usable_max(np, w.wall, w.S);
 
 	/* Two starting normals: the half vector of the brightest samples (good
 	 * when the lobe dominates) and photometric stereo (good when some LEDs
@@ -1019,7 +1033,7 @@ void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct
 	const double *x = ls.x, *nrm = ls.cur->n;
 	double chi2 = ls.chi2;
 	struct scratch view = scratch_view(s, ls.cur, w.wall);
-	chi2_diff = fmin(chi2_diff, diffuse_chi2(n4, ls.cur, w.wall, w.S));
+	chi2_diff = fmin(chi2_diff, diffuse_chi2(np, ls.cur, w.wall, w.S));
 	double t = 1.0 / (x[2] * x[2]);
 	double q = x[1] * ls.c;
 	const int use[5] = { x[0] > 0, 1, 1, 1, 1 };

@@ -25,7 +25,7 @@ struct facet_signals {
 	int n_lights;                   /* same order as the lights of the setup */
 	size_t npix;                    /* width * height */
 	float *S;                       /* [n_lights][npix] (or [n_lights][stride]), DN/s, NaN = unusable */
-	uint8_t *used;                  /* same layout */
+	uint8_t *used;                  /* same layout (the merge allocates it after S, in one block) */
 	/* Masked storage: when pix is not NULL only the pixels of the fit
 	 * mask are stored, pix[q] (ascending) being the frame pixel of stored
 	 * pixel q, its sample of light j at [j * stride + q]; NULL: full

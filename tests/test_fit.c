@@ -22,13 +22,14 @@
 
 /* ---- the fit's kernels against libm and the reference model -------- */
 
-/* Relative error of fk_exp_neg4 at x against expl (at least the 64-bit
+/* Relative error of fk_exp_neg at x against expl (at least the 64-bit
  * mantissa of x87 long double: the reference's own error is negligible). */
 static double exp_rel_error(double x)
 {
-	fk_v4d v = fk_exp_neg4((fk_v4d){ x, x * 0.5, x, x });
+	fk_vd v = fk_exp_neg((fk_vd){ x, x * 0.5, x, x, x * 0.25, x, x, x });
 	long double ref = expl((long double)x);
-	return (double)fabsl((v[2] - ref) / ref);
+	/* A lane of each half of the vector. */
+	return fmax((double)fabsl((v[2] - ref) / ref), (double)fabsl((v[7] - ref) / ref));
 }
 
 static void test_exp_kernel(void **state)
@@ -44,8 +45,9 @@ static void test_exp_kernel(void **state)
 		worst = fmax(worst, exp_rel_error(-0.75 * rand() / RAND_MAX));
 	printf("exp kernel: worst relative error %.2e\n", worst);
 	assert_true(worst < 1e-15);
-	fk_v4d edge = fk_exp_neg4((fk_v4d){ -301.0, -1e6, 0.0, -299.0 });
+	fk_vd edge = fk_exp_neg((fk_vd){ -301.0, -1e6, 0.0, -299.0, -299.0, 0.0, -1e6, -301.0 });
 	assert_true(edge[0] == 0.0 && edge[1] == 0.0 && edge[2] == 1.0 && edge[3] > 0.0);
+	assert_true(edge[4] == edge[3] && edge[5] == 1.0 && edge[6] == 0.0 && edge[7] == 0.0);
 }
 
 /* The acos kernel against libm. */

@@ -60,7 +60,7 @@ static int cmp_double(const void *a, const void *b)
  * against qsort. */
 static void check_one(int m, int k, int kind)
 {
-	double x[NL + 3] AL32, q[NL + 3], sorted[NL];
+	double x[NL + FK_LANES - 1] AL64, q[NL + FK_LANES - 1], sorted[NL];
 	for (int j = 0; j < m; j++)
 		x[j] = q[j] = sorted[j] = draw(kind);
 	qsort(sorted, (size_t)m, sizeof(double), cmp_double);
