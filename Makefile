@@ -99,6 +99,13 @@ MODULES    += $(MODDIR)/facet-opencv.so
 endif
 
 LIB_OBJS := $(C_SRCS:%.c=$(BUILD)/%.o) $(CXX_SRCS:%.cpp=$(BUILD)/%.o)
+# On x86-64 the per-pixel files of the fit are also built for x86-64-v3
+# (AVX2) and x86-64-v4 (AVX-512), as model/%-v3.o and model/%-v4.o;
+# model/fit.c runs the build the CPU supports (model/fit_internal.h).
+FIT_PIXEL_SRCS := model/fit_pixels.c model/fit_normals.c
+FIT_ISAS := $(if $(findstring x86_64,$(shell $(CC) -dumpmachine)),v3 v4)
+FIT_ISA_OBJS := $(foreach i,$(FIT_ISAS),$(FIT_PIXEL_SRCS:%.c=$(BUILD)/%-$(i).o))
+LIB_OBJS += $(FIT_ISA_OBJS)
 CLI_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard cli/*.c))
 DAEMON_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard daemon/*.c))
 TEST_SRCS := $(wildcard tests/test_*.c)
@@ -127,15 +134,27 @@ $(BUILD)/%.o: %.cpp
 	$(call msg,CXX,$@)
 	$(Q)$(CXX) $(CPPFLAGS) $(LIBCAMERA_CFLAGS) $(OPENCV_CFLAGS) $(CXXFLAGS) -c $< -o $@
 
-# The fit's hot loop: -O3 for vectorisation (model/fit.c picks AVX2/FMA
-# clones at run time where the CPU has them).
+# The fit's hot loop: -O3 for vectorisation (model/fit.c picks the AVX2 or
+# AVX-512 build at run time where the CPU has it).
 # -fno-math-errno/-fno-trapping-math let sqrt and selects vectorise, and
-# -ffp-contract=off: no FMA contraction, so the AVX2 clone, the baseline one
-# and other architectures (NEON) compute the same IEEE double operations and
-# the fit's results do not depend on the CPU; the fit reads neither errno nor
-# FP exception flags. No -ffast-math: results must not depend on
-# reassociation, and NaN marks unusable samples.
-$(BUILD)/model/fit.o $(BUILD)/model/fit_normals.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off --param vect-max-version-for-alias-checks=40
+# -ffp-contract=off: no FMA contraction, so the AVX-512, AVX2 and baseline
+# builds and other architectures (NEON) compute the same IEEE double
+# operations and the fit's results do not depend on the CPU; the fit reads
+# neither errno nor FP exception flags. No -ffast-math: results must not
+# depend on reassociation, and NaN marks unusable samples.
+FIT_OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off --param vect-max-version-for-alias-checks=40
+$(BUILD)/model/fit.o $(FIT_PIXEL_SRCS:%.c=$(BUILD)/%.o) $(FIT_ISA_OBJS): OPT := $(FIT_OPT)
+$(BUILD)/model/%-v3.o: model/%.c
+	@mkdir -p $(dir $@)
+	$(call msg,CC,$@)
+	$(Q)$(CC) $(CPPFLAGS) -DFACET_FIT_ISA=v3 $(PKG_CFLAGS) $(CFLAGS) -march=x86-64-v3 -c $< -o $@
+$(BUILD)/model/%-v4.o: model/%.c
+	@mkdir -p $(dir $@)
+	$(call msg,CC,$@)
+	$(Q)$(CC) $(CPPFLAGS) -DFACET_FIT_ISA=v4 $(PKG_CFLAGS) $(CFLAGS) -march=x86-64-v4 -c $< -o $@
+ifneq ($(FIT_ISAS),)
+$(BUILD)/model/fit.o: CPPFLAGS += -DFACET_FIT_ISAS=1
+endif
 # The merge's per-pixel kernels (io/merge.c: per frame and per light), the
 # same flags for the same reasons; its results are bit-identical to -O2's.
 $(BUILD)/io/merge.o: OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off

@@ -1,23 +1,33 @@
 /* Internal interface of the per-pixel fit, shared by model/fit.c (the
- * planar fit and the pixel loop) and model/fit_normals.c (the joint fit of
- * the normal): scratch buffers, the variable-projection search in sigma,
- * the residual and the identifiability rule of docs/fit.md. Everything is
- * inline so that each translation unit compiles it into its own per-CPU
- * clones. Not installed, not used outside model/. */
+ * job: threads, maps, grid), model/fit_pixels.c (the planar fit and the
+ * pixel loop) and model/fit_normals.c (the joint fit of the normal):
+ * scratch buffers, the variable-projection search in sigma, the residual
+ * and the identifiability rule of docs/fit.md. Everything is inline, so
+ * that each build of the per-pixel files compiles it for its own
+ * instruction set. Not installed, not used outside model/. */
 #ifndef FACET_MODEL_FIT_INTERNAL_H
 #define FACET_MODEL_FIT_INTERNAL_H
 
-/* The hot loops are built three times on x86-64, picked at load time:
- * x86-64-v4 (AVX-512: one register per 8-lane vector, 32 vector and 8
- * mask registers), x86-64-v3 (AVX2/FMA) and baseline. Only with
- * gcc (clang's clones do not link across the two files) and not under
- * ThreadSanitizer (its ifunc resolver would run before the TSan runtime
- * is up). The fit objects are built with -ffp-contract=off, so every clone
- * performs the same IEEE operations (docs/fit.md). */
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && !defined(__SANITIZE_THREAD__)
-#define FACET_FIT_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+/* model/fit_pixels.c and model/fit_normals.c are compiled once per
+ * instruction-set level: on x86-64 with -march=x86-64-v4 (AVX-512: one
+ * register per 8-lane vector) and -march=x86-64-v3 (AVX2) besides the
+ * default build (the Makefile's FIT_ISAS), each defining its functions
+ * with the suffix of FACET_FIT_ISA (v4, v3; default otherwise), and
+ * model/fit.c calls the build the CPU runs (facet_fit_run). Whole files,
+ * not GCC's target_clones: GCC 12 lowers a function's vector operations
+ * for the baseline target before it makes the clones, and 8-lane code
+ * then runs as scalar comparisons and spilled halves even in the AVX2 and
+ * AVX-512 clones (the AVX2 clone of the 8-lane fit took twice the time
+ * of the file built with -march=x86-64-v3). All of them are built with -ffp-contract=off and the reductions
+ * are written with explicit vectors, so every build performs the same
+ * IEEE operations in the same order and gives the same bits
+ * (docs/fit.md). */
+#define FIT_CAT_(a, b) a##_##b
+#define FIT_CAT(a, b) FIT_CAT_(a, b)
+#ifdef FACET_FIT_ISA
+#define FIT_ISA_NAME(f) FIT_CAT(f, FACET_FIT_ISA)
 #else
-#define FACET_FIT_CLONES
+#define FIT_ISA_NAME(f) f##_default
 #endif
 
 #include <math.h>
@@ -53,7 +63,15 @@ struct scratch {
 	void *block;
 };
 
+struct fit_job;
+struct scratch;
+/* Fits stored pixels [i0, i1) of the maps, adding each light's usable
+ * samples to usable_acc and each status to counts. */
+typedef void fit_pixels_fn(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,
+			   int *usable_acc, size_t *counts);
+
 struct fit_job {
+	fit_pixels_fn *pixels;     /* the per-pixel build for this CPU */
 	const struct facet_fit_setup *setup;
 	const struct facet_signals *sig;
 	struct facet_fit_maps *maps;
@@ -736,7 +754,13 @@ FK_INLINE void pixel_finish(struct pixel_out *o, int status, double kd, double k
 /* The joint fit of normal, k_d, k_s and sigma of one pixel
  * (model/fit_normals.c); the scratch holds the light vectors and the
  * gathered samples (no bases: it computes those for its own normals). */
-void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
-			    int n_usable, struct pixel_out *o);
+typedef void fit_normal_pixel_fn(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
+				 int n_usable, struct pixel_out *o);
+
+/* One build of each per instruction-set level (FIT_ISA_NAME); the pixel
+ * loop, fit_pixels_fn above, lives in model/fit_pixels.c. */
+fit_normal_pixel_fn facet_fit_normal_pixel_default, facet_fit_normal_pixel_v3,
+	facet_fit_normal_pixel_v4;
+fit_pixels_fn facet_fit_pixels_default, facet_fit_pixels_v3, facet_fit_pixels_v4;
 
 #endif

@@ -370,7 +370,7 @@ FK_INLINE int photometric_normal(int n, const struct scratch *s, double cam, dou
 
 /* The photometric normal, or +z where photometric stereo fails (out of
  * line: it is called from three places, once per pixel at most). */
-FACET_FIT_CLONES __attribute__((noinline))
+__attribute__((noinline))
 static void photometric_or_z(int n, const struct scratch *s, double cam, double nout[3])
 {
 	if (photometric_normal(n, s, cam, nout) < 0) {
@@ -954,9 +954,8 @@ static inline void swap_starts(struct lm_state *a, struct tilt *ta, struct lm_st
  * above this) or with sigma on a bound is repeated from the other start. */
 #define GOOD_CHI2_RED 1.0
 
-FACET_FIT_CLONES
-void facet_fit_normal_pixel(const struct fit_job *job, struct scratch *s, struct pixel_in *px,
-			    int n_usable, struct pixel_out *o)
+void FIT_ISA_NAME(facet_fit_normal_pixel)(const struct fit_job *job, struct scratch *s,
+					  struct pixel_in *px, int n_usable, struct pixel_out *o)
 {
 	const int n = job->L.n, np = FK_ROUND(n);
 	const struct facet_fit_setup *st = job->setup;

@@ -433,6 +433,56 @@ static void test_normals_standard_error(void **state)
 	free(conf);
 }
 
+/* Every build of the per-pixel fit (x86-64-v4, v3 and the default one,
+ * model/fit_internal.h; FACET_FIT_ISA picks a lower one) gives the same
+ * bits, planar and with fit_normals, with noise. */
+static void run_each_build(struct synth *sy, size_t n_planes)
+{
+	static const char *const builds[] = { "default", "v3", "v4" };
+	struct facet_fit_maps *ref = NULL;
+	for (int b = 0; b < 3; b++) {
+		assert_int_equal(setenv("FACET_FIT_ISA", builds[b], 1), 0);
+		struct facet_fit_maps *m = run_fit(sy, NULL);
+		const size_t n = sy->sig.npix;
+		if (!ref) {
+			ref = m;
+			continue;
+		}
+		const float *pr[] = { ref->sigma, ref->sigma_err, ref->kd, ref->ks, ref->residual,
+				      ref->chi2_red, ref->normal };
+		const float *pm[] = { m->sigma, m->sigma_err, m->kd, m->ks, m->residual, m->chi2_red,
+				      m->normal };
+		for (size_t k = 0; k < n_planes; k++)
+			assert_memory_equal(pr[k], pm[k], (k == 6 ? 3 : 1) * n * sizeof(float));
+		assert_memory_equal(ref->status, m->status, n);
+		facet_fit_maps_free(m);
+	}
+	unsetenv("FACET_FIT_ISA");
+	facet_fit_maps_free(ref);
+}
+
+static void test_builds_agree(void **state)
+{
+	(void)state;
+	static const double up[3] = { 0, 0, 1 };
+	struct synth sy = { .kd = 400000, .ks = 8000000 };
+	char *conf = conf_with_dome(planar_conf, false);
+	synth_make(&sy, conf, four_regions, up, 1.0);
+	run_each_build(&sy, 6);
+	synth_free(&sy);
+	free(conf);
+
+	char ortho[1024];
+	ortho_head(ortho, sizeof(ortho), 12, 10);
+	double n[3] = { sin(6 * FACET_DEG) * cos(0.7), sin(6 * FACET_DEG) * sin(0.7), cos(6 * FACET_DEG) };
+	struct synth sn = { .kd = 400000, .ks = 8000000 };
+	conf = conf_with_dome(ortho, true);
+	synth_make(&sn, conf, constant_8deg, n, 1.0);
+	run_each_build(&sn, 7);
+	synth_free(&sn);
+	free(conf);
+}
+
 int main(void)
 {
 	const struct CMUnitTest tests[] = {
@@ -445,6 +495,7 @@ int main(void)
 		cmocka_unit_test(test_pure_diffuse),
 		cmocka_unit_test(test_normals_tilted),
 		cmocka_unit_test(test_normals_standard_error),
+		cmocka_unit_test(test_builds_agree),
 	};
 	return cmocka_run_group_tests(tests, NULL, NULL);
 }
