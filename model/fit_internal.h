@@ -9,18 +9,16 @@
 #define FACET_MODEL_FIT_INTERNAL_H
 
 /* model/fit_pixels.c and model/fit_normals.c are compiled once per
- * instruction-set level: on x86-64 with -march=x86-64-v4 (AVX-512: one
- * register per 8-lane vector) and -march=x86-64-v3 (AVX2) besides the
+ * instruction-set level: on x86-64 with -march=x86-64-v4 (AVX-512, 8-lane
+ * vectors, model/fit_kernel.h) and -march=x86-64-v3 (AVX2) besides the
  * default build (the Makefile's FIT_ISAS), each defining its functions
  * with the suffix of FACET_FIT_ISA (v4, v3; default otherwise), and
  * model/fit.c calls the build the CPU runs (facet_fit_run). Whole files,
  * not GCC's target_clones: GCC 12 lowers a function's vector operations
- * for the baseline target before it makes the clones, and 8-lane code
- * then runs as scalar comparisons and spilled halves even in the AVX2 and
- * AVX-512 clones (the AVX2 clone of the 8-lane fit took twice the time
- * of the file built with -march=x86-64-v3). All of them are built with -ffp-contract=off and the reductions
- * are written with explicit vectors, so every build performs the same
- * IEEE operations in the same order and gives the same bits
+ * for the baseline target before it makes the clones, and 8-lane
+ * comparisons then run as scalar code even in the AVX-512 clone. All are
+ * built with -ffp-contract=off and the reductions are written with
+ * explicit vectors, so builds with the same lane count give the same bits
  * (docs/fit.md). */
 #define FIT_CAT_(a, b) a##_##b
 #define FIT_CAT(a, b) FIT_CAT_(a, b)

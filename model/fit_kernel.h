@@ -80,16 +80,22 @@ struct fk_sums {
 
 /* FK_LANES lanes of partial sums, written with GCC vector extensions:
  * without -ffast-math the compiler may not reorder a scalar floating-point
- * reduction, so it would never vectorise one. Eight lanes: one AVX-512
- * register, which this project's CPU (AMD Zen 5, full-width 512-bit units)
- * executes at the rate of a 256-bit one, so a step over 40 lights takes 5
- * vector iterations instead of 10 (a root-search evaluation: 88 -> 50 ns).
- * The AVX2 and baseline clones split each vector into two or four
- * registers and perform the same operations lane by lane, so every clone
- * (and aarch64) still gives the same bits. The arrays are padded to a
- * multiple of FK_LANES with zero weights (see scratch_init); loads and
- * stores do not assume more than 8-byte alignment. */
+ * reduction, so it would never vectorise one. Eight lanes where the build
+ * has AVX-512 (one register; AMD Zen 5 executes it at full width, so a
+ * step over 40 lights is 5 vector iterations instead of 10: a root-search
+ * evaluation takes 50 ns instead of 88), four elsewhere (AVX2, SSE2,
+ * NEON: GCC 12 keeps a vector wider than the machine's in memory, which
+ * made the AVX2 fit 1.8x slower). The lane count sets the order in which
+ * the sums are added, so an AVX-512 build and the others differ in the
+ * last bits (docs/fit.md); builds with the same lane count give the same
+ * bits. The arrays are padded to a multiple of 8 with zero weights (see
+ * scratch_init); loads and stores do not assume more than 8-byte
+ * alignment. */
+#ifdef __AVX512F__
 #define FK_LANES 8
+#else
+#define FK_LANES 4
+#endif
 typedef double fk_vd __attribute__((vector_size(8 * FK_LANES)));
 typedef long long fk_vi __attribute__((vector_size(8 * FK_LANES)));
 typedef double fk_vd_u __attribute__((vector_size(8 * FK_LANES), aligned(8)));
@@ -101,11 +107,16 @@ typedef long long fk_v4i __attribute__((vector_size(32)));
 /* n rounded up to whole vectors. */
 #define FK_ROUND(n) (((n) + FK_LANES - 1) & ~(FK_LANES - 1))
 
-/* The upper half added to the lower: the first step of every horizontal
- * sum, so that they all add in the same order. */
+/* Four lanes of v: the upper half added to the lower one where there are
+ * eight, the first step of every horizontal sum, so that they all add in
+ * the same order. */
 FK_INLINE fk_v4d fk_fold(fk_vd v)
 {
+#if FK_LANES == 8
 	return __builtin_shufflevector(v, v, 0, 1, 2, 3) + __builtin_shufflevector(v, v, 4, 5, 6, 7);
+#else
+	return v;
+#endif
 }
 
 FK_INLINE double fk_hsum(fk_vd v)
@@ -124,46 +135,30 @@ FK_INLINE void fk_store(double *p, fk_vd v)
 	*(fk_vd_u *)p = v;
 }
 
-/* The halves of v, and two halves as one vector. */
-FK_INLINE fk_v4d fk_lo(fk_vd v)
-{
-	return __builtin_shufflevector(v, v, 0, 1, 2, 3);
-}
-
-FK_INLINE fk_v4d fk_hi(fk_vd v)
-{
-	return __builtin_shufflevector(v, v, 4, 5, 6, 7);
-}
-
-FK_INLINE fk_vi fk_cat(fk_v4i lo, fk_v4i hi)
-{
-	return __builtin_shufflevector(lo, hi, 0, 1, 2, 3, 4, 5, 6, 7);
-}
-
 /* Lane-wise a > b, a >= b, a < b, a <= b as masks (all bits set where
- * true), each made of two four-lane comparisons: GCC 12 lowers the vector
- * operations of a function for the baseline target before it makes the
- * per-CPU clones, and an eight-lane comparison written directly then runs
- * lane by lane, in scalar code, even in the AVX-512 clone (a four-lane one
- * becomes one vcmppd). */
+ * true). An AVX-512 build makes each one comparison into a mask register;
+ * GCC's target_clones would not (it lowers the vector operations for the
+ * baseline target first, and an 8-lane comparison then runs as scalar
+ * code in every clone): hence one build of the per-pixel files per
+ * instruction-set level (model/fit_internal.h). */
 FK_INLINE fk_vi fk_gt(fk_vd a, fk_vd b)
 {
-	return fk_cat(fk_lo(a) > fk_lo(b), fk_hi(a) > fk_hi(b));
+	return a > b;
 }
 
 FK_INLINE fk_vi fk_ge(fk_vd a, fk_vd b)
 {
-	return fk_cat(fk_lo(a) >= fk_lo(b), fk_hi(a) >= fk_hi(b));
+	return a >= b;
 }
 
 FK_INLINE fk_vi fk_lt(fk_vd a, fk_vd b)
 {
-	return fk_gt(b, a);
+	return a < b;
 }
 
 FK_INLINE fk_vi fk_le(fk_vd a, fk_vd b)
 {
-	return fk_ge(b, a);
+	return a <= b;
 }
 
 /* v with every lane x. */

@@ -3,7 +3,10 @@
 # against Debian's arm64 multiarch -dev packages), runs every unit test
 # program under qemu-aarch64, then fits the round-trip frame sets on both
 # architectures and requires every map to agree to MAX_REL (default 1e-9)
-# relative, with NaN at the same pixels. Prints "N passed, N failed" last.
+# relative, with NaN at the same pixels. The x86-64 side runs the fit's
+# 4-lane build (FACET_FIT_ISA=v3, model/fit_internal.h), whose operations
+# are those of arm64's; an AVX-512 CPU's 8-lane build adds its sums in
+# another order. Prints "N passed, N failed" last.
 # The arm64 build has libgpiod; Aravis, libcamera and OpenCV are left out.
 set -u
 top=$(cd "$(dirname "$0")/.." && pwd)
@@ -67,7 +70,7 @@ agree() { # tag conf render-args...
 	local tag=$1 conf=$2
 	shift 2
 	if build/facet render -c "$conf" -o "$T/$tag-frames" "$@" >/dev/null &&
-		build/facet fit -i "$T/$tag-frames" -o "$T/$tag-x86" --quiet &&
+		FACET_FIT_ISA=v3 build/facet fit -i "$T/$tag-frames" -o "$T/$tag-x86" --quiet &&
 		/usr/bin/time -f "     arm64 fit under qemu: %e s wall, %U s user" \
 			$QEMU "$A/facet" fit -i "$T/$tag-frames" -o "$T/$tag-arm64" --quiet &&
 		build/tests/tool_mapdiff "$T/$tag-x86" "$T/$tag-arm64" "$MAX_REL" >"$T/out" 2>&1; then

@@ -26,10 +26,12 @@
  * mantissa of x87 long double: the reference's own error is negligible). */
 static double exp_rel_error(double x)
 {
-	fk_vd v = fk_exp_neg((fk_vd){ x, x * 0.5, x, x, x * 0.25, x, x, x });
+	fk_vd in = fk_splat(x), v;
+	in[1] = x * 0.5;
+	v = fk_exp_neg(in);
 	long double ref = expl((long double)x);
-	/* A lane of each half of the vector. */
-	return fmax((double)fabsl((v[2] - ref) / ref), (double)fabsl((v[7] - ref) / ref));
+	/* The first lane of x and the last one. */
+	return fmax((double)fabsl((v[2] - ref) / ref), (double)fabsl((v[FK_LANES - 1] - ref) / ref));
 }
 
 static void test_exp_kernel(void **state)
@@ -45,9 +47,13 @@ static void test_exp_kernel(void **state)
 		worst = fmax(worst, exp_rel_error(-0.75 * rand() / RAND_MAX));
 	printf("exp kernel: worst relative error %.2e\n", worst);
 	assert_true(worst < 1e-15);
-	fk_vd edge = fk_exp_neg((fk_vd){ -301.0, -1e6, 0.0, -299.0, -299.0, 0.0, -1e6, -301.0 });
-	assert_true(edge[0] == 0.0 && edge[1] == 0.0 && edge[2] == 1.0 && edge[3] > 0.0);
-	assert_true(edge[4] == edge[3] && edge[5] == 1.0 && edge[6] == 0.0 && edge[7] == 0.0);
+	static const double ex[4] = { -301.0, -1e6, 0.0, -299.0 };
+	fk_vd in = { 0 };
+	for (int l = 0; l < FK_LANES; l++)
+		in[l] = ex[l % 4];
+	fk_vd edge = fk_exp_neg(in);
+	for (int l = 0; l < FK_LANES; l += 4)
+		assert_true(edge[l] == 0.0 && edge[l + 1] == 0.0 && edge[l + 2] == 1.0 && edge[l + 3] > 0.0);
 }
 
 /* The acos kernel against libm. */
@@ -433,9 +439,26 @@ static void test_normals_standard_error(void **state)
 	free(conf);
 }
 
-/* Every build of the per-pixel fit (x86-64-v4, v3 and the default one,
- * model/fit_internal.h; FACET_FIT_ISA picks a lower one) gives the same
- * bits, planar and with fit_normals, with noise. */
+/* The builds of the per-pixel fit (x86-64-v4, v3 and the default one,
+ * model/fit_internal.h; FACET_FIT_ISA picks a lower one): those with four
+ * lanes (v3, default) give the same bits; the 8-lane AVX-512 one adds its
+ * sums in another order, so it must agree to rounding (sigma, k_d, k_s
+ * to 1e-5 relative, the same status everywhere). Planar and with
+ * fit_normals, with noise. On a CPU without AVX-512 the v4 run is the v3
+ * build again. */
+static void assert_close(const float *a, const float *b, size_t n, double rel)
+{
+	for (size_t i = 0; i < n; i++) {
+		if (isnan(a[i]) || isnan(b[i])) {
+			assert_true(isnan(a[i]) && isnan(b[i]));
+			continue;
+		}
+		double d = fabs((double)a[i] - (double)b[i]), m = fmax(fabs((double)a[i]), 1e-30);
+		if (!(d <= rel * m))
+			fail_msg("map value %zu: %.9g against %.9g", i, (double)a[i], (double)b[i]);
+	}
+}
+
 static void run_each_build(struct synth *sy, size_t n_planes)
 {
 	static const char *const builds[] = { "default", "v3", "v4" };
@@ -452,9 +475,14 @@ static void run_each_build(struct synth *sy, size_t n_planes)
 				      ref->chi2_red, ref->normal };
 		const float *pm[] = { m->sigma, m->sigma_err, m->kd, m->ks, m->residual, m->chi2_red,
 				      m->normal };
-		for (size_t k = 0; k < n_planes; k++)
-			assert_memory_equal(pr[k], pm[k], (k == 6 ? 3 : 1) * n * sizeof(float));
 		assert_memory_equal(ref->status, m->status, n);
+		for (size_t k = 0; k < n_planes; k++) {
+			size_t len = (k == 6 ? 3 : 1) * n;
+			if (b == 1)
+				assert_memory_equal(pr[k], pm[k], len * sizeof(float));
+			else
+				assert_close(pr[k], pm[k], len, k == 1 || k >= 4 ? 1e-3 : 1e-5);
+		}
 		facet_fit_maps_free(m);
 	}
 	unsetenv("FACET_FIT_ISA");
