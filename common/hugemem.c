@@ -23,6 +23,18 @@ void *facet_alloc_huge(size_t bytes)
 	if (p)
 		madvise(p, pages * huge, MADV_HUGEPAGE);
 #endif
+#ifdef MADV_POPULATE_WRITE
+	/* The small pages of a last, partial huge page: mapped now, in one
+	 * call, rather than by a page fault each as they are first written
+	 * (on this project's VM a fault costs 11-14 us, populating about a
+	 * tenth of that; the merge's signals at 320x240 end in 166 of them).
+	 * Every buffer here is written whole, so nothing extra becomes
+	 * resident. Older kernels refuse the advice (EINVAL): faults then. */
+	if (p && bytes > pages * huge) {
+		const size_t small = 4096, tail = pages * huge;
+		madvise((char *)p + tail, (bytes - tail + small - 1) / small * small, MADV_POPULATE_WRITE);
+	}
+#endif
 	return p;
 }
 
