@@ -1112,20 +1112,15 @@ static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, in
 		png_set_sBIT(png, info, &sig);
 	}
 	png_set_compression_level(png, 3); /* frames are written during acquisition: be quick */
-	/* No row filter, for frames and the preview alike. Frames: camera
-	 * data whose low bits are noise, which no predictor removes; libpng's
-	 * adaptive choice tries five filters per row when writing and leaves
-	 * mostly Average, a byte-serial recurrence, to undo when reading, for
-	 * files no smaller (the 82 frames of the 320x240 12-bit bench set:
-	 * 6.76 MB against 6.82 MB adaptive, decoded in 2 % less CPU, the same
-	 * pixels). The preview: graphics (flat areas, a map scaled up by whole
+	/* RGB is the preview: graphics (flat areas, a map scaled up by whole
 	 * pixels) that deflate compresses best unfiltered — 2.4x faster than
-	 * the adaptive choice and 27 % smaller (854x613 preview: 6.8 ms, 96 kB
-	 * vs 16.1 ms, 132 kB) — and at level 1, 15 % faster than level 3 for
-	 * 3 % more bytes (3.6 ms, 99 kB vs 4.3 ms, 96 kB). */
-	png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_NONE);
-	if (ctype == PNG_COLOR_TYPE_RGB)
+	 * libpng's adaptive filter choice and 27 % smaller (854x613 preview:
+	 * 6.8 ms, 96 kB vs 16.1 ms, 132 kB) — and at level 1, 15 % faster
+	 * than level 3 for 3 % more bytes (3.6 ms, 99 kB vs 4.3 ms, 96 kB). */
+	if (ctype == PNG_COLOR_TYPE_RGB) {
+		png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_NONE);
 		png_set_compression_level(png, 1);
+	}
 	png_write_info(png, info);
 #if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
 	if (depth == 16)
