@@ -62,7 +62,6 @@ struct scratch {
 };
 
 struct fit_job;
-struct scratch;
 /* Fits stored pixels [i0, i1) of the maps, adding each light's usable
  * samples to usable_acc and each status to counts. */
 typedef void fit_pixels_fn(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,

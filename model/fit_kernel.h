@@ -179,7 +179,6 @@ FK_INLINE fk_vd fk_splat(double x)
  * exponentials take ~25% less time). 2^k is built in the exponent bits.
  * Vector extensions make it FK_LANES wide. */
 
-
 FK_INLINE fk_vd fk_exp_neg(fk_vd x)
 {
 	const fk_vd shift = fk_splat(0x1.8p52);
