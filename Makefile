@@ -115,6 +115,28 @@ BENCH_BINS := $(BENCH_SRCS:tests/%.c=$(BUILD)/tests/%)
 TEST_HELPER_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard tests/helpers/*.c))
 LIBS := $(PKG_LIBS) -lm
 
+# facet, the command-line tool, links the static archives of the libraries
+# it uses where they are installed (Debian's -dev packages ship them): every
+# command starts in 5 ms instead of 13, without mapping and relocating 35
+# shared libraries (cairo's X libraries are not even linked: nothing of
+# them is referenced). STATIC_LIBS=0 links the shared ones, as facetd, the
+# tests and the sanitizer builds always do; a library's security update
+# then needs no rebuild of facet (docs/architecture.md, "Build rules").
+STATIC_LIBS ?= $(if $(filter 1,$(SAN) $(TSAN)),0,1)
+CLI_PKGS := libpng libdeflate libtiff-4 jansson inih libmd cairo fontconfig freetype2 sqlite3 \
+	    $(if $(filter 1,$(HAVE_GPIOD)),libgpiod)
+ifeq ($(STATIC_LIBS),1)
+CLI_L := $(filter-out -lm -lpthread -ldl -lrt -lc,\
+	 $(shell $(PKG_CONFIG) --static --libs-only-l $(CLI_PKGS)) -lstdc++)
+LIB_PATH := $(shell $(CC) -print-search-dirs | sed -n 's/^libraries: =//p' | tr ':' ' ')
+# The libraries with an archive on the search path, each once; the others
+# (and libm, libc) stay shared.
+CLI_A := $(shell for l in $(patsubst -l%,%,$(CLI_L)); do for d in $(LIB_PATH); do \
+	 test -f "$$d/lib$$l.a" && { echo "-l$$l"; break; }; done; done | awk '!seen[$$0]++')
+CLI_LIBS := -static-libgcc -Wl,--start-group -Wl,-Bstatic $(CLI_A) -Wl,--end-group -Wl,-Bdynamic \
+	    $(filter-out $(CLI_A),$(CLI_L))
+endif
+
 BINS := $(BUILD)/facet $(BUILD)/facetd $(MODULES)
 
 # Keep intermediate objects (test programs' .o files): no rebuild, no "rm" noise.
@@ -213,7 +235,7 @@ $(BUILD)/libfacet.a: $(LIB_OBJS)
 # binary does not use.
 $(BUILD)/facet: $(CLI_OBJS) $(BUILD)/libfacet.a
 	$(call msg,LINK,$@)
-	$(Q)$(CC) $(LDFLAGS) -o $@ $(CLI_OBJS) $(BUILD)/libfacet.a $(LIBS)
+	$(Q)$(CC) $(LDFLAGS) -o $@ $(CLI_OBJS) $(BUILD)/libfacet.a $(CLI_LIBS) $(LIBS)
 
 $(BUILD)/facetd: $(DAEMON_OBJS) $(BUILD)/libfacet.a
 	$(call msg,LINK,$@)

@@ -2,9 +2,9 @@
  *
  * Peak memory: S (float) + used (1 byte) per light for the stored (masked)
  * pixels, the dark means and, for the light in progress, one sum and one
- * saturation flag per exposure per stored pixel (for two lights while a
- * frame set is decoded in parallel: the one before is finished beside the
- * adds); plus the list of stored pixels (4 bytes each) and one decoded
+ * saturation flag per exposure per stored pixel (one light per decoding
+ * thread while a frame set is decoded in parallel: each thread merges
+ * whole lights); plus the list of stored pixels (4 bytes each) and one decoded
  * frame per decoding thread, in the frame's own sample type (16-bit
  * frames: 2 bytes a pixel, plus a byte a row), reused for every frame that
  * thread decodes, and for PNG files of at most FACET_PNG_FAST_REUSE_MAX
@@ -18,6 +18,7 @@
 #include <pthread.h>
 #include <stdatomic.h>
 #include <stdbool.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 #include <unistd.h>
@@ -35,6 +36,18 @@
 #define MERGE_CLONES
 #endif
 
+/* One light's sums over each exposure's frames of DN - dark, and whether
+ * any of them saturated. */
+struct light_acc {
+	float *esum[FACET_MAX_EXPOSURES];
+	uint8_t *esat[FACET_MAX_EXPOSURES];
+};
+
+/* Sets of accumulators in the merger's block: the sequential adds use the
+ * first; a frame set decoded in parallel gives one to each thread, these
+ * to the first two (more are allocated for more threads). */
+#define MERGER_SLOTS 2
+
 struct facet_merger {
 	const struct facet_config *cfg;
 	char name[FACET_PATH_MAX];
@@ -50,15 +63,7 @@ struct facet_merger {
 	bool lit;                               /* a lit frame came: darks are closed */
 	int cur;                                /* light in progress, -1 none */
 	int k[FACET_MAX_EXPOSURES];             /* its frames so far per exposure */
-	/* Per light: the sums over one exposure's frames of DN - dark and
-	 * whether any of them saturated; two sets (slots) when the lights are
-	 * finished outside the frame set's serial adds (defer): the light in
-	 * progress fills one while the one before is finished from the other. */
-	float *esum[2][FACET_MAX_EXPOSURES];
-	uint8_t *esat[2][FACET_MAX_EXPOSURES];
-	int slot;                               /* the light in progress's */
-	bool defer;                             /* a complete light: pending, not finished */
-	int pending, pending_slot;              /* light to finish (-1 none) and its slot */
+	struct light_acc acc[MERGER_SLOTS];
 	uint8_t *done;                          /* [n_lights] */
 	int n_done;
 	struct facet_signals *s;
@@ -122,27 +127,35 @@ static size_t plane_floats(size_t n)
 	return (n + 15) / 16 * 16;
 }
 
+/* Sets of accumulators at f (their sums) and b (their flags). */
+static void accs_place(const struct facet_merger *m, struct light_acc *a, int count, float *f,
+		       uint8_t *b)
+{
+	const size_t pf = plane_floats(m->n ? m->n : 1), ne = (size_t)m->n_exp;
+
+	for (int k = 0; k < count; k++) {
+		for (size_t e = 0; e < ne; e++) {
+			a[k].esum[e] = f + ((size_t)k * ne + e) * pf;
+			a[k].esat[e] = b + ((size_t)k * ne + e) * pf;
+		}
+	}
+}
+
 /* The per-pixel accumulators in one block (common/hugemem.h): the dark
  * means of every exposure, then both slots' sums and saturation flags;
  * 2.1 MB at 320x240 with two exposures, a huge page instead of 530 page
- * faults. The second slot, used only while a frame set is decoded in
- * parallel, is never touched otherwise (and then costs no memory unless
- * it shares a huge page). */
+ * faults. The second slot, used only by the second thread of a frame set
+ * decoded in parallel, is never touched otherwise (and then costs no
+ * memory unless it shares a huge page). */
 static int accumulators_alloc(struct facet_merger *m)
 {
 	const size_t pf = plane_floats(m->n ? m->n : 1), ne = (size_t)m->n_exp;
-	float *f = facet_alloc_huge(ne * pf * (3 * sizeof(float) + 2));
+	float *f = facet_alloc_huge(ne * pf * ((1 + MERGER_SLOTS) * sizeof(float) + MERGER_SLOTS));
 
 	if (!f)
 		return -ENOMEM;
 	m->acc_block = f;
-	uint8_t *b = (uint8_t *)(f + 3 * ne * pf);
-	for (size_t e = 0; e < ne; e++) {
-		for (int k = 0; k < 2; k++) {
-			m->esum[k][e] = f + ((size_t)(1 + k) * ne + e) * pf;
-			m->esat[k][e] = b + ((size_t)k * ne + e) * pf;
-		}
-	}
+	accs_place(m, m->acc, MERGER_SLOTS, f + ne * pf, (uint8_t *)(f + (1 + MERGER_SLOTS) * ne * pf));
 	return 0;
 }
 
@@ -205,7 +218,6 @@ int facet_merger_new(const struct facet_config *cfg, const char *name, int width
 	m->fpe = c->frames_per_exposure > 0 ? c->frames_per_exposure : 1;
 	m->n_exp = c->n_exposures;
 	m->cur = -1;
-	m->pending = -1;
 	exposure_table(m);
 	r = build_index(m, mask);
 	if (r == 0)
@@ -330,15 +342,16 @@ static int check_image(const struct facet_merger *m, const struct facet_image *i
 			et[q] = (uint8_t)((first ? 0 : et[q]) | (v >= sat));                      \
 		}                                                                                 \
 	}                                                                                         \
-	MERGE_CLONES static void lit_##SUFFIX(const struct facet_merger *m, int e, int k,        \
+	MERGE_CLONES static void lit_##SUFFIX(const struct facet_merger *m,                      \
+					      const struct light_acc *a, int e, int k,           \
 					      const T *restrict px)                              \
 	{                                                                                         \
 		const size_t n = m->n;                                                            \
 		const uint32_t *pix = m->pix;                                                     \
 		const float *dk = m->dark[e];                                                     \
 		const float black = (float)m->cfg->camera.black_level, sat = (float)m->saturation; \
-		float *es = m->esum[m->slot][e];                                                  \
-		uint8_t *et = m->esat[m->slot][e];                                                \
+		float *es = a->esum[e];                                                           \
+		uint8_t *et = a->esat[e];                                                         \
 		const int variant = (pix ? 4 : 0) | (dk ? 2 : 0) | (k == 0);                     \
 		switch (variant) {                                                                \
 		case 0: lit_body_##SUFFIX(n, pix, dk, black, sat, es, et, px, false, false, false); break; \
@@ -385,7 +398,7 @@ static int short_error(const struct facet_merger *m, int j, struct facet_err *er
  * constant E for the common brackets (1 to 4 exposures): the loop over
  * them unrolled and the pixel loop vectorised; with E = n_exp otherwise. */
 static inline __attribute__((always_inline)) void
-finish_pass(const struct facet_merger *m, int slot, size_t n, float *restrict S,
+finish_pass(const struct facet_merger *m, const struct light_acc *a, size_t n, float *restrict S,
 	    uint8_t *restrict used, const int E)
 {
 	const float *es[FACET_MAX_EXPOSURES];
@@ -393,8 +406,8 @@ finish_pass(const struct facet_merger *m, int slot, size_t n, float *restrict S,
 	double te[FACET_MAX_EXPOSURES];
 
 	for (int e = 0; e < E; e++) {
-		es[e] = m->esum[slot][e];
-		et[e] = m->esat[slot][e];
+		es[e] = a->esum[e];
+		et[e] = a->esat[e];
 		te[e] = m->te[e];
 	}
 	for (size_t q = 0; q < n; q++) {
@@ -413,34 +426,28 @@ finish_pass(const struct facet_merger *m, int slot, size_t n, float *restrict S,
 	}
 }
 
-/* S and used of light j from the sums in slot: reads nothing else that
- * changes, writes only light j's signals (no lock needed). */
-MERGE_CLONES static void finish_compute(const struct facet_merger *m, int j, int slot)
+/* S and used of light j from its sums a: reads nothing else that changes,
+ * writes only light j's signals (no lock needed). */
+MERGE_CLONES static void finish_compute(const struct facet_merger *m, int j,
+					const struct light_acc *a)
 {
 	const size_t n = m->n, off = (size_t)j * n;
 	float *S = m->s->S + off;
 	uint8_t *used = m->s->used + off;
 
 	switch (m->n_exp) {
-	case 1: finish_pass(m, slot, n, S, used, 1); return;
-	case 2: finish_pass(m, slot, n, S, used, 2); return;
-	case 3: finish_pass(m, slot, n, S, used, 3); return;
-	case 4: finish_pass(m, slot, n, S, used, 4); return;
-	default: finish_pass(m, slot, n, S, used, m->n_exp); return;
+	case 1: finish_pass(m, a, n, S, used, 1); return;
+	case 2: finish_pass(m, a, n, S, used, 2); return;
+	case 3: finish_pass(m, a, n, S, used, 3); return;
+	case 4: finish_pass(m, a, n, S, used, 4); return;
+	default: finish_pass(m, a, n, S, used, m->n_exp); return;
 	}
 }
 
-/* The light in progress has all its frames: finished now, or (defer)
- * left pending for the caller with the next light in the other slot. */
+/* The light in progress has all its frames. */
 static void finish_light(struct facet_merger *m)
 {
-	if (m->defer) {
-		m->pending = m->cur;
-		m->pending_slot = m->slot;
-		m->slot ^= 1;
-	} else {
-		finish_compute(m, m->cur, m->slot);
-	}
+	finish_compute(m, m->cur, &m->acc[0]);
 	m->done[m->cur] = 1;
 	m->n_done++;
 	m->cur = -1;
@@ -508,11 +515,11 @@ static int add_frame(struct facet_merger *m, int light, int e, enum facet_sample
 		return 0;
 	}
 	if (type == FACET_SAMPLE_F32)
-		lit_f32(m, e, m->k[e], px);
+		lit_f32(m, &m->acc[0], e, m->k[e], px);
 	else if (type == FACET_SAMPLE_U16)
-		lit_u16(m, e, m->k[e], px);
+		lit_u16(m, &m->acc[0], e, m->k[e], px);
 	else
-		lit_u8(m, e, m->k[e], px);
+		lit_u8(m, &m->acc[0], e, m->k[e], px);
 	after_lit(m, e);
 	return 0;
 }
@@ -549,47 +556,70 @@ int facet_merger_finish(struct facet_merger *m, struct facet_signals **out, stru
 
 /* ---- a frame set, decoded in parallel ------------------------------- */
 
-/* One frame to add: manifest index, light (-1 dark), exposure index;
- * last = the last frame of its light (progress). */
+/* One frame to add: manifest index, light (-1 dark), exposure index. */
 struct plan_item {
 	size_t frame;
 	int light, exp;
-	bool last;
 };
 
+/* The work, as tasks claimed in order: first each dark frame (added one
+ * after another, in plan order: the mean's float sums do not depend on
+ * which thread decoded what), then each light whole: its frames decoded,
+ * summed into the thread's own accumulators and merged into the light's
+ * signals by one thread, while the other threads do other lights. No
+ * light waits for another, and every thread merges short and long
+ * exposures alike (frames handed out one by one, in plan order, would
+ * give one thread every long exposure, the slower ones to decode, and the
+ * other would wait for it at every frame). */
 struct pool {
 	const struct facet_frameset *fs;
 	struct facet_merger *m;
 	const struct plan_item *items;
-	size_t n_items;
-	atomic_size_t next;
+	size_t n_darks;               /* items [0, n_darks) are the dark frames */
+	const size_t *light_first;    /* light j's items: [light_first[j], light_first[j + 1]) */
+	size_t n_tasks;               /* n_darks + n_lights */
+	atomic_size_t next;           /* the next task to claim */
+	atomic_size_t failed;         /* the first task that failed, SIZE_MAX none */
 	pthread_mutex_t lock;
 	pthread_cond_t cv;
-	size_t turn;                  /* the item whose turn it is to be added */
-	bool busy[2];                 /* a light is being finished from this slot */
-	atomic_int failed;
-	int r;                        /* the first error, in plan order */
+	size_t dark_turn;             /* darks added so far (all: the means are final) */
+	size_t lights_done;
+	int r;                        /* the error of task failed */
 	struct facet_err *err;
 	facet_progress_fn progress;
 	void *user;
 };
 
+struct pool_thread {
+	struct pool *p;
+	struct facet_image img;       /* this thread's frame buffer */
+	const struct light_acc *acc;  /* this thread's accumulators */
+	char path[FACET_PATH_MAX + 300];
+};
+
 /* Darks (all, manifest order), then for each light and exposure the first
- * frames_per_exposure frames in manifest order: the full-frame merge's. */
+ * frames_per_exposure frames in manifest order: the full-frame merge's.
+ * first[j] is light j's first item, first[n_lights] the end. */
 static int make_plan(const struct facet_frameset *fs, const struct facet_config *cfg, int fpe,
-		     struct plan_item **out, size_t *n_out, struct facet_err *err)
+		     struct plan_item **out, size_t *n_darks, size_t **first_out,
+		     struct facet_err *err)
 {
 	struct plan_item *it = malloc((fs->n_frames ? fs->n_frames : 1) * sizeof(*it));
-	size_t n = 0;
+	size_t n = 0, *first = malloc(((size_t)cfg->n_lights + 1) * sizeof(*first));
 
-	if (!it)
+	if (!it || !first) {
+		free(it);
+		free(first);
 		return facet_err_set(err, -ENOMEM, "out of memory");
+	}
 	for (size_t i = 0; i < fs->n_frames; i++) {
 		int e = facet_exposure_index(cfg, fs->frames[i].exposure_us);
 		if (!fs->frames[i].light[0] && e >= 0)
-			it[n++] = (struct plan_item){ i, -1, e, false };
+			it[n++] = (struct plan_item){ i, -1, e };
 	}
+	*n_darks = n;
 	for (int j = 0; j < cfg->n_lights; j++) {
+		first[j] = n;
 		for (int e = 0; e < cfg->camera.n_exposures; e++) {
 			double t_us = cfg->camera.exposures_us[e];
 			int k = 0;
@@ -598,132 +628,185 @@ static int make_plan(const struct facet_frameset *fs, const struct facet_config 
 				if (strcmp(f->light, cfg->lights[j].id) != 0 ||
 				    !facet_exposure_equal(f->exposure_us, t_us))
 					continue;
-				it[n++] = (struct plan_item){ i, j, e, false };
+				it[n++] = (struct plan_item){ i, j, e };
 				k++;
 			}
 			if (k < fpe) {
 				free(it);
+				free(first);
 				return facet_err_set(err, -EINVAL, "%s: light %s: %d frame(s) at exposure %g us, "
 						     "frames_per_exposure is %d", fs->dir, cfg->lights[j].id,
 						     k, t_us, fpe);
 			}
 		}
-		it[n - 1].last = true;
 	}
+	first[cfg->n_lights] = n;
 	*out = it;
-	*n_out = n;
+	*first_out = first;
 	return 0;
 }
 
-/* Decodes item i into img (the thread's buffer, reused when the frame has
- * its size and type) and checks it (in parallel); returns the result. */
-static int decode_item(struct pool *p, size_t i, struct facet_image *img, char *path, size_t size,
-		       struct facet_err *err)
+/* Decodes item i into the thread's buffer (reused when the frame has its
+ * size and type) and checks it; returns the result. */
+static int decode_item(struct pool_thread *t, size_t i, struct facet_err *err)
 {
+	struct pool *p = t->p;
 	const struct plan_item *it = &p->items[i];
 	int r, fd;
 
 	/* openat on the set's directory, no symlinks */
-	fd = facet_frameset_open_file(p->fs, p->fs->frames[it->frame].file, path, size, err);
+	fd = facet_frameset_open_file(p->fs, p->fs->frames[it->frame].file, t->path, sizeof(t->path),
+				      err);
 	if (fd < 0)
 		return fd;
-	r = facet_image_read_reuse_fd(fd, path, p->fs->width, p->fs->height, "manifest says", img, err);
+	r = facet_image_read_reuse_fd(fd, t->path, p->fs->width, p->fs->height, "manifest says",
+				      &t->img, err);
 	close(fd);
-	return r < 0 ? r : check_image(p->m, img, path, err);
+	return r < 0 ? r : check_image(p->m, &t->img, t->path, err);
 }
 
-/* Adds item i in its turn (serially, in plan order); the first error wins.
- * The light it completes is finished after the lock is released, beside
- * the next adds (those of the next light go to the other slot; the light
- * after that waits for this slot to be free again). Progress counts the
- * lights whose frames are all added. */
-static void add_item(struct pool *p, size_t i, const struct facet_image *img, int r,
-		     const struct facet_err *e)
+/* Task failed with r: kept when it is the first in plan order (under the
+ * lock). Tasks after it are not started. */
+static void fail_locked(struct pool *p, size_t task, int r, const struct facet_err *e)
 {
+	if (task >= atomic_load(&p->failed))
+		return;
+	atomic_store(&p->failed, task);
+	p->r = r;
+	if (e != p->err)
+		*p->err = *e;
+}
+
+static void fail(struct pool *p, size_t task, int r, const struct facet_err *e)
+{
+	pthread_mutex_lock(&p->lock);
+	fail_locked(p, task, r, e);
+	pthread_mutex_unlock(&p->lock);
+}
+
+/* Dark frame i, decoded in parallel, added in its turn; the last one
+ * closes the means. The turn passes on whatever happened. */
+static void dark_task(struct pool_thread *t, size_t i)
+{
+	struct pool *p = t->p;
 	const struct plan_item *it = &p->items[i];
-	struct facet_merger *m = p->m;
-	int j = -1, slot = 0;
+	struct facet_err e = { "" };
+	int r = decode_item(t, i, &e);
 
 	pthread_mutex_lock(&p->lock);
-	while (p->turn != i)
+	while (p->dark_turn != i)
 		pthread_cond_wait(&p->cv, &p->lock);
-	if (p->r == 0) {
-		if (r == 0) {
-			while (it->light >= 0 && p->busy[m->slot])
-				pthread_cond_wait(&p->cv, &p->lock);
-			r = add_frame(m, it->light, it->exp, img->type, img->data, p->err);
-		} else {
-			*p->err = *e;
-		}
-		if (m->pending >= 0) {
-			j = m->pending;
-			slot = m->pending_slot;
-			m->pending = -1;
-			p->busy[slot] = true;
-		}
-		if (r == 0 && it->last && p->progress &&
-		    p->progress((size_t)it->light + 1, (size_t)m->cfg->n_lights, p->user))
-			r = facet_err_set(p->err, -ECANCELED, "merge cancelled");
-		if (r < 0) {
-			p->r = r;
-			atomic_store(&p->failed, 1);
-		}
-	}
-	p->turn++;
-	pthread_cond_broadcast(&p->cv);
-	pthread_mutex_unlock(&p->lock);
-	if (j < 0)
-		return;
-	finish_compute(m, j, slot);
-	pthread_mutex_lock(&p->lock);
-	p->busy[slot] = false;
+	if (r == 0)
+		r = add_frame(p->m, -1, it->exp, t->img.type, t->img.data, &e);
+	if (r < 0)
+		fail_locked(p, i, r, &e);
+	if (++p->dark_turn == p->n_darks)
+		close_darks(p->m);
 	pthread_cond_broadcast(&p->cv);
 	pthread_mutex_unlock(&p->lock);
 }
 
-struct pool_thread {
-	struct pool *p;
-	struct facet_image img;       /* this thread's frame buffer */
-};
+static void wait_darks(struct pool *p)
+{
+	pthread_mutex_lock(&p->lock);
+	while (p->dark_turn < p->n_darks)
+		pthread_cond_wait(&p->cv, &p->lock);
+	pthread_mutex_unlock(&p->lock);
+}
+
+static void add_lit(const struct facet_merger *m, const struct light_acc *a, int e, int k,
+		    const struct facet_image *img)
+{
+	if (img->type == FACET_SAMPLE_F32)
+		lit_f32(m, a, e, k, img->data);
+	else if (img->type == FACET_SAMPLE_U16)
+		lit_u16(m, a, e, k, img->data);
+	else
+		lit_u8(m, a, e, k, img->data);
+}
+
+/* Light j, whole, into its signals; progress counts the lights done. */
+static void light_task(struct pool_thread *t, size_t task, int j)
+{
+	struct pool *p = t->p;
+	struct facet_merger *m = p->m;
+	int k[FACET_MAX_EXPOSURES] = { 0 };
+	struct facet_err e = { "" };
+
+	for (size_t i = p->light_first[j]; i < p->light_first[j + 1]; i++) {
+		const struct plan_item *it = &p->items[i];
+		int r;
+
+		if (atomic_load(&p->failed) < task)
+			return;
+		if ((r = decode_item(t, i, &e)) < 0) {
+			fail(p, task, r, &e);
+			return;
+		}
+		if (i == p->light_first[j])
+			wait_darks(p);     /* decoded beside the last darks; summed after */
+		add_lit(m, t->acc, it->exp, k[it->exp]++, &t->img);
+	}
+	finish_compute(m, j, t->acc);
+	pthread_mutex_lock(&p->lock);
+	m->done[j] = 1;
+	m->n_done++;
+	p->lights_done++;
+	if (p->progress && p->progress(p->lights_done, (size_t)m->cfg->n_lights, p->user))
+		fail_locked(p, task, facet_err_set(&e, -ECANCELED, "merge cancelled"), &e);
+	pthread_mutex_unlock(&p->lock);
+}
 
 static void *pool_worker(void *arg)
 {
 	struct pool_thread *t = arg;
 	struct pool *p = t->p;
-	char path[FACET_PATH_MAX + 300];
 
 	for (;;) {
-		struct facet_err e = { "" };
-		size_t i = atomic_fetch_add(&p->next, 1);
-		int r = 0;
+		size_t task = atomic_fetch_add(&p->next, 1);
 
-		if (i >= p->n_items)
+		if (task >= p->n_tasks)
 			return NULL;
-		if (!atomic_load(&p->failed))
-			r = decode_item(p, i, &t->img, path, sizeof(path), &e);
-		add_item(p, i, &t->img, r, &e);
+		if (task < p->n_darks)
+			dark_task(t, task);    /* even after a failure: the turn must pass */
+		else if (task < atomic_load(&p->failed))
+			light_task(t, task, (int)(task - p->n_darks));
 	}
 }
 
-static int pool_threads(size_t n_items)
+static int pool_threads(size_t n_tasks)
 {
 	long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
 	int n = ncpu > 0 ? (int)ncpu : 1;
 
 	if (n > FACET_MERGE_MAX_THREADS)
 		n = FACET_MERGE_MAX_THREADS;
-	return (size_t)n > n_items ? (int)(n_items ? n_items : 1) : n;
+	return (size_t)n > n_tasks ? (int)(n_tasks ? n_tasks : 1) : n;
 }
 
+/* Threads beyond the merger's slots get theirs from one more block. */
 static int run_pool(struct pool *p)
 {
+	struct facet_merger *m = p->m;
 	struct pool_thread t[FACET_MERGE_MAX_THREADS];
 	pthread_t tid[FACET_MERGE_MAX_THREADS];
-	int n = pool_threads(p->n_items), started = 0;
+	struct light_acc more[FACET_MERGE_MAX_THREADS];
+	int n = pool_threads(p->n_tasks), started = 0;
+	float *block = NULL;
 
+	if (n > MERGER_SLOTS) {
+		const size_t pf = plane_floats(m->n ? m->n : 1), ne = (size_t)m->n_exp;
+		const size_t extra = (size_t)(n - MERGER_SLOTS);
+		block = facet_alloc_huge(extra * ne * pf * (sizeof(float) + 1));
+		if (block)
+			accs_place(m, more, (int)extra, block, (uint8_t *)(block + extra * ne * pf));
+		else
+			n = MERGER_SLOTS;      /* fewer threads rather than no merge */
+	}
 	/* Buffers are allocated by the first decode of each thread. */
 	for (int i = 0; i < n; i++)
-		t[i] = (struct pool_thread){ .p = p };
+		t[i] = (struct pool_thread){ .p = p,
+					     .acc = i < MERGER_SLOTS ? &m->acc[i] : &more[i - MERGER_SLOTS] };
 	for (int i = 1; i < n && pthread_create(&tid[i], NULL, pool_worker, &t[i]) == 0; i++)
 		started++;
 	pool_worker(&t[0]);
@@ -731,6 +814,7 @@ static int run_pool(struct pool *p)
 		pthread_join(tid[i], NULL);
 	for (int i = 0; i < n; i++)
 		facet_image_free(&t[i].img);
+	free(block);
 	return p->r;
 }
 
@@ -739,24 +823,34 @@ int facet_merger_add_frameset(struct facet_merger *m, const struct facet_framese
 {
 	struct pool p = { .fs = fs, .m = m, .err = err, .progress = progress, .user = user };
 	struct plan_item *items = NULL;
+	size_t *first = NULL;
 	int r;
 
 	if (fs->width != m->width || (size_t)fs->height * (size_t)fs->width != m->npix)
 		return facet_err_set(err, -EINVAL, "%s: %dx%d frames, the merge is of %dx%d", fs->dir,
 				     fs->width, fs->height, m->width, (int)(m->npix / (size_t)m->width));
-	if ((r = make_plan(fs, m->cfg, m->fpe, &items, &p.n_items, err)) < 0)
+	bool added = m->lit || m->cur >= 0;
+	for (int e = 0; e < m->n_exp; e++)
+		added |= m->dark[e] != NULL;
+	if (added)
+		return facet_err_set(err, -EINVAL, "%s: frames were added to the merge before the frame set",
+				     fs->dir);
+	if ((r = make_plan(fs, m->cfg, m->fpe, &items, &p.n_darks, &first, err)) < 0)
 		return r;
 	p.items = items;
-	/* Lights finished beside the adds: a second slot of accumulators. */
-	if (pool_threads(p.n_items) > 1 && m->cur < 0)
-		m->defer = true;
+	p.light_first = first;
+	p.n_tasks = p.n_darks + (size_t)m->cfg->n_lights;
+	atomic_init(&p.next, 0);
+	atomic_init(&p.failed, SIZE_MAX);
+	if (p.n_darks == 0)
+		close_darks(m);
 	pthread_mutex_init(&p.lock, NULL);
 	pthread_cond_init(&p.cv, NULL);
 	r = run_pool(&p);
-	m->defer = false;
 	pthread_cond_destroy(&p.cv);
 	pthread_mutex_destroy(&p.lock);
 	free(items);
+	free(first);
 	return r;
 }
 
