@@ -116,7 +116,7 @@ TEST_HELPER_OBJS := $(patsubst %.c,$(BUILD)/%.o,$(wildcard tests/helpers/*.c))
 LIBS := $(PKG_LIBS) -lm
 
 # facet, the command-line tool, links the static archives of the libraries
-# it uses where they are installed (Debian's -dev packages ship them): every
+# it uses when they are all installed (Debian's -dev packages ship them): every
 # command starts in 5 ms instead of 13, without mapping and relocating 35
 # shared libraries (cairo's X libraries are not even linked: nothing of
 # them is referenced). STATIC_LIBS=0 links the shared ones, as facetd, the
@@ -129,12 +129,15 @@ ifeq ($(STATIC_LIBS),1)
 CLI_L := $(filter-out -lm -lpthread -ldl -lrt -lc,\
 	 $(shell $(PKG_CONFIG) --static --libs-only-l $(CLI_PKGS)) -lstdc++)
 LIB_PATH := $(shell $(CC) -print-search-dirs | sed -n 's/^libraries: =//p' | tr ':' ' ')
-# The libraries with an archive on the search path, each once; the others
-# (and libm, libc) stay shared.
-CLI_A := $(shell for l in $(patsubst -l%,%,$(CLI_L)); do for d in $(LIB_PATH); do \
-	 test -f "$$d/lib$$l.a" && { echo "-l$$l"; break; }; done; done | awk '!seen[$$0]++')
-CLI_LIBS := -static-libgcc -Wl,--start-group -Wl,-Bstatic $(CLI_A) -Wl,--end-group -Wl,-Bdynamic \
-	    $(filter-out $(CLI_A),$(CLI_L))
+# Each library once, and those without an archive on the search path: if
+# any lacks one (a cross toolchain, a partial install), all stay shared
+# rather than mixing an archive with a library whose own archive is missing.
+CLI_A := $(shell for l in $(patsubst -l%,%,$(CLI_L)); do echo "-l$$l"; done | awk '!seen[$$0]++')
+CLI_MISSING := $(shell for l in $(patsubst -l%,%,$(CLI_A)); do f=; for d in $(LIB_PATH); do \
+	 test -f "$$d/lib$$l.a" && f=1 && break; done; test -n "$$f" || echo "$$l"; done)
+ifeq ($(CLI_MISSING),)
+CLI_LIBS := -static-libgcc -Wl,--start-group -Wl,-Bstatic $(CLI_A) -Wl,--end-group -Wl,-Bdynamic
+endif
 endif
 
 BINS := $(BUILD)/facet $(BUILD)/facetd $(MODULES)

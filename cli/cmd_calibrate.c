@@ -499,7 +499,7 @@ static float *mean_signal(const struct facet_signals *s)
 		return NULL;
 	for (int j = 0; j < s->n_lights; j++)
 		for (size_t i = 0; i < s->npix; i++) {
-			float x = s->S[(size_t)j * s->npix + i];
+			float x = s->S[(size_t)j * facet_signals_plane(s) + i];
 			if (isfinite(x))
 				m[i] += x / (float)s->n_lights;
 		}
@@ -560,7 +560,7 @@ static int sphere_rays(const char *which, const struct facet_config *cfg, const 
 		struct facet_err err = { "" };
 		double u, v, pk;
 		ok[j] = false;
-		if (facet_calib_highlight(s->S + (size_t)j * s->npix, mask, s->width, s->height, &u, &v, &pk, &err)) {
+		if (facet_calib_highlight(s->S + (size_t)j * facet_signals_plane(s), mask, s->width, s->height, &u, &v, &pk, &err)) {
 			fprintf(stderr, "facet calibrate lights: %s: light %s: %s\n", which, cfg->lights[j].id, err.msg);
 			bad++;
 			continue;
@@ -746,7 +746,7 @@ static int run_intensity(const struct cal_opts *o)
 	}
 	double ref = 0;
 	for (int j = 0; j < cfg->n_lights; j++) {
-		if (facet_calib_intensity_light(&cam, &cfg->lights[j], sig->S + (size_t)j * sig->npix, mask, &res[j], &err)) {
+		if (facet_calib_intensity_light(&cam, &cfg->lights[j], sig->S + (size_t)j * facet_signals_plane(sig), mask, &res[j], &err)) {
 			fail("intensity", err.msg);
 			goto out;
 		}

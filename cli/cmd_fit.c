@@ -2,6 +2,7 @@
  * frame set and writes the outputs of SPEC §6 atomically, then prints a
  * summary and the report's warnings. */
 #include <errno.h>
+#include <pthread.h>
 #include <signal.h>
 #include <stdio.h>
 #include <string.h>
@@ -11,6 +12,7 @@
 #include "cli/commands.h"
 #include "config/config.h"
 #include "core/pipeline.h"
+#include "io/preview.h"
 
 /* Lock-free, so a signal handler may store to it (C11 7.14.1.1). */
 static atomic_int fit_abort;
@@ -91,12 +93,42 @@ static int report(const struct facet_pipeline_summary *sum, const char *out, boo
 	return FACET_EXIT_OK;
 }
 
+/* Everything after the configuration is loaded: the fit, its summary. */
+static int run_fit(const struct fit_args *a, const struct facet_config *cfg)
+{
+	struct facet_err err = { "" };
+	struct facet_pipeline_summary sum;
+	struct sigaction sa = { .sa_handler = on_signal };
+	int r;
+
+	sigaction(SIGINT, &sa, NULL);
+	sigaction(SIGTERM, &sa, NULL);
+	struct facet_pipeline_opts opts = {
+		.sample_id = a->sample,
+		.progress = fit_progress,
+		.abort = &fit_abort,
+	};
+	facet_progress_start(a->quiet);
+	r = facet_pipeline_fit(a->in, cfg, a->out, &opts, &sum, &err);
+	facet_progress_end();
+	if (r == -ECANCELED || (r < 0 && fit_abort))
+		return facet_fail(FACET_EXIT_ABORTED, "interrupted; %s not written", a->out);
+	if (r < 0)
+		return facet_fail(FACET_EXIT_FAILURE, "%s", err.msg[0] ? err.msg : strerror(-r));
+	return report(&sum, a->out, a->quiet);
+}
+
+static void *prepare_outputs(void *unused)
+{
+	(void)unused;
+	facet_preview_prepare();
+	return NULL;
+}
+
 int facet_cmd_fit(int argc, char **argv)
 {
 	struct fit_args a = { 0 };
 	struct facet_config *cfg = NULL;
-	struct facet_err err = { "" };
-	struct facet_pipeline_summary sum;
 	int next, r = facet_args_parse(&fit_cmd, argc, argv, on_opt, &a, &next);
 
 	if (r != FACET_ARGS_CONTINUE)
@@ -107,24 +139,17 @@ int facet_cmd_fit(int argc, char **argv)
 		return facet_usage_error("%s is required", !a.in ? "-i FRAMESET" : "-o OUTDIR");
 	if (!a.in[0] || !a.out[0])   /* refused before any work, not after the fit */
 		return facet_usage_error("%s: empty path", !a.in[0] ? "-i" : "-o");
+	/* The preview's fonts open beside the reading of the configuration
+	 * and the frame set, while the second core is idle
+	 * (facet_preview_prepare); joined before any exit. */
+	pthread_t prep;
+	bool preparing = pthread_create(&prep, NULL, prepare_outputs, NULL) == 0;
 	if (a.conf && facet_cli_load_config(a.conf, &cfg) < 0)
-		return FACET_EXIT_FAILURE;
-
-	struct sigaction sa = { .sa_handler = on_signal };
-	sigaction(SIGINT, &sa, NULL);
-	sigaction(SIGTERM, &sa, NULL);
-	struct facet_pipeline_opts opts = {
-		.sample_id = a.sample,
-		.progress = fit_progress,
-		.abort = &fit_abort,
-	};
-	facet_progress_start(a.quiet);
-	r = facet_pipeline_fit(a.in, cfg, a.out, &opts, &sum, &err);
-	facet_progress_end();
+		r = FACET_EXIT_FAILURE;
+	else
+		r = run_fit(&a, cfg);
+	if (preparing)
+		pthread_join(prep, NULL);
 	facet_config_free(cfg);
-	if (r == -ECANCELED || (r < 0 && fit_abort))
-		return facet_fail(FACET_EXIT_ABORTED, "interrupted; %s not written", a.out);
-	if (r < 0)
-		return facet_fail(FACET_EXIT_FAILURE, "%s", err.msg[0] ? err.msg : strerror(-r));
-	return report(&sum, a.out, a.quiet);
+	return r;
 }

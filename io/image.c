@@ -21,6 +21,7 @@
 #include <tiffio.h>
 #include <unistd.h>
 
+#include "common/fsutil.h"
 #include "common/parse.h"
 
 /* Far above any camera; keeps w*h*4 bytes well inside size_t and int. */
@@ -1112,15 +1113,6 @@ static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, in
 		png_set_sBIT(png, info, &sig);
 	}
 	png_set_compression_level(png, 3); /* frames are written during acquisition: be quick */
-	/* RGB is the preview: graphics (flat areas, a map scaled up by whole
-	 * pixels) that deflate compresses best unfiltered — 2.4x faster than
-	 * libpng's adaptive filter choice and 27 % smaller (854x613 preview:
-	 * 6.8 ms, 96 kB vs 16.1 ms, 132 kB) — and at level 1, 15 % faster
-	 * than level 3 for 3 % more bytes (3.6 ms, 99 kB vs 4.3 ms, 96 kB). */
-	if (ctype == PNG_COLOR_TYPE_RGB) {
-		png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_NONE);
-		png_set_compression_level(png, 1);
-	}
 	png_write_info(png, info);
 #if __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
 	if (depth == 16)
@@ -1183,14 +1175,83 @@ int facet_image_write_png_meta(const char *path, const struct facet_image *img,
 			 err);
 }
 
-int facet_image_write_png_rgb(const char *path, int w, int h, const uint8_t *rgb,
-			      struct facet_err *err)
+static void put_be32(uint8_t *p, uint32_t v)
 {
+	p[0] = (uint8_t)(v >> 24);
+	p[1] = (uint8_t)(v >> 16);
+	p[2] = (uint8_t)(v >> 8);
+	p[3] = (uint8_t)v;
+}
+
+/* The chunk whose data (len bytes) is already at c + 8: its length, type
+ * and CRC around it; returns the chunk's size. */
+static size_t png_chunk(uint8_t *c, const char *type, size_t len)
+{
+	put_be32(c, (uint32_t)len);
+	memcpy(c + 4, type, 4);
+	put_be32(c + 8 + len, libdeflate_crc32(0, c + 4, len + 4));
+	return len + 12;
+}
+
+/* An RGB PNG (the preview) in one IDAT, deflated by libdeflate in one call
+ * (libpng streams through zlib): at level 2, 3.0 ms and 89 kB for the
+ * 854x613 preview of a 320x240 map, against 3.6 ms and 99 kB with libpng
+ * at zlib's fastest level. rows: h rows of a filter-type byte and 3 w
+ * bytes; written whole, with one write. */
+int facet_image_write_png_rgb_rows(const char *path, int w, int h, const uint8_t *rows,
+				   struct facet_err *err)
+{
+	static const uint8_t sig[8] = { 0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n' };
+	const size_t raw_len = ((size_t)w * 3 + 1) * (size_t)h;
+	struct libdeflate_compressor *z = NULL;
+	uint8_t *png = NULL;
+	size_t zlen = 0, at = 0;
 	int r = check_dims(path, w, h, err);
 
 	if (r < 0)
 		return r;
-	return png_write(path, w, h, 8, PNG_COLOR_TYPE_RGB, rgb, (size_t)w * 3, 0, err);
+	z = libdeflate_alloc_compressor(2);
+	/* signature, IHDR, IDAT, IEND */
+	size_t cap = z ? 8 + 25 + 12 + libdeflate_zlib_compress_bound(z, raw_len) + 12 : 0;
+	png = z ? malloc(cap) : NULL;
+	if (png) {
+		memcpy(png, sig, 8);
+		put_be32(png + 16, (uint32_t)w);
+		put_be32(png + 20, (uint32_t)h);
+		memcpy(png + 24, (const uint8_t[]){ 8, 2, 0, 0, 0 }, 5);   /* 8-bit RGB, no interlace */
+		at = 8 + png_chunk(png + 8, "IHDR", 13);
+		zlen = libdeflate_zlib_compress(z, rows, raw_len, png + at + 8, cap - at - 20);
+	}
+	if (zlen > 0) {
+		at += png_chunk(png + at, "IDAT", zlen);
+		at += png_chunk(png + at, "IEND", 0);
+		r = facet_file_write_new(path, png, at, err);
+	} else {
+		r = facet_err_set(err, -ENOMEM, "%s: cannot write PNG: out of memory", path);
+	}
+	libdeflate_free_compressor(z);
+	free(png);
+	return r;
+}
+
+int facet_image_write_png_rgb(const char *path, int w, int h, const uint8_t *rgb,
+			      struct facet_err *err)
+{
+	const size_t row = (size_t)w * 3;
+	int r = check_dims(path, w, h, err);
+	uint8_t *rows;
+
+	if (r < 0)
+		return r;
+	if (!(rows = malloc((row + 1) * (size_t)h)))
+		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);
+	for (int y = 0; y < h; y++) {
+		rows[(size_t)y * (row + 1)] = 0;      /* filter type None */
+		memcpy(rows + (size_t)y * (row + 1) + 1, rgb + (size_t)y * row, row);
+	}
+	r = facet_image_write_png_rgb_rows(path, w, h, rows, err);
+	free(rows);
+	return r;
 }
 
 /* Whole strips, not scanlines: libtiff's deflate codec then compresses

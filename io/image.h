@@ -82,6 +82,10 @@ const char *facet_image_type_name(enum facet_sample_type t);
 int facet_image_write_png(const char *path, const struct facet_image *img, struct facet_err *err);
 /* 8-bit RGB PNG (previews): rgb has w*h*3 bytes. */
 int facet_image_write_png_rgb(const char *path, int w, int h, const uint8_t *rgb, struct facet_err *err);
+/* The same from rows already laid out as PNG pixel data: each a filter-type
+ * byte (0, None: drawn graphics compress best unfiltered) and 3 w bytes. */
+int facet_image_write_png_rgb_rows(const char *path, int w, int h, const uint8_t *rows,
+				   struct facet_err *err);
 int facet_image_write_tiff(const char *path, const struct facet_image *img, struct facet_err *err);
 /* facet_image_write_tiff writes deflate-compressed strips; _ex chooses. */
 int facet_image_write_tiff_ex(const char *path, const struct facet_image *img, bool deflate,

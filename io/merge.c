@@ -169,9 +169,19 @@ static void open_dark(struct facet_merger *m, int e)
 	memset(m->dark[e], 0, pf * sizeof(float));
 }
 
+/* Samples from one light's plane of the signals to the next: n rounded up
+ * to an odd number of 64-byte lines of floats (at most 31 more), so that
+ * the planes' same pixel lands in a different cache set for each of 64
+ * lights (facet_signals.plane). */
+static size_t signal_plane(size_t n)
+{
+	return ((n + 15) / 16 | 1) * 16;
+}
+
 static int merger_alloc(struct facet_merger *m)
 {
-	size_t n = m->n ? m->n : 1, total = (size_t)m->cfg->n_lights * n;
+	size_t n = m->n ? m->n : 1, plane = signal_plane(n);
+	size_t total = (size_t)m->cfg->n_lights * plane;
 	struct facet_signals *s = m->s;
 
 	if (accumulators_alloc(m) < 0)
@@ -184,6 +194,7 @@ static int merger_alloc(struct facet_merger *m)
 	 * 262 small ones. */
 	s->S = facet_alloc_huge(total * (sizeof(float) + 1));
 	s->used = s->S ? (uint8_t *)(s->S + total) : NULL;
+	s->plane = plane;
 	return m->done && s->S ? 0 : -ENOMEM;
 }
 
@@ -431,7 +442,7 @@ finish_pass(const struct facet_merger *m, const struct light_acc *a, size_t n, f
 MERGE_CLONES static void finish_compute(const struct facet_merger *m, int j,
 					const struct light_acc *a)
 {
-	const size_t n = m->n, off = (size_t)j * n;
+	const size_t n = m->n, off = (size_t)j * m->s->plane;
 	float *S = m->s->S + off;
 	uint8_t *used = m->s->used + off;
 

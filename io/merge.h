@@ -36,9 +36,10 @@ int facet_merge_frameset(const struct facet_frameset *fs, const struct facet_con
 
 /* Same, storing only the pixels where mask (width * height, non-zero =
  * keep; NULL = all) is set; the stored values are bit-identical to the
- * full-frame merge's. Frames are decoded in parallel (one frame buffer per
- * decoding thread, at most FACET_MERGE_MAX_THREADS) and added in the
- * order of the full-frame merge. */
+ * full-frame merge's. Frames are decoded in parallel (at most
+ * FACET_MERGE_MAX_THREADS threads, each with one frame buffer and one set
+ * of accumulators): the darks added in the full-frame merge's order, then
+ * each light merged whole by one thread. */
 #define FACET_MERGE_MAX_THREADS 4
 int facet_merge_frameset_masked(const struct facet_frameset *fs, const struct facet_config *cfg,
 				const uint8_t *mask, struct facet_signals **out,

@@ -265,6 +265,22 @@ static void map_ctx_init(struct map_ctx *c, const char *dir, const struct facet_
 	c->pixel_mm = cfg->camera.projection == FACET_PROJ_ORTHOGRAPHIC ? cfg->camera.pixel_mm : 0;
 }
 
+/* Whether deflate pays for a map: where at least a quarter of its values
+ * are NaN (the pixels without the quantity: sigma and k_s off the
+ * sigma-defined pixels, everything outside a mask), those runs compress
+ * 4x. Measured values themselves do not compress: their low mantissa bits
+ * are noise (k_d and residual of the 320x240 bench set shrink to 78 % and
+ * 87 %, for 1.8 ms of deflate each), so a mostly finite map is stored
+ * uncompressed. */
+static bool map_deflates(const float *data, size_t n)
+{
+	size_t nan = 0;
+
+	for (size_t i = 0; i < n; i++)
+		nan += data[i] != data[i];
+	return nan >= n / 4;
+}
+
 static int write_map(const struct map_ctx *c, const struct map_spec *ms, const float *data, int w,
 		     int h, int channels, struct facet_err *err)
 {
@@ -286,7 +302,8 @@ static int write_map(const struct map_ctx *c, const struct map_spec *ms, const f
 	if (!desc)
 		return facet_err_set(err, -ENOMEM, "%s: out of memory", c->dir);
 	snprintf(path, sizeof(path), "%s/%s", c->dir, ms->file);
-	r = facet_image_write_tiff_meta(path, &img, true,
+	r = facet_image_write_tiff_meta(path, &img,
+					map_deflates(data, (size_t)w * (size_t)h * (size_t)channels),
 					&(struct facet_image_meta){
 						.description = desc,
 						.software = "facet " FACET_VERSION,

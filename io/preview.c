@@ -553,10 +553,12 @@ static void draw_text_blocks(cairo_t *cr, const struct layout *L, const char *ti
 	text(cr, L->pad, y + 1.3 * L->fs, s2);
 }
 
-/* The canvas's RGB24 pixels packed into RGB bytes in place (the canvas is
- * not drawn on again): byte 3 (y w + x) never lies past the pixel it is
- * read from at y stride + 4 x, so a forward pass is safe and no second
- * canvas-sized buffer is needed. */
+/* The canvas's RGB24 pixels packed in place into PNG rows (a filter-type
+ * byte, 0, then RGB bytes; the canvas is not drawn on again): row y's
+ * pixel x lands at y (3 w + 1) + 1 + 3 x, never past where it is read
+ * from, y stride + 4 x, so a forward pass is safe and no second
+ * canvas-sized buffer is needed; only row 0's filter byte overwrites a
+ * pixel not read yet, so it is set last. */
 static int write_surface(const char *path, cairo_surface_t *s, struct facet_err *err)
 {
 	int w = cairo_image_surface_get_width(s), h = cairo_image_surface_get_height(s);
@@ -568,7 +570,7 @@ static int write_surface(const char *path, cairo_surface_t *s, struct facet_err 
 	cairo_surface_flush(s);
 	for (int y = 0; y < h; y++) {
 		const unsigned char *row = data + (size_t)y * (size_t)stride;
-		uint8_t *out = data + (size_t)y * (size_t)w * 3;
+		uint8_t *out = data + (size_t)y * ((size_t)w * 3 + 1) + 1;
 		for (int x = 0; x < w; x++) {
 			uint32_t px;
 			memcpy(&px, row + 4 * (size_t)x, 4);
@@ -576,8 +578,9 @@ static int write_surface(const char *path, cairo_surface_t *s, struct facet_err 
 			out[3 * x + 1] = (uint8_t)(px >> 8);
 			out[3 * x + 2] = (uint8_t)px;
 		}
+		out[-1] = 0;
 	}
-	return facet_image_write_png_rgb(path, w, h, data, err);
+	return facet_image_write_png_rgb_rows(path, w, h, data, err);
 }
 
 /* The canvas, in a buffer of ours on huge pages (common/hugemem.h): the
@@ -661,6 +664,11 @@ static void release_fonts(void)
 		FcFini();
 }
 
+void facet_preview_prepare(void)
+{
+	pthread_once(&fonts.once, open_fonts);
+}
+
 int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 			 const struct facet_preview_info *info, struct facet_err *err)
 {
@@ -673,7 +681,7 @@ int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
 
 	if (w <= 0 || h <= 0 || w > 65536 || h > 65536)
 		return facet_err_set(err, -EINVAL, "%s: bad preview size %dx%d", path, w, h);
-	pthread_once(&fonts.once, open_fonts);
+	facet_preview_prepare();
 	fin = finite_values(sigma_rad, n, &m);
 	if (!fin)
 		return facet_err_set(err, -ENOMEM, "%s: out of memory", path);

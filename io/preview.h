@@ -36,6 +36,12 @@ int facet_preview_render(const char *path, const float *sigma_rad, int w, int h,
  * optical axis to the plane over fx. NAN when the pose does not give one. */
 double facet_pixel_size_mm(const struct facet_config *cfg);
 
+/* Opens the preview's fonts now (once per process; facet_preview_render
+ * does it otherwise): `facet fit` has it done on a thread of its own while
+ * it reads the configuration and the frame set, with the second core
+ * idle, rather than in the output stage, where both are busy. */
+void facet_preview_prepare(void);
+
 /* "bench.conf: replay 128x96, 8 lights" into buf. */
 void facet_preview_bench(const struct facet_config *cfg, char *buf, size_t len);
 

@@ -109,14 +109,17 @@ struct pixel_in {
 };
 
 
-/* Fills A, B, a for normal n; samples with n.l <= 0 get A = B = 0 (and the
- * caller zeroes their weight: an unlit sample carries no information). */
-FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n, double eta_k,
-			   struct scratch *s)
+/* Fills A, B, a for the planar fit's normal, +z (n.l = l_z, n.h = h_z,
+ * n.v = v_z: the products with its zero components are left out, which
+ * changes no bit); samples with n.l <= 0 get A = B = 0 (and the caller
+ * zeroes their weight: an unlit sample carries no information). eta_k is
+ * 0 or the sample's extinction: built once for each, so that a
+ * dielectric's Fresnel factor needs one square root less. */
+FK_INLINE void planar_bases_k(int nl_count, const struct pixel_in *px, double eta_n, double eta_k,
+			      struct scratch *s)
 {
-	const double nx = px->n[0], ny = px->n[1], nz = px->n[2];
 	const double vx = px->v[0], vy = px->v[1], vz = px->v[2];
-	const double nv = nx * vx + ny * vy + nz * vz;
+	const double nv = vz;
 	const double cam = px->cam;
 	const double cam_4nv = cam / (4.0 * nv);
 	const double *restrict Lx = s->lx, *restrict Ly = s->ly, *restrict Lz = s->lz;
@@ -128,12 +131,12 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 		double lx = Lx[j], ly = Ly[j], lz = Lz[j];
 		double hx = lx + vx, hy = ly + vy, hz = lz + vz;
 		double hinv = 1.0 / sqrt(hx * hx + hy * hy + hz * hz);
-		double nl = nx * lx + ny * ly + nz * lz;
+		double nl = lz;
 		double nh, vh, lh, g, F, alpha, lit, mn;
 		hx *= hinv;
 		hy *= hinv;
 		hz *= hinv;
-		nh = nx * hx + ny * hy + nz * hz;
+		nh = hz;
 		vh = vx * hx + vy * hy + vz * hz;
 		lh = lx * hx + ly * hy + lz * hz;
 		mn = nv < nl ? nv : nl;
@@ -148,6 +151,15 @@ FK_INLINE void model_bases(int nl_count, const struct pixel_in *px, double eta_n
 		A[j] = lit * cam * Ej[j] * nl;
 		B[j] = lit * cam_4nv * Ej[j] * F * g;
 	}
+}
+
+FK_INLINE void planar_bases(int nl_count, const struct pixel_in *px, double eta_n, double eta_k,
+			    struct scratch *s)
+{
+	if (eta_k == 0)
+		planar_bases_k(nl_count, px, eta_n, 0.0, s);
+	else
+		planar_bases_k(nl_count, px, eta_n, eta_k, s);
 }
 
 /* ------------------------------------------------------------------ */

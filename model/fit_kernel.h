@@ -27,7 +27,9 @@ FK_INLINE double fk_fresnel(double c, double n, double k)
 {
 	double s2 = 1.0 - c * c;
 	double t = n * n - k * k - s2;
-	double root = sqrt(t * t + 4.0 * n * n * k * k);   /* a^2 + b^2 */
+	/* a^2 + b^2; for a dielectric (k = 0), sqrt(t^2) = |t| exactly in
+	 * binary floating point, without the square root */
+	double root = k == 0 ? fabs(t) : sqrt(t * t + 4.0 * n * n * k * k);
 	double a2 = 0.5 * (root + t);
 	double a = sqrt(a2 > 0.0 ? a2 : 0.0);   /* a2 < 0 only by rounding */
 	double rs_num = root - 2.0 * a * c + c * c;

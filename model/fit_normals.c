@@ -45,7 +45,7 @@ struct nfixed {
 	double smax;                /* brightest usable sample */
 };
 
-/* The model bases of one normal: A, B, a as model_bases() defines them,
+/* The model bases of one normal: A, B, a as planar_bases() defines them for +z,
  * n.l, n.h, alpha for the Jacobian, and exp(-a t) at the last chi2_at(). */
 struct nbases {
 	double A[NL] AL64, B[NL] AL64, a[NL] AL64;
@@ -506,13 +506,12 @@ struct tilt {
  * so dI/dn = k_d cam E l + q B e (d ln B/dn - t da/dn) on lit samples, and
  * dn/dp = (t1 - n (n.t1)) / |n0 + p t1 + q t2|. The branch switches of G
  * and of n.l are not differentiable; the active branch is used. b->e
- * must hold exp(-a t) at x (chi2_at() left it there); c is
- * facet_c_norm(x[2]). */
+ * must hold exp(-a t) at x (chi2_at() left it there); c and dc are
+ * facet_c_norm2(x[2]). */
 FK_INLINE void jacobian(int np, const struct scratch *s, const struct nfixed *f,
 			const struct nbases *b, const double v[3], const struct tilt *tf,
-			const double x[5], double c, double J[5][NL])
+			const double x[5], double c, double dc, double J[5][NL])
 {
-	const double dc = facet_c_norm_deriv(x[2]);
 	const double t = 1.0 / (x[2] * x[2]), k2 = c * 2.0 / (x[2] * x[2] * x[2]);
 	const double kd = x[0], ks = x[1], q = x[1] * c;
 	const double nv = b->nv, inv_nv = 1.0 / nv;
@@ -648,7 +647,7 @@ FK_INLINE int lm_step(const double M[SPD_MAX][SPD_MAX], const double g[5], doubl
 /* State of the joint fit from one start. */
 struct lm_state {
 	double x[5], chi2, cap;      /* cap: ks_cap() at x */
-	double c;                    /* facet_c_norm(x[2]) */
+	double c, dc;                /* facet_c_norm2(x[2]) */
 	struct nbases *cur, *trial;  /* bases of x's normal; scratch for a step */
 	double *pred, *pred_trial;
 	double M[SPD_MAX][SPD_MAX], g[5];   /* at x */
@@ -686,7 +685,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 	const struct facet_fit_setup *set = job->setup;
 	double lambda = 1e-3;
 
-	jacobian(np, s, f, st->cur, px->v, tf, st->x, st->c, J);
+	jacobian(np, s, f, st->cur, px->v, tf, st->x, st->c, st->dc, J);
 	normal_matrix(np, J, w, S, st->pred, st->M, st->g);
 	for (int iter = 0; iter < LM_MAX_ITER; iter++) {
 		int accepted = 0, held[5];
@@ -721,9 +720,9 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 			xn[0] = fmax(xn[0], 0.0);
 			xn[2] = fmin(fmax(xn[2], set->sigma_min), set->sigma_max);
 			normal_from_tilt(tf->n0, tf->t1, tf->t2, xn[3], xn[4], nn);
-			double cap = INFINITY, cn = 0;
+			double cap = INFINITY, cn = 0, dcn = 0;
 			if (nv_of(nn, px->v) > NV_MIN) {
-				cn = facet_c_norm(xn[2]);
+				cn = facet_c_norm2(xn[2], &dcn);
 				normal_bases(np, s, f, px->v, nn, st->trial);
 				cap = ks_cap(np, st->trial, w, f->smax, cn);
 				xn[1] = fmin(fmax(xn[1], 0.0), cap);
@@ -737,6 +736,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 				memcpy(st->x, xn, sizeof(st->x));
 				st->cap = cap;
 				st->c = cn;
+				st->dc = dcn;
 				st->cur = st->trial;
 				st->trial = tb;
 				st->pred = st->pred_trial;
@@ -749,7 +749,7 @@ FK_INLINE void lm_run(const struct fit_job *job, const struct scratch *s, const 
 		}
 		if (!accepted)
 			return;
-		jacobian(np, s, f, st->cur, px->v, tf, st->x, st->c, J);
+		jacobian(np, s, f, st->cur, px->v, tf, st->x, st->c, st->dc, J);
 		normal_matrix(np, J, w, S, st->pred, st->M, st->g);
 		if (accepted < 0)
 			return;
@@ -930,7 +930,7 @@ FK_INLINE int start_at(const struct fit_job *job, const struct scratch *s, const
 	st->pred_trial = w->pred[slot1];
 	st->x[0] = pr.kd;
 	st->x[2] = 1.0 / sqrt(pr.t);
-	st->c = facet_c_norm(st->x[2]);
+	st->c = facet_c_norm2(st->x[2], &st->dc);
 	st->cap = ks_cap(np, b, w->wall, w->fx.smax, st->c);
 	st->x[1] = fmin(pr.q / st->c, st->cap);
 	st->x[3] = st->x[4] = 0;

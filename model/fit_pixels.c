@@ -61,8 +61,9 @@ FK_INLINE int gather_signal(const struct fit_job *job, size_t col, struct scratc
 
 	/* Scalar part: strided loads from the light planes and the mask tables.
 	 * An unusable sample gets T = 0, which zeroes its weight below. */
+	const size_t plane = facet_signals_plane(sig);
 	for (int j = 0; j < n; j++) {
-		size_t idx = (size_t)j * sig->npix + col;
+		size_t idx = (size_t)j * plane + col;
 		uint8_t used = sig->used[idx];
 		float S = sig->S[idx];
 		int ok = used && isfinite(S) && (!require_lit || A[j] > 0);
@@ -106,11 +107,10 @@ FK_INLINE int gather_signal(const struct fit_job *job, size_t col, struct scratc
 /* Covariance of (kd, ks, sigma) from the weighted Jacobian, scaled by the
  * reduced chi-square (the noise model's absolute scale — electrons per DN —
  * is rarely known exactly). Parameters at their bound (kd = 0) are held.
- * c = facet_c_norm(sigma), which the caller has. */
+ * c and dc: facet_c_norm2(sigma), which the caller has. */
 FK_INLINE double sigma_std_error(int n, const struct scratch *s, double kd, double ks,
-				 double sigma, double c, double chi2, int n_usable)
+				 double sigma, double c, double dc, double chi2, int n_usable)
 {
-	double dc = facet_c_norm_deriv(sigma);
 	int use_kd = kd > 0;
 	struct gram3 gm = { 0 };
 	const double k2 = c * 2.0 / (sigma * sigma * sigma);
@@ -149,8 +149,8 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 	/* e at the solution for the error and residual. */
 	if (!pr.ek_valid)
 		fk_exp_all(n, s->a, pr.t, s->ek);
-	double sigma = 1.0 / sqrt(pr.t);
-	double c = facet_c_norm(sigma), ks = pr.q / c;
+	double sigma = 1.0 / sqrt(pr.t), dc = 0;
+	double c = pr.q > 0 ? facet_c_norm2(sigma, &dc) : facet_c_norm(sigma), ks = pr.q / c;
 	int p = pr.kd > 0 ? 3 : 2;
 
 	v.chi2 = pr.chi2;
@@ -164,10 +164,83 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 	v.structured = structured_residual(n, s, s->w, pr.kd, pr.q, v.dof, chi2n);
 	v.second_lobe_f = second_lobe_f(n, s, s->w, pr.t, v.dof, chi2n);
 	peak_scales(n, s, s->w, &v.smax, &v.bmax);
-	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, c, pr.chi2, n_usable) : NAN;
+	v.sigma_err = pr.q > 0 ? sigma_std_error(n, s, pr.kd, ks, sigma, c, dc, pr.chi2, n_usable) : NAN;
 	o->bound = pr.at_bound;
 	pixel_finish(o, sigma_verdict(job->setup, &v, sigma), pr.kd, ks, sigma, v.sigma_err,
 		     residual_rel(n, s, pr.kd, pr.q), v.dof > 0 ? pr.chi2 / v.dof : NAN);
+}
+
+/* The viewing geometry of stored pixels [i0, i1) (at most GEOM_BLOCK):
+ * ok[k] = 0 where a pixel is masked out or does not see the sample. In a
+ * loop of its own, the pixels' geometries overlap in the pipeline (a few
+ * divisions and a square root each, about 300 cycles of latency when
+ * computed between two fits, most of that hidden here). */
+#define GEOM_BLOCK 64
+FK_INLINE void block_geometry(const struct fit_job *job, size_t i0, size_t i1,
+			      struct facet_pixel_geom *g, int *ok)
+{
+	const struct facet_fit_setup *st = job->setup;
+	const struct facet_fit_maps *maps = job->maps;
+	const size_t width = (size_t)maps->width;
+
+	for (size_t i = i0; i < i1; i++) {
+		size_t pix = maps->pix ? maps->pix[i] : i, k = i - i0;
+		ok[k] = (!st->pixel_mask || st->pixel_mask[pix]) &&
+			facet_camera_pixel(&st->cam, (double)(pix % width), (double)(pix / width),
+					   &g[k]) == 0 &&
+			g[k].v[2] > 0;
+	}
+}
+
+FK_INLINE void store_pixel(struct facet_fit_maps *maps, size_t i, const struct pixel_out *o,
+			   size_t *counts)
+{
+	counts[o->status]++;
+	counts[FACET_PX_STATUS_COUNT] += o->status == FACET_PX_AT_BOUND && o->bound > 0;
+	maps->status[i] = (uint8_t)o->status;
+	maps->sigma[i] = o->sigma;
+	maps->sigma_err[i] = o->sigma_err;
+	maps->kd[i] = o->kd;
+	maps->ks[i] = o->ks;
+	maps->residual[i] = o->residual;
+	maps->chi2_red[i] = o->chi2_red;
+	if (maps->normal) {
+		maps->normal[3 * i + 0] = o->normal[0];
+		maps->normal[3 * i + 1] = o->normal[1];
+		maps->normal[3 * i + 2] = o->normal[2];
+	}
+}
+
+/* One pixel that sees the sample, with its geometry g. */
+FK_INLINE void fit_pixel(struct fit_job *job, struct scratch *s, size_t i,
+			 const struct facet_pixel_geom *g, int *usable_acc, struct pixel_out *o)
+{
+	const struct facet_fit_setup *st = job->setup;
+	const int n = job->L.n;
+	int flags[FACET_FIT_MAX_LIGHTS];
+	struct pixel_in px;
+	int signal = 0;
+
+	memcpy(px.P, g->P, sizeof(px.P));
+	memcpy(px.v, g->v, sizeof(px.v));
+	px.cam = g->cam;
+	px.n[0] = 0;
+	px.n[1] = 0;
+	px.n[2] = 1;
+	light_vectors(&job->L, px.P, s);
+	if (!st->fit_normals)   /* the normal fit computes its own */
+		planar_bases(n, &px, st->eta_n, st->eta_k, s);
+	int n_usable = gather_signal(job, i, s, !st->fit_normals, flags, &signal);
+	for (int j = 0; j < n; j++)
+		usable_acc[j] += flags[j];
+	if (n_usable < st->min_samples)
+		o->status = FACET_PX_TOO_FEW;
+	else if (!signal)
+		o->status = FACET_PX_NO_SIGNAL;
+	else if (st->fit_normals)
+		FIT_ISA_NAME(facet_fit_normal_pixel)(job, s, &px, n_usable, o);
+	else
+		fit_one_planar(job, s, n_usable, o);
 }
 
 /* Stored pixels [i0, i1) of the maps (frame pixel maps->pix[i], or i).
@@ -176,59 +249,18 @@ FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int 
 void FIT_ISA_NAME(facet_fit_pixels)(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,
 				    int *usable_acc, size_t *counts)
 {
-	const struct facet_fit_setup *st = job->setup;
-	struct facet_fit_maps *maps = job->maps;
-	const size_t width = (size_t)maps->width;
-	const int n = job->L.n;
-	int flags[FACET_FIT_MAX_LIGHTS];
+	struct facet_pixel_geom g[GEOM_BLOCK];
+	int ok[GEOM_BLOCK];
 
-	for (size_t i = i0; i < i1; i++) {
-		/* stored pixel i */
-		size_t pix = maps->pix ? maps->pix[i] : i, x = pix % width, y = pix / width;
-		struct pixel_out o;
-		struct facet_pixel_geom g;
-		struct pixel_in px;
-		int signal = 0;
-
-		pixel_not_fitted(&o, FACET_PX_OUTSIDE);
-		if (st->pixel_mask && !st->pixel_mask[pix])
-			goto store;
-		if (facet_camera_pixel(&st->cam, (double)x, (double)y, &g) < 0 || g.v[2] <= 0)
-			goto store;
-		memcpy(px.P, g.P, sizeof(px.P));
-		memcpy(px.v, g.v, sizeof(px.v));
-		px.cam = g.cam;
-		px.n[0] = 0;
-		px.n[1] = 0;
-		px.n[2] = 1;
-		light_vectors(&job->L, px.P, s);
-		if (!st->fit_normals)   /* the normal fit computes its own */
-			model_bases(n, &px, st->eta_n, st->eta_k, s);
-		int n_usable = gather_signal(job, i, s, !st->fit_normals, flags, &signal);
-		for (int j = 0; j < n; j++)
-			usable_acc[j] += flags[j];
-		if (n_usable < st->min_samples)
-			o.status = FACET_PX_TOO_FEW;
-		else if (!signal)
-			o.status = FACET_PX_NO_SIGNAL;
-		else if (st->fit_normals)
-			FIT_ISA_NAME(facet_fit_normal_pixel)(job, s, &px, n_usable, &o);
-		else
-			fit_one_planar(job, s, n_usable, &o);
-store:
-		counts[o.status]++;
-		counts[FACET_PX_STATUS_COUNT] += o.status == FACET_PX_AT_BOUND && o.bound > 0;
-		maps->status[i] = (uint8_t)o.status;
-		maps->sigma[i] = o.sigma;
-		maps->sigma_err[i] = o.sigma_err;
-		maps->kd[i] = o.kd;
-		maps->ks[i] = o.ks;
-		maps->residual[i] = o.residual;
-		maps->chi2_red[i] = o.chi2_red;
-		if (maps->normal) {
-			maps->normal[3 * i + 0] = o.normal[0];
-			maps->normal[3 * i + 1] = o.normal[1];
-			maps->normal[3 * i + 2] = o.normal[2];
+	for (size_t b0 = i0; b0 < i1; b0 += GEOM_BLOCK) {
+		size_t b1 = i1 - b0 < GEOM_BLOCK ? i1 : b0 + GEOM_BLOCK;
+		block_geometry(job, b0, b1, g, ok);
+		for (size_t i = b0; i < b1; i++) {
+			struct pixel_out o;
+			pixel_not_fitted(&o, FACET_PX_OUTSIDE);
+			if (ok[i - b0])
+				fit_pixel(job, s, i, &g[i - b0], usable_acc, &o);
+			store_pixel(job->maps, i, &o, counts);
 		}
 	}
 }

@@ -24,8 +24,15 @@ struct facet_signals {
 	int width, height;
 	int n_lights;                   /* same order as the lights of the setup */
 	size_t npix;                    /* width * height */
-	float *S;                       /* [n_lights][npix] (or [n_lights][stride]), DN/s, NaN = unusable */
+	float *S;                       /* [n_lights][plane], DN/s, NaN = unusable */
 	uint8_t *used;                  /* same layout (the merge allocates it after S, in one block) */
+	/* Samples from one light's plane to the next in S and used: 0 = the
+	 * stored pixels (npix, or stride when pix is set); the merge pads the
+	 * planes (facet_signals_plane), so that one pixel's samples of every
+	 * light do not all map to one cache set: planes of 320x240 floats are
+	 * 75 pages apart, and the fit, reading 40 of them per pixel, missed
+	 * the L1 cache on every one. */
+	size_t plane;
 	/* Masked storage: when pix is not NULL only the pixels of the fit
 	 * mask are stored, pix[q] (ascending) being the frame pixel of stored
 	 * pixel q, its sample of light j at [j * stride + q]; NULL: full
@@ -38,6 +45,13 @@ struct facet_signals {
 	double read_var_dn2;            /* read^2 + variance of the dark estimate */
 	double electrons_per_dn;
 };
+
+/* Light j's samples are S[j * plane + q], used[j * plane + q] for stored
+ * pixel q. */
+static inline size_t facet_signals_plane(const struct facet_signals *s)
+{
+	return s->plane ? s->plane : s->pix ? s->stride : s->npix;
+}
 
 /* Why a pixel has the numbers it has (docs/fit.md). FITTED and
  * SIGMA_DEFINED are the two kinds of SPEC pixels; every other value says

@@ -20,6 +20,15 @@ double facet_c_norm(double sigma)
 	return 1.0 / (sigma * SQRT_PI_2 * erf(ERF_SCALE / sigma));
 }
 
+double facet_c_norm2(double sigma, double *dc)
+{
+	double u = ERF_SCALE / sigma, erf_u = erf(u);
+	double D = sigma * SQRT_PI_2 * erf_u;
+	double dD = SQRT_PI_2 * (erf_u - TWO_OVER_SQRT_PI * u * exp(-u * u));
+	*dc = -dD / (D * D);
+	return 1.0 / D;
+}
+
 double facet_c_norm_deriv(double sigma)
 {
 	/* c = 1/D, D = sigma sqrt(pi/2) erf(u), u = ERF_SCALE / sigma,

@@ -34,6 +34,9 @@ struct facet_ts_terms {
 double facet_c_norm(double sigma);
 /* d c / d sigma. */
 double facet_c_norm_deriv(double sigma);
+/* Both at once, one erf for the two (the fit needs them together): returns
+ * c, bit for bit facet_c_norm's, and sets *dc to facet_c_norm_deriv's. */
+double facet_c_norm2(double sigma, double *dc);
 
 /* Unpolarised Fresnel reflectance (|r_s|^2 + |r_p|^2)/2 for incidence from
  * air onto eta = n + i k, at cos(theta) in [0, 1]. Exact for k = 0 and k > 0.

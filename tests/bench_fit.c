@@ -239,7 +239,7 @@ static int dump_subset(const char *conf, const char *set, const char *result, co
 		memcpy(rec + 3, g.v, 3 * sizeof(double));
 		rec[6] = g.cam;
 		for (int j = 0; j < cfg->n_lights; j++) {
-			size_t idx = (size_t)j * sig->npix + pix;
+			size_t idx = (size_t)j * facet_signals_plane(sig) + pix;
 			uint8_t used = sig->used[idx];
 			double S = sig->S[idx], T = 0, var;
 			int N = __builtin_popcount(used) * sig->frames_per_exposure;

@@ -288,7 +288,7 @@ static void e2e_sphere_rays(const struct facet_config *truth, const struct facet
 	facet_calib_sphere_mask(cal, &s, mask);
 	for (int j = 0; j < sig->n_lights; j++) {
 		double hu, hv, pk;
-		if (facet_calib_highlight(sig->S + (size_t)j * sig->npix, mask, EW, EH, &hu, &hv, &pk, &err))
+		if (facet_calib_highlight(sig->S + (size_t)j * facet_signals_plane(sig), mask, EW, EH, &hu, &hv, &pk, &err))
 			fail_msg("light %s: %s", truth->lights[j].id, err.msg);
 		assert_int_equal(facet_calib_reflect(cal, &s, hu, hv, P[j], d[j]), 0);
 	}
@@ -357,7 +357,7 @@ static void test_end_to_end(void **state)
 	struct facet_err err = { "" };
 	for (int j = 0; j < ENL; j++) {
 		struct facet_calib_intensity r;
-		if (facet_calib_intensity_light(&cc, &cal->lights[j], sig->S + (size_t)j * sig->npix, NULL, &r, &err))
+		if (facet_calib_intensity_light(&cc, &cal->lights[j], sig->S + (size_t)j * facet_signals_plane(sig), NULL, &r, &err))
 			fail_msg("%s", err.msg);
 		if (j == 0)
 			J0 = r.J;

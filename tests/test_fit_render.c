@@ -308,7 +308,7 @@ static void test_calibration_error(void **state)
 		double e = 0.06 * sin(12.9898 * (j + 1) + 78.233 * sin(j + 3.0));
 		rms += e * e;
 		for (size_t p = 0; p < sig->npix; p++)
-			sig->S[(size_t)j * sig->npix + p] *= (float)(1 + e);
+			sig->S[(size_t)j * facet_signals_plane(sig) + p] *= (float)(1 + e);
 	}
 	printf("  calibration error %.2f%% rms\n", 100 * sqrt(rms / sig->n_lights));
 	struct facet_fit_maps *m = fit(cfg, sig);
@@ -347,7 +347,7 @@ static void add_signals(struct facet_signals *a, const struct facet_signals *b, 
 {
 	for (int j = 0; j < a->n_lights; j++)
 		for (size_t p = 0; p < a->npix; p++) {
-			size_t i = (size_t)j * a->npix + p;
+			size_t i = (size_t)j * facet_signals_plane(a) + p;
 			if (where && !where[p])
 				continue;
 			if (a->used[i] != b->used[i] || !isfinite(b->S[i])) {
@@ -449,7 +449,7 @@ static void test_edge_band(void **state)
 	for (int j = 0; j < sig->n_lights; j++)
 		for (size_t p = 0; p < sig->npix; p++)
 			if (band[p])
-				sig->S[(size_t)j * sig->npix + p] *= 0.5f;
+				sig->S[(size_t)j * facet_signals_plane(sig) + p] *= 0.5f;
 	struct facet_fit_maps *m = fit(cfg, sig);
 	check_nan_rules(m);
 	judge(cfg, m, tn, band, &v);

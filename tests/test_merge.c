@@ -452,7 +452,8 @@ static void assert_same_samples(const struct facet_signals *full, const struct f
 				assert_int_equal(s->pix[c], p);
 			stored++;
 			for (int j = 0; j < full->n_lights; j++) {
-				size_t a = (size_t)j * full->npix + p, b = (size_t)j * (s->pix ? s->stride : s->npix) + c;
+				size_t a = (size_t)j * facet_signals_plane(full) + p;
+				size_t b = (size_t)j * facet_signals_plane(s) + c;
 				assert_int_equal(full->used[a], s->used[b]);
 				assert_memory_equal(&full->S[a], &s->S[b], sizeof(float));
 			}
@@ -479,10 +480,11 @@ static void test_masked_equals_full(void **state)
 	assert_int_equal(facet_frameset_read(write_mixed("mixed", ms), &fs, &err), 0);
 	assert_int_equal(facet_merge_frameset(fs, cfg, &full, NULL, NULL, &err), 0);
 	assert_null(full->pix);
-	for (size_t i = 0; i < 3 * full->npix; i++) {
-		nan += full->used[i] == 0;
-		partial += full->used[i] == 1;
-	}
+	for (int j = 0; j < 3; j++)
+		for (size_t p = 0; p < full->npix; p++) {
+			nan += full->used[(size_t)j * facet_signals_plane(full) + p] == 0;
+			partial += full->used[(size_t)j * facet_signals_plane(full) + p] == 1;
+		}
 	assert_true(nan > 0 && partial > 0);   /* saturation is exercised */
 	mixed_mask(mask);
 	assert_int_equal(facet_merge_frameset_masked(fs, cfg, mask, &s, NULL, NULL, &err), 0);
@@ -632,8 +634,8 @@ static void merge_rule_bitwise(int E)
 			}
 			float want = u ? (float)(num / T) : NAN;
 			seen[u]++;
-			assert_int_equal(s->used[(size_t)j * n + p], u);
-			assert_memory_equal(&s->S[(size_t)j * n + p], &want, sizeof(float));
+			assert_int_equal(s->used[(size_t)j * facet_signals_plane(s) + p], u);
+			assert_memory_equal(&s->S[(size_t)j * facet_signals_plane(s) + p], &want, sizeof(float));
 		}
 	for (int u = 0; E <= 3 && u < 1 << E; u++)
 		assert_true(seen[u] > 0);
@@ -701,8 +703,8 @@ static void test_bench_size(void **state)
 		      "%.3f s wall, %.3f s CPU\n", dt, cpu);
 	/* last pixel of the last light: exact recomputation of the final frame's DN */
 	size_t p = (size_t)w * h - 1;
-	assert_int_equal(s->used[(size_t)(L - 1) * s->npix + p], 3);
-	float sv = s->S[(size_t)(L - 1) * s->npix + p];
+	assert_int_equal(s->used[(size_t)(L - 1) * facet_signals_plane(s) + p], 3);
+	float sv = s->S[(size_t)(L - 1) * facet_signals_plane(s) + p];
 	assert_true(sv > (295 * 5 - 1) / 0.005 && sv < (295 * 5 + 31) / 0.005);
 #if !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 	/* 2 s is the target; CPU time, so a busy shared machine does not fail it.

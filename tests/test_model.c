@@ -224,6 +224,10 @@ static void test_c_deriv(void **state)
 		double s = deg * FACET_DEG, h = s * 1e-5;
 		double fd = (facet_c_norm(s + h) - facet_c_norm(s - h)) / (2 * h);
 		assert_rel(facet_c_norm_deriv(s), fd, 1e-7, "dc/dsigma");
+		/* the pair the fit uses: the same bits as the two functions */
+		double dc = NAN, c = facet_c_norm2(s, &dc);
+		assert_true(c == facet_c_norm(s));
+		assert_true(dc == facet_c_norm_deriv(s));
 	}
 }
 

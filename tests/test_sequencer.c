@@ -421,10 +421,10 @@ static void assert_signals_equal(const struct facet_signals *full, const struct 
 	for (size_t p = 0, q = 0; p < full->npix; p++) {
 		if (got->pix && (q >= got->stride || got->pix[q] != p))
 			continue;
-		size_t c = got->pix ? q++ : p, st = got->pix ? got->stride : got->npix;
+		size_t c = got->pix ? q++ : p, st = facet_signals_plane(got), fp = facet_signals_plane(full);
 		for (int j = 0; j < full->n_lights; j++) {
-			assert_int_equal(full->used[(size_t)j * full->npix + p], got->used[(size_t)j * st + c]);
-			assert_memory_equal(&full->S[(size_t)j * full->npix + p], &got->S[(size_t)j * st + c],
+			assert_int_equal(full->used[(size_t)j * fp + p], got->used[(size_t)j * st + c]);
+			assert_memory_equal(&full->S[(size_t)j * fp + p], &got->S[(size_t)j * st + c],
 					    sizeof(float));
 		}
 		checked++;
