@@ -129,10 +129,11 @@ ifeq ($(STATIC_LIBS),1)
 CLI_L := $(filter-out -lm -lpthread -ldl -lrt -lc,\
 	 $(shell $(PKG_CONFIG) --static --libs-only-l $(CLI_PKGS)) -lstdc++)
 LIB_PATH := $(shell $(CC) -print-search-dirs | sed -n 's/^libraries: =//p' | tr ':' ' ')
-# Each library once, and those without an archive on the search path: if
-# any lacks one (a cross toolchain, a partial install), all stay shared
-# rather than mixing an archive with a library whose own archive is missing.
-CLI_A := $(shell for l in $(patsubst -l%,%,$(CLI_L)); do echo "-l$$l"; done | awk '!seen[$$0]++')
+# Each library once (their order does not matter inside a link group), and
+# those without an archive on the search path: if any lacks one (a cross
+# toolchain, a partial install), all stay shared rather than mixing an
+# archive with a library whose own archive is missing.
+CLI_A := $(sort $(CLI_L))
 CLI_MISSING := $(shell for l in $(patsubst -l%,%,$(CLI_A)); do f=; for d in $(LIB_PATH); do \
 	 test -f "$$d/lib$$l.a" && f=1 && break; done; test -n "$$f" || echo "$$l"; done)
 ifeq ($(CLI_MISSING),)

@@ -1099,15 +1099,16 @@ static void png_w_error(png_structp png, png_const_charp msg)
 	png_longjmp(png, 1);
 }
 
-static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, int depth, int ctype,
+/* Greyscale (frames); the preview's RGB is facet_image_write_png_rgb_rows. */
+static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, int depth,
 		      const uint8_t *data, size_t stride, int sbit)
 {
 	if (setjmp(png_jmpbuf(png)))
 		return -EIO;
 	png_init_io(png, f);
-	png_set_IHDR(png, info, (png_uint_32)w, (png_uint_32)h, depth, ctype, PNG_INTERLACE_NONE,
-		     PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
-	if (sbit > 0 && sbit < depth && ctype == PNG_COLOR_TYPE_GRAY) {
+	png_set_IHDR(png, info, (png_uint_32)w, (png_uint_32)h, depth, PNG_COLOR_TYPE_GRAY,
+		     PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+	if (sbit > 0 && sbit < depth) {
 		/* 12-bit data in 16-bit samples: viewers may scale by it. */
 		png_color_8 sig = { .gray = (png_byte)sbit };
 		png_set_sBIT(png, info, &sig);
@@ -1124,8 +1125,8 @@ static int png_encode(png_structp png, png_infop info, FILE *f, int w, int h, in
 	return 0;
 }
 
-static int png_write(const char *path, int w, int h, int depth, int ctype, const void *data,
-		     size_t stride, int sbit, struct facet_err *err)
+static int png_write(const char *path, int w, int h, int depth, const void *data, size_t stride,
+		     int sbit, struct facet_err *err)
 {
 	struct png_wctx c = { .msg = "" };
 	png_structp png;
@@ -1140,7 +1141,7 @@ static int png_write(const char *path, int w, int h, int depth, int ctype, const
 	png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &c, png_w_error, png_on_warning);
 	if (png)
 		info = png_create_info_struct(png);
-	r = info ? png_encode(png, info, f, w, h, depth, ctype, data, stride, sbit) : -ENOMEM;
+	r = info ? png_encode(png, info, f, w, h, depth, data, stride, sbit) : -ENOMEM;
 	png_destroy_write_struct(&png, &info);
 	e = errno;
 	if (fclose(f) != 0 && r == 0) {
@@ -1170,7 +1171,7 @@ int facet_image_write_png_meta(const char *path, const struct facet_image *img,
 	if (img->type == FACET_SAMPLE_F32)
 		return facet_err_set(err, -EINVAL, "%s: PNG cannot hold float samples", path);
 	int depth = img->type == FACET_SAMPLE_U8 ? 8 : 16;
-	return png_write(path, img->width, img->height, depth, PNG_COLOR_TYPE_GRAY, img->data,
+	return png_write(path, img->width, img->height, depth, img->data,
 			 (size_t)img->width * (size_t)(depth / 8), meta ? meta->significant_bits : 0,
 			 err);
 }

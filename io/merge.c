@@ -507,6 +507,19 @@ static void after_lit(struct facet_merger *m, int e)
 		finish_light(m);
 }
 
+/* Frame k of exposure e of a light, of the given sample type, into the
+ * accumulators a (the sequential adds' or a decoding thread's). */
+static void add_lit(const struct facet_merger *m, const struct light_acc *a, int e, int k,
+		    enum facet_sample_type type, const void *px)
+{
+	if (type == FACET_SAMPLE_F32)
+		lit_f32(m, a, e, k, px);
+	else if (type == FACET_SAMPLE_U16)
+		lit_u16(m, a, e, k, px);
+	else
+		lit_u8(m, a, e, k, px);
+}
+
 /* A checked frame of samples of the given type. */
 static int add_frame(struct facet_merger *m, int light, int e, enum facet_sample_type type,
 		     const void *px, struct facet_err *err)
@@ -525,12 +538,7 @@ static int add_frame(struct facet_merger *m, int light, int e, enum facet_sample
 		m->n_dark[e]++;
 		return 0;
 	}
-	if (type == FACET_SAMPLE_F32)
-		lit_f32(m, &m->acc[0], e, m->k[e], px);
-	else if (type == FACET_SAMPLE_U16)
-		lit_u16(m, &m->acc[0], e, m->k[e], px);
-	else
-		lit_u8(m, &m->acc[0], e, m->k[e], px);
+	add_lit(m, &m->acc[0], e, m->k[e], type, px);
 	after_lit(m, e);
 	return 0;
 }
@@ -594,7 +602,6 @@ struct pool {
 	pthread_mutex_t lock;
 	pthread_cond_t cv;
 	size_t dark_turn;             /* darks added so far (all: the means are final) */
-	size_t lights_done;
 	int r;                        /* the error of task failed */
 	struct facet_err *err;
 	facet_progress_fn progress;
@@ -725,17 +732,6 @@ static void wait_darks(struct pool *p)
 	pthread_mutex_unlock(&p->lock);
 }
 
-static void add_lit(const struct facet_merger *m, const struct light_acc *a, int e, int k,
-		    const struct facet_image *img)
-{
-	if (img->type == FACET_SAMPLE_F32)
-		lit_f32(m, a, e, k, img->data);
-	else if (img->type == FACET_SAMPLE_U16)
-		lit_u16(m, a, e, k, img->data);
-	else
-		lit_u8(m, a, e, k, img->data);
-}
-
 /* Light j, whole, into its signals; progress counts the lights done. */
 static void light_task(struct pool_thread *t, size_t task, int j)
 {
@@ -756,14 +752,13 @@ static void light_task(struct pool_thread *t, size_t task, int j)
 		}
 		if (i == p->light_first[j])
 			wait_darks(p);     /* decoded beside the last darks; summed after */
-		add_lit(m, t->acc, it->exp, k[it->exp]++, &t->img);
+		add_lit(m, t->acc, it->exp, k[it->exp]++, t->img.type, t->img.data);
 	}
 	finish_compute(m, j, t->acc);
 	pthread_mutex_lock(&p->lock);
 	m->done[j] = 1;
-	m->n_done++;
-	p->lights_done++;
-	if (p->progress && p->progress(p->lights_done, (size_t)m->cfg->n_lights, p->user))
+	m->n_done++;             /* from 0: the merger held no frame before */
+	if (p->progress && p->progress((size_t)m->n_done, (size_t)m->cfg->n_lights, p->user))
 		fail_locked(p, task, facet_err_set(&e, -ECANCELED, "merge cancelled"), &e);
 	pthread_mutex_unlock(&p->lock);
 }

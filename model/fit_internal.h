@@ -105,7 +105,6 @@ FK_INLINE double diffuse_chi2_of(const double d[3])
 
 struct pixel_in {
 	double P[3], v[3], cam;
-	double n[3];               /* surface normal used */
 };
 
 

@@ -224,9 +224,6 @@ FK_INLINE void fit_pixel(struct fit_job *job, struct scratch *s, size_t i,
 	memcpy(px.P, g->P, sizeof(px.P));
 	memcpy(px.v, g->v, sizeof(px.v));
 	px.cam = g->cam;
-	px.n[0] = 0;
-	px.n[1] = 0;
-	px.n[2] = 1;
 	light_vectors(&job->L, px.P, s);
 	if (!st->fit_normals)   /* the normal fit computes its own */
 		planar_bases(n, &px, st->eta_n, st->eta_k, s);

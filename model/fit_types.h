@@ -35,7 +35,7 @@ struct facet_signals {
 	size_t plane;
 	/* Masked storage: when pix is not NULL only the pixels of the fit
 	 * mask are stored, pix[q] (ascending) being the frame pixel of stored
-	 * pixel q, its sample of light j at [j * stride + q]; NULL: full
+	 * pixel q, its sample of light j at [j * plane + q]; NULL: full
 	 * frames. 4 bytes per stored pixel, nothing per frame pixel. */
 	const uint32_t *pix;            /* [stride] or NULL */
 	size_t stride;                  /* stored pixels per light when pix != NULL */
