@@ -84,7 +84,7 @@ static int scratch_init(struct scratch *s, int n)
 {
 	/* Rounded up so each array starts 64-byte aligned. */
 	size_t stride = ((size_t)n + 7) & ~(size_t)7;
-	size_t total = stride * (13 + MAX_GRID);
+	size_t total = stride * (14 + MAX_GRID);
 	double *block = aligned_alloc(64, total * sizeof(double));
 	double **arrays[] = { &s->A, &s->B, &s->a, &s->w, &s->S, &s->e,
 			      &s->ek, &s->lx, &s->ly, &s->lz, &s->E, &s->F, &s->wn };
@@ -93,7 +93,8 @@ static int scratch_init(struct scratch *s, int n)
 	memset(block, 0, total * sizeof(double));
 	for (size_t i = 0; i < sizeof(arrays) / sizeof(arrays[0]); i++)
 		*arrays[i] = block + i * stride;
-	s->gridE = block + 13 * stride;
+	s->nuse = (long long *)(block + 13 * stride);
+	s->gridE = block + 14 * stride;
 	s->stride = stride;
 	s->block = block;
 	return 0;
@@ -333,14 +334,6 @@ int facet_fit_run(const struct facet_fit_setup *setup, const struct facet_signal
 	job.total = view.npix;
 	if (build_grid(&job) < 0)
 		return -EINVAL;
-	for (int m = 0; m < 256; m++) {
-		double T = 0;
-		for (int e = 0; e < sig->n_exposures && e < FACET_FIT_MAX_EXPOSURES; e++)
-			if (m & (1 << e))
-				T += sig->exposure_s[e];
-		job.mask_T[m] = T * sig->frames_per_exposure;
-		job.mask_N[m] = __builtin_popcount((unsigned)m) * sig->frames_per_exposure;
-	}
 	if ((r = light_soa_init(&job.L, setup->lights, setup->n_lights)) < 0)
 		return r;
 	job.maps = maps_new(sig, setup->fit_normals);

@@ -56,6 +56,7 @@ struct light_soa {
 struct scratch {
 	double *A, *B, *a, *w, *S, *e, *ek, *lx, *ly, *lz, *E, *F;
 	double *wn;               /* weights from the noise alone (no model-error floor) */
+	long long *nuse;          /* each light's usable samples so far (gather_signal) */
 	double *gridE;            /* [MAX_GRID][stride]: e at each grid point */
 	size_t stride;
 	void *block;
@@ -76,10 +77,6 @@ struct fit_job {
 	double grid_t[MAX_GRID];
 	double grid_u[MAX_GRID];   /* log(grid_t), for the search in ln t */
 	int n_grid;
-	/* Total exposure time (s) and frame count of each exposure mask of
-	 * io/merge.h's used[] byte. */
-	double mask_T[256];
-	int mask_N[256];
 	double t_min, t_max;
 	atomic_size_t next_pixel;
 	int nthreads;              /* workers started (claim_pixels) */

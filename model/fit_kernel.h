@@ -101,6 +101,9 @@ struct fk_sums {
 typedef double fk_vd __attribute__((vector_size(8 * FK_LANES)));
 typedef long long fk_vi __attribute__((vector_size(8 * FK_LANES)));
 typedef double fk_vd_u __attribute__((vector_size(8 * FK_LANES), aligned(8)));
+typedef long long fk_vi_u __attribute__((vector_size(8 * FK_LANES), aligned(8)));
+typedef float fk_vf __attribute__((vector_size(4 * FK_LANES)));
+typedef unsigned char fk_vb __attribute__((vector_size(FK_LANES)));
 
 /* Four values side by side: the grid's four points at a time. */
 typedef double fk_v4d __attribute__((vector_size(32)));
@@ -135,6 +138,16 @@ FK_INLINE fk_vd fk_load(const double *p)
 FK_INLINE void fk_store(double *p, fk_vd v)
 {
 	*(fk_vd_u *)p = v;
+}
+
+FK_INLINE fk_vi fk_load_i(const long long *p)
+{
+	return *(const fk_vi_u *)p;
+}
+
+FK_INLINE void fk_store_i(long long *p, fk_vi v)
+{
+	*(fk_vi_u *)p = v;
 }
 
 /* Lane-wise a > b, a >= b, a < b, a <= b as masks (all bits set where

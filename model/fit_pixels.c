@@ -43,62 +43,99 @@ FK_INLINE void light_vectors(const struct light_soa *L, const double P[3], struc
 	}
 }
 
-/* Gathers S and the weights of one pixel. Returns the number of usable
- * samples (unsaturated, finite and, with require_lit, lit under the
- * current bases); *signal is set when at least one usable sample lies
- * 5 noise standard deviations above zero (else the pixel sees nothing). */
+/* Light j..j+nl-1's samples of one pixel (nl <= FK_LANES; lanes past nl
+ * are S = 0, used = 0): strided loads from the light planes put straight
+ * into vector lanes. Called with a constant nl = FK_LANES for all but the
+ * last block, so that those loads are unrolled with no test. */
+FK_INLINE void load_samples(const float *S, const uint8_t *used, size_t plane, int nl,
+			    fk_vd *Sv, fk_vi *Uv)
+{
+	fk_vf f = { 0 };
+	fk_vb u = { 0 };
+	for (int l = 0; l < nl; l++) {
+		f[l] = S[(size_t)l * plane];
+		u[l] = used[(size_t)l * plane];
+	}
+	*Sv = __builtin_convertvector(f, fk_vd);
+	*Uv = __builtin_convertvector(u, fk_vi);
+}
+
+/* The summed exposure time T and the number of frames N of the exposures
+ * a sample used (bit e of io/merge.h's used byte: exposure e; the merge
+ * sets no bit past n_exposures), lane by lane. A skipped exposure adds
+ * +0.0, which changes no sum: T has the bits of the sum over the used
+ * exposures alone. Arithmetic on the bits, not a table: a lookup per
+ * lane would take the vector apart again. */
+FK_INLINE void used_exposures(const struct facet_signals *sig, fk_vi used, fk_vd *T, fk_vd *N)
+{
+	const fk_vd zero = { 0 }, one = fk_splat(1.0);
+	fk_vd t = zero, nf = zero;
+	for (int e = 0; e < sig->n_exposures && e < FACET_FIT_MAX_EXPOSURES; e++) {
+		fk_vi bit = ((used >> e) & 1) != 0;
+		t += fk_select(bit, fk_splat(sig->exposure_s[e]), zero);
+		nf += fk_select(bit, one, zero);
+	}
+	*T = t * (double)sig->frames_per_exposure;
+	*N = nf * (double)sig->frames_per_exposure;
+}
+
+/* Gathers S and the weights of one pixel, and counts each light's usable
+ * sample in s->nuse. Returns the number of usable samples (unsaturated,
+ * finite and, with require_lit, lit under the current bases); *signal is
+ * set when at least one usable sample lies 5 noise standard deviations
+ * above zero (else the pixel sees nothing). */
 FK_INLINE int gather_signal(const struct fit_job *job, size_t col, struct scratch *s,
-			    int require_lit, int *usable_flags, int *signal)
+			    int require_lit, int *signal)
 {
 	const struct facet_signals *sig = job->sig;
-	const double *mask_T = job->mask_T;
-	const int *mask_N = job->mask_N;
 	const int n = sig->n_lights;
-	double *restrict T = s->ek, *restrict N = s->F;   /* free until the search */
-	double *restrict Sj = s->S, *restrict w = s->w;
-	const double *restrict A = s->A;
-	int count = 0;
-
-	/* Scalar part: strided loads from the light planes and the mask tables.
-	 * An unusable sample gets T = 0, which zeroes its weight below. */
 	const size_t plane = facet_signals_plane(sig);
-	for (int j = 0; j < n; j++) {
-		size_t idx = (size_t)j * plane + col;
-		uint8_t used = sig->used[idx];
-		float S = sig->S[idx];
-		int ok = used && isfinite(S) && (!require_lit || A[j] > 0);
-		usable_flags[j] = ok;
-		count += ok;
-		Sj[j] = ok ? S : 0.0;
-		T[j] = ok ? mask_T[used] : 0.0;
-		N[j] = ok ? mask_N[used] : 0.0;
-	}
-	/* Pads up to whole vectors: no sample (T = 0 gives w = 0 below). */
-	for (int j = n; j < FK_ROUND(n); j++)
-		Sj[j] = T[j] = N[j] = 0.0;
+	const float *Sp = sig->S + col;
+	const uint8_t *Up = sig->used + col;
 	/* var(S) T^2 = S T / g + N read_var + (f S T)^2, with S floored at 0
 	 * so a negative (dark-subtracted) sample does not lower the variance;
-	 * vectorised (one division per sample). Pads have T = 0 -> w = 0.
-	 * snr2 keeps the largest S^2 / var_noise (no floor) for the signal test. */
+	 * one division per sample. An unusable sample, and the pads up to
+	 * whole vectors, get T = 0, which zeroes its weights. snr_hit counts
+	 * the samples whose S^2 / var_noise (no floor) passes the signal test. */
 	const double inv_g = 1.0 / sig->electrons_per_dn, rv = sig->read_var_dn2;
 	const double f2 = job->setup->model_error * job->setup->model_error;
 	const fk_vd zero = { 0 }, one = fk_splat(1.0);
 	fk_vd snr_hit = { 0 };
+	fk_vi count = { 0 };
 	for (int j = 0; j < n; j += FK_LANES) {
-		fk_vd Tj = fk_load(T + j), S4 = fk_load(Sj + j);
-		fk_vd Sp = (fk_vd)(fk_gt(S4, zero) & (fk_vi)S4);
-		fk_vd ST = Sp * Tj;
-		fk_vd noise_T2 = ST * inv_g + fk_load(N + j) * rv;
+		fk_vd S4, Tj, Nj;
+		fk_vi used;
+		if (n - j >= FK_LANES)
+			load_samples(Sp + (size_t)j * plane, Up + (size_t)j * plane, plane, FK_LANES,
+				     &S4, &used);
+		else
+			load_samples(Sp + (size_t)j * plane, Up + (size_t)j * plane, plane, n - j,
+				     &S4, &used);
+		fk_vi ok = (used != 0) & ((S4 - S4) == zero);   /* S - S: NaN unless finite */
+		if (require_lit)
+			ok &= fk_gt(fk_load(s->A + j), zero);
+		used_exposures(sig, used, &Tj, &Nj);
+		S4 = (fk_vd)(ok & (fk_vi)S4);
+		Tj = (fk_vd)(ok & (fk_vi)Tj);
+		count -= ok;
+		fk_store_i(s->nuse + j, fk_load_i(s->nuse + j) - ok);
+		fk_store(s->S + j, S4);
+		fk_vd Sp0 = (fk_vd)(fk_gt(S4, zero) & (fk_vi)S4);
+		fk_vd ST = Sp0 * Tj;
+		fk_vd noise_T2 = ST * inv_g + Nj * rv;
 		fk_vd num = Tj * Tj, var_T2 = noise_T2 + f2 * ST * ST;
 		fk_vi valid = fk_gt(Tj, zero) & fk_gt(var_T2, zero);
 		fk_vd wj = num / fk_select(valid, var_T2, one);
-		fk_store(w + j, (fk_vd)(valid & (fk_vi)wj));
+		fk_store(s->w + j, (fk_vd)(valid & (fk_vi)wj));
 		fk_vd wnj = num / fk_select(valid, noise_T2, one);
 		fk_store(s->wn + j, (fk_vd)(valid & (fk_vi)wnj));
 		snr_hit += (fk_vd)(fk_gt(ST * ST, 25.0 * noise_T2) & fk_gt(Tj, zero) & (fk_vi)one);
 	}
 	*signal = fk_hsum(snr_hit) > 0;
-	return count;
+	long long total = 0;
+	for (int l = 0; l < FK_LANES; l++)
+		total += count[l];
+	return (int)total;
 }
 
 /* ------------------------------------------------------------------ */
@@ -213,11 +250,10 @@ FK_INLINE void store_pixel(struct facet_fit_maps *maps, size_t i, const struct p
 
 /* One pixel that sees the sample, with its geometry g. */
 FK_INLINE void fit_pixel(struct fit_job *job, struct scratch *s, size_t i,
-			 const struct facet_pixel_geom *g, int *usable_acc, struct pixel_out *o)
+			 const struct facet_pixel_geom *g, struct pixel_out *o)
 {
 	const struct facet_fit_setup *st = job->setup;
 	const int n = job->L.n;
-	int flags[FACET_FIT_MAX_LIGHTS];
 	struct pixel_in px;
 	int signal = 0;
 
@@ -227,9 +263,7 @@ FK_INLINE void fit_pixel(struct fit_job *job, struct scratch *s, size_t i,
 	light_vectors(&job->L, px.P, s);
 	if (!st->fit_normals)   /* the normal fit computes its own */
 		planar_bases(n, &px, st->eta_n, st->eta_k, s);
-	int n_usable = gather_signal(job, i, s, !st->fit_normals, flags, &signal);
-	for (int j = 0; j < n; j++)
-		usable_acc[j] += flags[j];
+	int n_usable = gather_signal(job, i, s, !st->fit_normals, &signal);
 	if (n_usable < st->min_samples)
 		o->status = FACET_PX_TOO_FEW;
 	else if (!signal)
@@ -256,8 +290,12 @@ void FIT_ISA_NAME(facet_fit_pixels)(struct fit_job *job, struct scratch *s, size
 			struct pixel_out o;
 			pixel_not_fitted(&o, FACET_PX_OUTSIDE);
 			if (ok[i - b0])
-				fit_pixel(job, s, i, &g[i - b0], usable_acc, &o);
+				fit_pixel(job, s, i, &g[i - b0], &o);
 			store_pixel(job->maps, i, &o, counts);
 		}
+	}
+	for (int j = 0; j < job->L.n; j++) {
+		usable_acc[j] += (int)s->nuse[j];
+		s->nuse[j] = 0;
 	}
 }

@@ -26,16 +26,26 @@ mkdir -p "$small"
 rm -rf "$small/set"
 "$BUILD/facet" render -c "$small/b.conf" -o "$small/set" --sigma-deg 5 --noise >/dev/null 2>&1 ||
 	{ echo "bench: rendering the 320x240 set failed"; exit 1; }
-walls=""
-for i in 1 2 3; do
-	rm -rf "$small/out"
-	t0=$(date +%s%N)
-	"$BUILD/facet" fit -c "$small/b.conf" -i "$small/set" -o "$small/out" --quiet 2>/dev/null
-	t1=$(date +%s%N)
-	walls="$walls $(( (t1 - t0) / 1000 ))"
-done
-facet_s=$(printf '%s\n' $walls | sort -n | sed -n 2p | awk '{printf "%.3f", $1 / 1e6}')
-echo "bench: facet fit whole process, 3 runs (us):$walls"
+# Timed by the parent from the spawn of facet to its exit (as in
+# bench-normals.sh), not between two `date` processes: on this project's VM
+# their start-up alone put 8-9 ms into every run (11-13 ms around /bin/true).
+walls=$(/usr/bin/python3 - "$BUILD/facet" "$small" <<'EOF'
+import shutil, subprocess, sys, time
+facet, small = sys.argv[1], sys.argv[2]
+for i in range(3):
+    shutil.rmtree(small + "/out", ignore_errors=True)
+    t0 = time.monotonic()
+    p = subprocess.run([facet, "fit", "-c", small + "/b.conf", "-i", small + "/set",
+                        "-o", small + "/out", "--quiet"], stderr=subprocess.DEVNULL)
+    t1 = time.monotonic()
+    if p.returncode != 0:
+        sys.exit("bench: facet fit of the 320x240 set failed")
+    print(round((t1 - t0) * 1e6))
+EOF
+)
+walls=$(echo $walls)
+facet_s=$(printf '%s\n' $walls | sort -n | sed -n 2p | awk '{printf "%.4f", $1 / 1e6}')
+echo "bench: facet fit whole process, 3 runs (us): $walls"
 "$BUILD/tests/bench_fit" --dump-all "$small/b.conf" "$small/set" "$small/out" "$small/numpy.bin"
 /usr/bin/python3 tests/ref/fit_numpy.py "$small/numpy.bin" "$rate" | tee "$small/numpy.txt"
 numpy_s=$(grep -o 'pixels in [0-9.]* s' "$small/numpy.txt" | awk '{print $3}')
