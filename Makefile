@@ -163,7 +163,8 @@ $(BUILD)/%.o: %.cpp
 # The fit's hot loop: -O3 for vectorisation (model/fit.c picks the AVX2 or
 # AVX-512 build at run time where the CPU has it).
 # -fno-math-errno/-fno-trapping-math let sqrt and selects vectorise, and
-# -ffp-contract=off: no FMA contraction, so the AVX-512, AVX2 and baseline
+# -ffp-contract=off: no FMA contraction by the compiler (the hot loops fuse
+# theirs explicitly, fk_fma), so the AVX-512, AVX2 and baseline
 # builds and other architectures (NEON) compute the same IEEE double
 # operations and the fit's results do not depend on the CPU; the fit reads
 # neither errno nor FP exception flags. No -ffast-math: results must not

@@ -10,6 +10,9 @@
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+#if defined(__AVX512F__) || defined(__FMA__)
+#include <immintrin.h>
+#endif
 
 #define FK_INLINE static inline __attribute__((always_inline))
 
@@ -150,6 +153,28 @@ FK_INLINE void fk_store_i(long long *p, fk_vi v)
 	*(fk_vi_u *)p = v;
 }
 
+/* a b + c lane by lane, rounded once (IEEE fused multiply-add): every
+ * build computes the same fused operation, so the results still depend
+ * only on the lane count (docs/fit.md). The instruction where the build
+ * has it (AVX-512, AVX2's FMA); elsewhere fma() lane by lane, an
+ * instruction on aarch64 and a correctly rounded libm call on x86 CPUs
+ * older than AVX2 (slower, same bits). Used where the fit's hot loops
+ * multiply and add; nowhere else is anything contracted
+ * (-ffp-contract=off). */
+FK_INLINE fk_vd fk_fma(fk_vd a, fk_vd b, fk_vd c)
+{
+#if FK_LANES == 8
+	return (fk_vd)_mm512_fmadd_pd((__m512d)a, (__m512d)b, (__m512d)c);
+#elif defined(__FMA__)
+	return (fk_vd)_mm256_fmadd_pd((__m256d)a, (__m256d)b, (__m256d)c);
+#else
+	fk_vd r;
+	for (int l = 0; l < FK_LANES; l++)
+		r[l] = __builtin_fma(a[l], b[l], c[l]);
+	return r;
+#endif
+}
+
 /* Lane-wise a > b, a >= b, a < b, a <= b as masks (all bits set where
  * true). An AVX-512 build makes each one comparison into a mask register;
  * GCC's target_clones would not (it lowers the vector operations for the
@@ -191,7 +216,8 @@ FK_INLINE fk_vd fk_splat(double x)
  * (Remez: 2.9e-16, against 1.6e-16 for the degree-12 Taylor series it
  * replaces), evaluated by Estrin's scheme: four independent pairs, so the
  * dependent chain is 5 multiply-adds instead of 10 (a fit step's 40
- * exponentials take ~25% less time). 2^k is built in the exponent bits.
+ * exponentials take ~25% less time), each one fused (fk_fma), as is the
+ * reduction r = x - k ln2 in two parts. 2^k is built in the exponent bits.
  * Vector extensions make it FK_LANES wide. */
 
 FK_INLINE fk_vd fk_exp_neg(fk_vd x)
@@ -200,16 +226,18 @@ FK_INLINE fk_vd fk_exp_neg(fk_vd x)
 	const fk_vd lo = fk_splat(-300.0);
 	fk_vi below = fk_lt(x, lo);
 	fk_vd xc = (fk_vd)((below & (fk_vi)lo) | (~below & (fk_vi)x));
-	fk_vd kd = xc * 1.4426950408889634 + shift;
+	fk_vd kd = fk_fma(xc, fk_splat(1.4426950408889634), shift);
 	fk_vd k = kd - shift;
-	fk_vd r = xc - k * 0x1.62e42fefa3800p-1 - k * 0x1.ef35793c76730p-45;
+	fk_vd r = fk_fma(-k, fk_splat(0x1.62e42fefa3800p-1), xc);
+	r = fk_fma(-k, fk_splat(0x1.ef35793c76730p-45), r);
 	fk_vd r2 = r * r, r4 = r2 * r2;
-	fk_vd q01 = 0.49999999999998324 + r * 0.16666666666611554;
-	fk_vd q23 = 0.041666666668136447 + r * 0.0083333333708700674;
-	fk_vd q45 = 0.0013888888516236323 + r * 0.00019841185236264331;
-	fk_vd q67 = 2.480193170810392e-05 + r * 2.7634990756978247e-06;
-	fk_vd q = (q01 + r2 * q23) + r4 * ((q45 + r2 * q67) + r4 * 2.7476800484095515e-07);
-	fk_vd p = 1.0 + (r + r2 * q);
+	fk_vd q01 = fk_fma(r, fk_splat(0.16666666666611554), fk_splat(0.49999999999998324));
+	fk_vd q23 = fk_fma(r, fk_splat(0.0083333333708700674), fk_splat(0.041666666668136447));
+	fk_vd q45 = fk_fma(r, fk_splat(0.00019841185236264331), fk_splat(0.0013888888516236323));
+	fk_vd q67 = fk_fma(r, fk_splat(2.7634990756978247e-06), fk_splat(2.480193170810392e-05));
+	fk_vd q = fk_fma(r4, fk_fma(r4, fk_splat(2.7476800484095515e-07), fk_fma(r2, q67, q45)),
+			 fk_fma(r2, q23, q01));
+	fk_vd p = 1.0 + fk_fma(r2, q, r);
 	fk_vi sbits = ((fk_vi)kd + 1023) << 52;
 	fk_vd res = p * (fk_vd)sbits;
 	return (fk_vd)(~below & (fk_vi)res);
@@ -239,9 +267,9 @@ FK_INLINE void fk_vsums_add(struct fk_vsums *v, fk_vd A, fk_vd B, fk_vd a, fk_vd
 	v->AE += wAE;
 	v->EE += wEE;
 	v->SE += wSE;
-	v->aAE += a * wAE;
-	v->aEE += a * wEE;
-	v->aSE += a * wSE;
+	v->aAE = fk_fma(a, wAE, v->aAE);
+	v->aEE = fk_fma(a, wEE, v->aEE);
+	v->aSE = fk_fma(a, wSE, v->aSE);
 }
 
 FK_INLINE void fk_vsums_reduce(const struct fk_vsums *v, struct fk_sums *out)
@@ -289,9 +317,9 @@ FK_INLINE void fk_chi_add(fk_vd *AE, fk_vd *EE, fk_vd *SE, fk_vd A, fk_vd B, fk_
 {
 	fk_vd E = B * e;
 	fk_vd wE = w * E;
-	*AE += wE * A;
-	*EE += wE * E;
-	*SE += wE * S;
+	*AE = fk_fma(wE, A, *AE);
+	*EE = fk_fma(wE, E, *EE);
+	*SE = fk_fma(wE, S, *SE);
 }
 
 /* The three sums chi^2 needs, as FK_LANES-lane partial sums (fk_hsum gives
