@@ -26,6 +26,9 @@ mkdir -p "$small"
 rm -rf "$small/set"
 "$BUILD/facet" render -c "$small/b.conf" -o "$small/set" --sigma-deg 5 --noise >/dev/null 2>&1 ||
 	{ echo "bench: rendering the 320x240 set failed"; exit 1; }
+# On disk before the timing, as a recorded set is: else each run's fsyncs
+# of its results also wait for the write-back of the set just rendered.
+sync
 # Timed by the parent from the spawn of facet to its exit (as in
 # bench-normals.sh), not between two `date` processes: on this project's VM
 # their start-up alone put 8-9 ms into every run (11-13 ms around /bin/true).
