@@ -159,7 +159,7 @@ static void *worker(void *arg)
 {
 	struct fit_job *job = arg;
 	const struct facet_fit_setup *st = job->setup;
-	struct scratch s;
+	struct scratch s[2];   /* two pixels' searches side by side (facet_fit_pixels) */
 	int *usable = calloc((size_t)job->L.n, sizeof(int));
 	size_t counts[FACET_PX_STATUS_COUNT + 1] = { 0 };
 	const size_t total = job->total;
@@ -176,7 +176,9 @@ static void *worker(void *arg)
 		__asm__ volatile("msr fpcr, %0" : : "r"(fpcr | (1ul << 24)));   /* FPCR.FZ */
 	}
 #endif
-	if (!usable || scratch_init(&s, job->L.n) < 0) {
+	memset(s, 0, sizeof(s));
+	if (!usable || scratch_init(&s[0], job->L.n) < 0 || scratch_init(&s[1], job->L.n) < 0) {
+		scratch_free(&s[0]);
 		free(usable);
 		atomic_store(&job->failed, 1);
 		return NULL;
@@ -185,7 +187,7 @@ static void *worker(void *arg)
 		size_t i0, i1 = claim_pixels(job, total, &i0);
 		if (i1 == i0 || atomic_load(&job->cancelled))
 			break;
-		job->pixels(job, &s, i0, i1, usable, counts);
+		job->pixels(job, s, i0, i1, usable, counts);
 		size_t done = atomic_fetch_add(&job->done, i1 - i0) + (i1 - i0);
 		if (st->progress)
 			report_progress(job, done);
@@ -196,7 +198,8 @@ static void *worker(void *arg)
 	for (int j = 0; j < job->L.n; j++)
 		job->usable[j] += usable[j];
 	pthread_mutex_unlock(&job->count_lock);
-	scratch_free(&s);
+	scratch_free(&s[0]);
+	scratch_free(&s[1]);
 	free(usable);
 	return NULL;
 }

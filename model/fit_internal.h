@@ -214,86 +214,195 @@ FK_INLINE double hermite_root(double u0, double g0, double c0, double u1, double
 /* Brent's method (zeroin) on g(u) = d chi2 / du with u = ln t, bracketed by
  * g(lo) < 0 < g(hi). In ln t the derivative is close to linear over a grid
  * cell, so interpolation steps are accepted from the start; the first one
- * goes to u_first when that lies inside the bracket (hermite_root). */
-FK_INLINE double brent_root(int n, struct scratch *s, double SS, double SA, double AA,
-			    double lo, double ulo, double glo, double hi, double uhi, double ghi,
-			    double u_first, struct fk_solution *best)
-{
-	double a = ulo, b = uhi, fa = glo * lo, fb = ghi * hi, t = hi;
-	double c = a, fc = fa, d = b - a, e = d;
-	struct fk_solution sol = *best;
-	int have = 0;
-	const double tol = BRENT_TOL;
+ * goes to u_first when that lies inside the bracket (hermite_root).
+ * Written as a state that brent_next() advances to the next point and
+ * brent_eval() evaluates there: a thread runs the searches of two pixels
+ * side by side (brent_pair), and their evaluations, each one dependent
+ * chain (exponentials, sums, the 2x2 solve, the next step), overlap in
+ * the processor. Each pixel's operations are those of its search alone:
+ * the results do not depend on the pairing. */
+struct brent_state {
+	double a, b, c, fa, fb, fc, d, e, t, u_first;
+	double SS, SA, AA;
+	int iter, have;
+	struct fk_solution sol;
+};
 
-	for (int iter = 0; iter < 60; iter++) {
-		double m, p, q, r, s2;
-		int interp = 0;
-		if ((fb > 0) == (fc > 0)) {
-			c = a;
-			fc = fa;
-			d = e = b - a;
+FK_INLINE void brent_begin(struct brent_state *st, double SS, double SA, double AA, double lo,
+			   double ulo, double glo, double hi, double uhi, double ghi, double u_first,
+			   const struct fk_solution *best)
+{
+	st->a = ulo;
+	st->b = uhi;
+	st->fa = glo * lo;
+	st->fb = ghi * hi;
+	st->t = hi;
+	st->c = st->a;
+	st->fc = st->fa;
+	st->d = st->e = st->b - st->a;
+	st->u_first = u_first;
+	st->SS = SS;
+	st->SA = SA;
+	st->AA = AA;
+	st->iter = 0;
+	st->have = 0;
+	st->sol = *best;
+}
+
+/* One step of the search: 1 with the next point to evaluate in st->t,
+ * 0 when the search has ended. */
+FK_INLINE int brent_next(struct brent_state *st)
+{
+	double a = st->a, b = st->b, c = st->c, fa = st->fa, fb = st->fb, fc = st->fc;
+	double d = st->d, e = st->e, m, p, q, r, s2;
+	const double tol = BRENT_TOL;
+	int interp = 0;
+
+	if (st->iter >= 60)
+		return 0;
+	if ((fb > 0) == (fc > 0)) {
+		c = a;
+		fc = fa;
+		d = e = b - a;
+	}
+	if (fabs(fc) < fabs(fb)) {
+		a = b;
+		b = c;
+		c = a;
+		fa = fb;
+		fb = fc;
+		fc = fa;
+		st->have = 0;
+	}
+	st->a = a;
+	st->b = b;
+	st->c = c;
+	st->fa = fa;
+	st->fb = fb;
+	st->fc = fc;
+	st->d = d;
+	st->e = e;
+	m = 0.5 * (c - b);
+	if (fabs(m) <= tol || fb == 0)
+		return 0;
+	if (st->iter == 0 && st->u_first > (b < c ? b : c) && st->u_first < (b < c ? c : b)) {
+		e = d;
+		d = st->u_first - b;
+	} else if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
+		s2 = fb / fa;
+		if (a == c) {
+			p = 2 * m * s2;
+			q = 1 - s2;
+		} else {
+			q = fa / fc;
+			r = fb / fc;
+			p = s2 * (2 * m * q * (q - r) - (b - a) * (r - 1));
+			q = (q - 1) * (r - 1) * (s2 - 1);
 		}
-		if (fabs(fc) < fabs(fb)) {
-			a = b;
-			b = c;
-			c = a;
-			fa = fb;
-			fb = fc;
-			fc = fa;
-			have = 0;
-		}
-		m = 0.5 * (c - b);
-		if (fabs(m) <= tol || fb == 0)
-			break;
-		if (iter == 0 && u_first > (b < c ? b : c) && u_first < (b < c ? c : b)) {
+		if (p > 0)
+			q = -q;
+		else
+			p = -p;
+		/* (fmin() is a call here: without -ffinite-math it must handle NaN.) */
+		if (2 * p < 3 * m * q - fabs(tol * q) && 2 * p < fabs(e * q)) {
 			e = d;
-			d = u_first - b;
-		} else if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
-			s2 = fb / fa;
-			if (a == c) {
-				p = 2 * m * s2;
-				q = 1 - s2;
-			} else {
-				q = fa / fc;
-				r = fb / fc;
-				p = s2 * (2 * m * q * (q - r) - (b - a) * (r - 1));
-				q = (q - 1) * (r - 1) * (s2 - 1);
-			}
-			if (p > 0)
-				q = -q;
-			else
-				p = -p;
-			/* (fmin() is a call here: without -ffinite-math it must handle NaN.) */
-			if (2 * p < 3 * m * q - fabs(tol * q) && 2 * p < fabs(e * q)) {
-				e = d;
-				d = p / q;
-				interp = 1;
-			} else {
-				d = m;
-				e = d;
-			}
+			d = p / q;
+			interp = 1;
 		} else {
 			d = m;
 			e = d;
 		}
-		/* An accepted interpolation step this small from the point just
-		 * evaluated: that point is the root to about the step. */
-		if (interp && have && fabs(d) < BRENT_STOP)
-			break;
-		a = b;
-		fa = fb;
-		b += fabs(d) > tol ? d : (m > 0 ? tol : -tol);
-		t = exp(b);
-		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
-		fb = sol.dchi2_dt * t;
-		have = 1;
+	} else {
+		d = m;
+		e = d;
 	}
-	if (!have) {
-		t = exp(b);
-		eval_t(n, s, t, SS, SA, AA, s->ek, &sol);
+	st->d = d;
+	st->e = e;
+	/* An accepted interpolation step this small from the point just
+	 * evaluated: that point is the root to about the step. */
+	if (interp && st->have && fabs(d) < BRENT_STOP)
+		return 0;
+	st->a = b;
+	st->fa = fb;
+	st->b = b + (fabs(d) > tol ? d : (m > 0 ? tol : -tol));
+	st->t = exp(st->b);
+	st->iter++;
+	return 1;
+}
+
+/* The evaluation at st->t, in s->ek and st->sol. */
+FK_INLINE void brent_eval(int n, struct scratch *s, struct brent_state *st)
+{
+	eval_t(n, s, st->t, st->SS, st->SA, st->AA, s->ek, &st->sol);
+	st->fb = st->sol.dchi2_dt * st->t;
+	st->have = 1;
+}
+
+/* The root: its t and solution (*best); s->ek holds e at that t. */
+FK_INLINE double brent_end(int n, struct scratch *s, struct brent_state *st,
+			   struct fk_solution *best)
+{
+	if (!st->have) {
+		st->t = exp(st->b);
+		eval_t(n, s, st->t, st->SS, st->SA, st->AA, s->ek, &st->sol);
 	}
-	*best = sol;
-	return t;          /* exp(b): b has not moved since t was computed */
+	*best = st->sol;
+	return st->t;          /* exp(b): b has not moved since t was computed */
+}
+
+FK_INLINE void brent_run(int n, struct scratch *s, struct brent_state *st)
+{
+	while (brent_next(st))
+		brent_eval(n, s, st);
+}
+
+/* brent_eval of two searches in one pass over the lights: the two
+ * pixels' exponentials and sums interleave instruction by instruction,
+ * each with the operations of its own evaluation. */
+FK_INLINE void brent_eval2(int n, struct scratch *s0, struct brent_state *b0, struct scratch *s1,
+			   struct brent_state *b1)
+{
+	struct fk_vsums v0 = { .AE = { 0 } }, v1 = { .AE = { 0 } };
+	struct fk_sums r0, r1;
+	const double t0 = b0->t, t1 = b1->t;
+	for (int j = 0; j < n; j += FK_LANES) {
+		fk_vd a0 = fk_load(s0->a + j), e0 = fk_exp_neg(-a0 * t0);
+		fk_vd a1 = fk_load(s1->a + j), e1 = fk_exp_neg(-a1 * t1);
+		fk_store(s0->ek + j, e0);
+		fk_store(s1->ek + j, e1);
+		fk_vsums_add(&v0, fk_load(s0->A + j), fk_load(s0->B + j), a0, fk_load(s0->w + j),
+			     fk_load(s0->S + j), e0);
+		fk_vsums_add(&v1, fk_load(s1->A + j), fk_load(s1->B + j), a1, fk_load(s1->w + j),
+			     fk_load(s1->S + j), e1);
+	}
+	fk_vsums_reduce(&v0, &r0);
+	fk_vsums_reduce(&v1, &r1);
+	fk_nnls2(b0->SS, b0->SA, b0->AA, &r0, &b0->sol);
+	fk_nnls2(b1->SS, b1->SA, b1->AA, &r1, &b1->sol);
+	b0->fb = b0->sol.dchi2_dt * t0;
+	b0->have = 1;
+	b1->fb = b1->sol.dchi2_dt * t1;
+	b1->have = 1;
+}
+
+/* Two searches side by side, each in its own scratch. */
+FK_INLINE void brent_pair(int n, struct scratch *s0, struct brent_state *b0, struct scratch *s1,
+			  struct brent_state *b1)
+{
+	int go0 = brent_next(b0), go1 = brent_next(b1);
+	while (go0 && go1) {
+		brent_eval2(n, s0, b0, s1, b1);
+		go0 = brent_next(b0);
+		go1 = brent_next(b1);
+	}
+	if (go0) {
+		brent_eval(n, s0, b0);
+		brent_run(n, s0, b0);
+	}
+	if (go1) {
+		brent_eval(n, s1, b1);
+		brent_run(n, s1, b1);
+	}
 }
 
 /* Golden-section minimisation of chi2 in [lo, hi] (log t), used only when
@@ -360,7 +469,36 @@ FK_INLINE void grid_solution(int n, const struct scratch *s, double SS, double S
 	fk_nnls2(SS, SA, AA, &sums, sol);
 }
 
-FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct planar_result *out)
+/* A search's solution, never worse than the grid point (sol_k at t_k);
+ * ends_on_t: s->ek holds e at t. */
+FK_INLINE void planar_result_set(struct planar_result *out, double t, const struct fk_solution *best,
+				 int ends_on_t, const struct fk_solution *sol_k, double t_k)
+{
+	out->ek_valid = ends_on_t;
+	if (best->chi2 > sol_k->chi2) {
+		/* Never worse than the grid point. */
+		best = sol_k;
+		t = t_k;
+		out->ek_valid = 0;
+	}
+	out->t = t;
+	out->kd = best->kd;
+	out->q = best->q;
+	out->chi2 = best->chi2;
+}
+
+/* A Brent search in flight: the grid point it must improve on. */
+struct planar_search {
+	struct brent_state bs;
+	struct fk_solution at_k;
+	double t_k;
+};
+
+/* The search in t up to its Brent part: 1 when that is pending in ps
+ * (solve_planar_end finishes it), 0 when *out is complete (a bound, or
+ * the golden section of a derivative that brackets no root). */
+FK_INLINE int solve_planar_begin(const struct fit_job *job, struct scratch *s,
+				 struct planar_result *out, struct planar_search *ps)
 {
 	const int n = job->L.n;
 	double SS = 0, SA = 0, AA = 0;
@@ -424,7 +562,7 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		out->kd = sol[0].kd;
 		out->q = sol[0].q;
 		out->chi2 = sol[0].chi2;
-		return;
+		return 0;
 	}
 	if (k == last && sol[last].dchi2_dt <= 0) {
 		out->at_bound = 1;
@@ -432,7 +570,7 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 		out->kd = sol[last].kd;
 		out->q = sol[last].q;
 		out->chi2 = sol[last].chi2;
-		return;
+		return 0;
 	}
 	/* Bracket the root of d chi2/dt around the grid minimum: the neighbour
 	 * on the side the derivative points to (the only one solved). */
@@ -442,31 +580,31 @@ FK_INLINE void solve_planar(const struct fit_job *job, struct scratch *s, struct
 	else
 		lo = k - 1;
 	grid_solution(n, s, SS, SA, AA, lo == k ? hi : lo, &sol[lo == k ? hi : lo]);
-	struct fk_solution best = sol[k];
-	double t;
-	int ends_on_t = 0;
 	if (sol[lo].dchi2_dt < 0 && sol[hi].dchi2_dt > 0) {
 		double u0 = job->grid_u[lo], u1 = job->grid_u[hi];
 		double u_first = hermite_root(u0, sol[lo].dchi2_dt * job->grid_t[lo], sol[lo].chi2,
 					      u1, sol[hi].dchi2_dt * job->grid_t[hi], sol[hi].chi2);
-		t = brent_root(n, s, SS, SA, AA, job->grid_t[lo], u0, sol[lo].dchi2_dt,
-			       job->grid_t[hi], u1, sol[hi].dchi2_dt, u_first, &best);
-		ends_on_t = 1;     /* its last evaluation is at t */
-	} else {
-		t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
-			       job->grid_t[k < last ? k + 1 : last], &best);
+		brent_begin(&ps->bs, SS, SA, AA, job->grid_t[lo], u0, sol[lo].dchi2_dt,
+			    job->grid_t[hi], u1, sol[hi].dchi2_dt, u_first, &sol[k]);
+		ps->at_k = sol[k];
+		ps->t_k = job->grid_t[k];
+		return 1;
 	}
-	out->ek_valid = ends_on_t;
-	if (best.chi2 > sol[k].chi2) {
-		/* Never worse than the grid point. */
-		best = sol[k];
-		t = job->grid_t[k];
-		out->ek_valid = 0;
-	}
-	out->t = t;
-	out->kd = best.kd;
-	out->q = best.q;
-	out->chi2 = best.chi2;
+	struct fk_solution best = sol[k];
+	double t = golden_min(n, s, SS, SA, AA, job->grid_t[k > 0 ? k - 1 : 0],
+			      job->grid_t[k < last ? k + 1 : last], &best);
+	planar_result_set(out, t, &best, 0, &sol[k], job->grid_t[k]);
+	return 0;
+}
+
+/* The end of a search begun by solve_planar_begin, once its Brent search
+ * has run (brent_run or brent_pair). */
+FK_INLINE void solve_planar_end(int n, struct scratch *s, struct planar_search *ps,
+				struct planar_result *out)
+{
+	struct fk_solution best;
+	double t = brent_end(n, s, &ps->bs, &best);
+	planar_result_set(out, t, &best, 1, &ps->at_k, ps->t_k);   /* its last evaluation is at t */
 }
 
 FK_INLINE double residual_rel(int n, const struct scratch *s, double kd, double q)

@@ -176,13 +176,20 @@ FK_INLINE void pixel_not_fitted(struct pixel_out *o, int status)
 	o->bound = 0;
 }
 
-FK_INLINE void fit_one_planar(const struct fit_job *job, struct scratch *s, int n_usable,
-			      struct pixel_out *o)
+/* What is known of a planar pixel whose Brent search is pending. */
+struct planar_pixel {
+	size_t i;                  /* stored pixel */
+	int n_usable;
+	struct planar_result pr;
+	struct planar_search ps;
+};
+
+/* The verdict on a planar pixel once its search is done: its numbers. */
+FK_INLINE void planar_verdict(const struct fit_job *job, struct scratch *s, int n_usable,
+			      struct planar_result pr, struct pixel_out *o)
 {
 	const int n = job->L.n;
-	struct planar_result pr;
 	struct pixel_verdict v;
-	solve_planar(job, s, &pr);
 	/* e at the solution for the error and residual. */
 	if (!pr.ek_valid)
 		fk_exp_all(n, s->a, pr.t, s->ek);
@@ -248,9 +255,11 @@ FK_INLINE void store_pixel(struct facet_fit_maps *maps, size_t i, const struct p
 	}
 }
 
-/* One pixel that sees the sample, with its geometry g. */
-FK_INLINE void fit_pixel(struct fit_job *job, struct scratch *s, size_t i,
-			 const struct facet_pixel_geom *g, struct pixel_out *o)
+/* One pixel that sees the sample, with its geometry g: 1 when its
+ * planar search waits in *pp for its Brent part (o is then filled by
+ * planar_pixel_end), 0 when o is final. */
+FK_INLINE int fit_pixel(struct fit_job *job, struct scratch *s, size_t i,
+			const struct facet_pixel_geom *g, struct pixel_out *o, struct planar_pixel *pp)
 {
 	const struct facet_fit_setup *st = job->setup;
 	const int n = job->L.n;
@@ -270,18 +279,40 @@ FK_INLINE void fit_pixel(struct fit_job *job, struct scratch *s, size_t i,
 		o->status = FACET_PX_NO_SIGNAL;
 	else if (st->fit_normals)
 		FIT_ISA_NAME(facet_fit_normal_pixel)(job, s, &px, n_usable, o);
-	else
-		fit_one_planar(job, s, n_usable, o);
+	else {
+		pp->i = i;
+		pp->n_usable = n_usable;
+		if (solve_planar_begin(job, s, &pp->pr, &pp->ps))
+			return 1;
+		planar_verdict(job, s, n_usable, pp->pr, o);
+	}
+	return 0;
+}
+
+/* A pending pixel's search finished (its Brent part run): its numbers. */
+FK_INLINE void planar_pixel_end(struct fit_job *job, struct scratch *s, struct planar_pixel *pp,
+				size_t *counts)
+{
+	struct pixel_out o;
+	pixel_not_fitted(&o, FACET_PX_OUTSIDE);
+	solve_planar_end(job->L.n, s, &pp->ps, &pp->pr);
+	planar_verdict(job, s, pp->n_usable, pp->pr, &o);
+	store_pixel(job->maps, pp->i, &o, counts);
 }
 
 /* Stored pixels [i0, i1) of the maps (frame pixel maps->pix[i], or i).
  * The signals are read through job->sig, a view whose column i is stored
- * pixel i (facet_fit_run). */
+ * pixel i (facet_fit_run). s: two scratches. A planar pixel whose search
+ * reaches its Brent part waits there, in s[0], for the next one, in s[1],
+ * and the two searches run side by side (brent_pair). */
 void FIT_ISA_NAME(facet_fit_pixels)(struct fit_job *job, struct scratch *s, size_t i0, size_t i1,
 				    int *usable_acc, size_t *counts)
 {
 	struct facet_pixel_geom g[GEOM_BLOCK];
 	int ok[GEOM_BLOCK];
+	struct planar_pixel pp[2];
+	int waiting = 0;
+	const int n = job->L.n;
 
 	for (size_t b0 = i0; b0 < i1; b0 += GEOM_BLOCK) {
 		size_t b1 = i1 - b0 < GEOM_BLOCK ? i1 : b0 + GEOM_BLOCK;
@@ -289,13 +320,26 @@ void FIT_ISA_NAME(facet_fit_pixels)(struct fit_job *job, struct scratch *s, size
 		for (size_t i = b0; i < b1; i++) {
 			struct pixel_out o;
 			pixel_not_fitted(&o, FACET_PX_OUTSIDE);
-			if (ok[i - b0])
-				fit_pixel(job, s, i, &g[i - b0], &o);
+			if (ok[i - b0] && fit_pixel(job, &s[waiting], i, &g[i - b0], &o, &pp[waiting])) {
+				if (!waiting) {
+					waiting = 1;
+					continue;
+				}
+				brent_pair(n, &s[0], &pp[0].ps.bs, &s[1], &pp[1].ps.bs);
+				planar_pixel_end(job, &s[0], &pp[0], counts);
+				planar_pixel_end(job, &s[1], &pp[1], counts);
+				waiting = 0;
+				continue;
+			}
 			store_pixel(job->maps, i, &o, counts);
 		}
 	}
-	for (int j = 0; j < job->L.n; j++) {
-		usable_acc[j] += (int)s->nuse[j];
-		s->nuse[j] = 0;
+	if (waiting) {
+		brent_run(n, &s[0], &pp[0].ps.bs);
+		planar_pixel_end(job, &s[0], &pp[0], counts);
+	}
+	for (int j = 0; j < n; j++) {
+		usable_acc[j] += (int)(s[0].nuse[j] + s[1].nuse[j]);
+		s[0].nuse[j] = s[1].nuse[j] = 0;
 	}
 }
