@@ -19,7 +19,8 @@ scripts/bench-normals.sh "$BUILD" | tee "$work/bench-normals.txt"
 
 # The whole `facet fit` process (start-up, decode and merge, fit, writing
 # the durable result) on a 320x240 set with 40 LEDs x 2 exposures, median
-# wall time of 3 runs, against the numpy reference fitting all its pixels.
+# wall time of 7 runs after one not counted, against the numpy reference
+# fitting all its pixels.
 small=$work/small
 mkdir -p "$small"
 /usr/bin/python3 scripts/gen-dome-conf.py 40 320 240 1200 >"$small/b.conf"
@@ -35,7 +36,8 @@ sync
 walls=$(/usr/bin/python3 - "$BUILD/facet" "$small" <<'EOF'
 import shutil, subprocess, sys, time
 facet, small = sys.argv[1], sys.argv[2]
-for i in range(3):
+runs = []
+for i in range(8):
     shutil.rmtree(small + "/out", ignore_errors=True)
     t0 = time.monotonic()
     p = subprocess.run([facet, "fit", "-c", small + "/b.conf", "-i", small + "/set",
@@ -43,15 +45,23 @@ for i in range(3):
     t1 = time.monotonic()
     if p.returncode != 0:
         sys.exit("bench: facet fit of the 320x240 set failed")
-    print(round((t1 - t0) * 1e6))
+    runs.append(round((t1 - t0) * 1e6))
+# The first run, not counted, warms the caches. Reported besides: it, and
+# the median of the first three runs (the figure of this bench before it
+# took seven).
+print(" ".join(str(r) for r in runs[1:]))
+print("%d %d" % (runs[0], sorted(runs[:3])[1]))
 EOF
 )
-walls=$(echo $walls)
-facet_s=$(printf '%s\n' $walls | sort -n | sed -n 2p | awk '{printf "%.4f", $1 / 1e6}')
-echo "bench: facet fit whole process, 3 runs (us): $walls"
+warmup=$(echo "$walls" | sed -n 2p | cut -d' ' -f1)
+first3=$(echo "$walls" | sed -n 2p | cut -d' ' -f2)
+walls=$(echo "$walls" | sed -n 1p)
+facet_s=$(printf '%s\n' $walls | sort -n | sed -n 4p | awk '{printf "%.4f", $1 / 1e6}')
+echo "bench: facet fit whole process, 7 runs (us): $walls (warm-up $warmup us; median of the first three $first3 us)"
+first3_s=$(awk -v a="$first3" 'BEGIN { printf "%.4f", a / 1e6 }')
 "$BUILD/tests/bench_fit" --dump-all "$small/b.conf" "$small/set" "$small/out" "$small/numpy.bin"
 /usr/bin/python3 tests/ref/fit_numpy.py "$small/numpy.bin" "$rate" | tee "$small/numpy.txt"
 numpy_s=$(grep -o 'pixels in [0-9.]* s' "$small/numpy.txt" | awk '{print $3}')
-echo "facet fit whole process $facet_s s vs numpy $numpy_s s: $(awk -v a="$facet_s" -v b="$numpy_s" 'BEGIN { printf "%.0f", b / a }')×"
+echo "facet fit whole process $facet_s s vs numpy $numpy_s s: $(awk -v a="$facet_s" -v b="$numpy_s" 'BEGIN { printf "%.0f", b / a }')× (the first three runs' median: $(awk -v a="$first3_s" -v b="$numpy_s" 'BEGIN { printf "%.0f", b / a }')×)"
 # A daemon measurement against the offline fit of the same set (interleaved).
 "$(dirname "$0")/bench-daemon.sh" "$BUILD" | tee -a "$work/bench.txt"
