@@ -164,9 +164,10 @@ $(BUILD)/%.o: %.cpp
 # AVX-512 build at run time where the CPU has it).
 # -fno-math-errno/-fno-trapping-math let sqrt and selects vectorise, and
 # -ffp-contract=off: no FMA contraction by the compiler (the hot loops fuse
-# theirs explicitly, fk_fma), so the AVX-512, AVX2 and baseline
-# builds and other architectures (NEON) compute the same IEEE double
-# operations and the fit's results do not depend on the CPU; the fit reads
+# theirs explicitly where the build has FMA, fk_fma), so the builds with
+# the same lane count and fusing (AVX2, NEON) compute the same IEEE double
+# operations and the fit's results depend on the CPU only in the last bits
+# (AVX-512: 8 lanes; x86 baseline: no FMA; docs/fit.md); the fit reads
 # neither errno nor FP exception flags. No -ffast-math: results must not
 # depend on reassociation, and NaN marks unusable samples.
 FIT_OPT := -O3 -fno-math-errno -fno-trapping-math -ffp-contract=off --param vect-max-version-for-alias-checks=40

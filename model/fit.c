@@ -140,7 +140,7 @@ static void report_progress(struct fit_job *job, size_t done)
 /* The build of the per-pixel files for this CPU (model/fit_internal.h):
  * the Makefile defines FACET_FIT_ISAS where it builds the x86-64-v3 and
  * -v4 ones. FACET_FIT_ISA=default or v3 in the environment picks a lower
- * one (tests/test_fit.c checks that every build gives the same bits). */
+ * one (tests/test_fit.c checks that every build agrees with v3). */
 static fit_pixels_fn *pixel_loop(void)
 {
 #ifdef FACET_FIT_ISAS

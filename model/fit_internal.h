@@ -18,9 +18,9 @@
  * for the baseline target before it makes the clones, and 8-lane
  * comparisons then run as scalar code even in the AVX-512 clone. All are
  * built with -ffp-contract=off, the hot loops' multiply-adds are fused
- * explicitly (fk_fma, the same in every build) and the reductions are
- * written with explicit vectors, so builds with the same lane count give
- * the same bits (docs/fit.md). */
+ * explicitly where the build has FMA (fk_fma) and the reductions are
+ * written with explicit vectors, so builds with the same lane count and
+ * fusing give the same bits (docs/fit.md). */
 #define FIT_CAT_(a, b) a##_##b
 #define FIT_CAT(a, b) FIT_CAT_(a, b)
 #ifdef FACET_FIT_ISA

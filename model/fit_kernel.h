@@ -92,8 +92,8 @@ struct fk_sums {
  * NEON: GCC 12 keeps a vector wider than the machine's in memory, which
  * made the AVX2 fit 1.8x slower). The lane count sets the order in which
  * the sums are added, so an AVX-512 build and the others differ in the
- * last bits (docs/fit.md); builds with the same lane count give the same
- * bits. The arrays are padded to a multiple of 8 with zero weights (see
+ * last bits (docs/fit.md); builds with the same lane count and fusing
+ * (fk_fma) give the same bits. The arrays are padded to a multiple of 8 with zero weights (see
  * scratch_init); loads and stores do not assume more than 8-byte
  * alignment. */
 #ifdef __AVX512F__
@@ -153,25 +153,28 @@ FK_INLINE void fk_store_i(long long *p, fk_vi v)
 	*(fk_vi_u *)p = v;
 }
 
-/* a b + c lane by lane, rounded once (IEEE fused multiply-add): every
- * build computes the same fused operation, so the results still depend
- * only on the lane count (docs/fit.md). The instruction where the build
- * has it (AVX-512, AVX2's FMA); elsewhere fma() lane by lane, an
- * instruction on aarch64 and a correctly rounded libm call on x86 CPUs
- * older than AVX2 (slower, same bits). Used where the fit's hot loops
- * multiply and add; nowhere else is anything contracted
- * (-ffp-contract=off). */
+/* a b + c lane by lane, rounded once (IEEE fused multiply-add) where the
+ * build has the instruction: AVX-512, AVX2's FMA, aarch64 (and any target
+ * where GCC defines __FP_FAST_FMA), so that those builds compute the same
+ * fused operations and their results depend only on the lane count
+ * (docs/fit.md). The x86 baseline build, for CPUs without FMA, multiplies
+ * and adds: there fma() is a library call per lane, and the fit took 2.1x
+ * as long; its results differ from the fused builds' in the last bits.
+ * Used where the fit's hot loops multiply and add; nowhere else is
+ * anything contracted (-ffp-contract=off). */
 FK_INLINE fk_vd fk_fma(fk_vd a, fk_vd b, fk_vd c)
 {
 #if FK_LANES == 8
 	return (fk_vd)_mm512_fmadd_pd((__m512d)a, (__m512d)b, (__m512d)c);
 #elif defined(__FMA__)
 	return (fk_vd)_mm256_fmadd_pd((__m256d)a, (__m256d)b, (__m256d)c);
-#else
+#elif defined(__FP_FAST_FMA)
 	fk_vd r;
 	for (int l = 0; l < FK_LANES; l++)
 		r[l] = __builtin_fma(a[l], b[l], c[l]);
 	return r;
+#else
+	return a * b + c;
 #endif
 }
 

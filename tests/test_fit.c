@@ -440,10 +440,12 @@ static void test_normals_standard_error(void **state)
 }
 
 /* The builds of the per-pixel fit (x86-64-v4, v3 and the default one,
- * model/fit_internal.h; FACET_FIT_ISA picks a lower one): those with four
- * lanes (v3, default) give the same bits; the 8-lane AVX-512 one adds its
- * sums in another order, so it must agree to rounding (sigma, k_d, k_s
- * to 1e-5 relative, the same status everywhere). Planar and with
+ * model/fit_internal.h; FACET_FIT_ISA picks a lower one) against the
+ * 4-lane fused one (v3, whose bits aarch64 gives: make check-arm64): the
+ * 8-lane AVX-512 one adds its sums in another order and the default one
+ * does not fuse its multiply-adds (fk_fma), so they must agree to
+ * rounding (sigma, k_d, k_s to 1e-5 relative, the same status
+ * everywhere); v3 run again gives the same bits. Planar and with
  * fit_normals, with noise. On a CPU without AVX-512 the v4 run is the v3
  * build again. */
 static void assert_close(const float *a, const float *b, size_t n, double rel)
@@ -461,9 +463,9 @@ static void assert_close(const float *a, const float *b, size_t n, double rel)
 
 static void run_each_build(struct synth *sy, size_t n_planes)
 {
-	static const char *const builds[] = { "default", "v3", "v4" };
+	static const char *const builds[] = { "v3", "v3", "default", "v4" };
 	struct facet_fit_maps *ref = NULL;
-	for (int b = 0; b < 3; b++) {
+	for (int b = 0; b < 4; b++) {
 		assert_int_equal(setenv("FACET_FIT_ISA", builds[b], 1), 0);
 		struct facet_fit_maps *m = run_fit(sy, NULL);
 		const size_t n = sy->sig.npix;
