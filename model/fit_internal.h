@@ -280,8 +280,6 @@ FK_INLINE int brent_next(struct brent_state *st)
 	st->fa = fa;
 	st->fb = fb;
 	st->fc = fc;
-	st->d = d;
-	st->e = e;
 	m = 0.5 * (c - b);
 	if (fabs(m) <= tol || fb == 0)
 		return 0;
@@ -330,12 +328,20 @@ FK_INLINE int brent_next(struct brent_state *st)
 	return 1;
 }
 
+/* The solution at st->t from its sums. */
+FK_INLINE void brent_take(struct brent_state *st, const struct fk_sums *sums)
+{
+	fk_nnls2(st->SS, st->SA, st->AA, sums, &st->sol);
+	st->fb = st->sol.dchi2_dt * st->t;
+	st->have = 1;
+}
+
 /* The evaluation at st->t, in s->ek and st->sol. */
 FK_INLINE void brent_eval(int n, struct scratch *s, struct brent_state *st)
 {
-	eval_t(n, s, st->t, st->SS, st->SA, st->AA, s->ek, &st->sol);
-	st->fb = st->sol.dchi2_dt * st->t;
-	st->have = 1;
+	struct fk_sums sums;
+	fk_exp_accumulate(n, s->A, s->B, s->a, s->w, s->S, st->t, s->ek, &sums);
+	brent_take(st, &sums);
 }
 
 /* The root: its t and solution (*best); s->ek holds e at that t. */
@@ -364,25 +370,14 @@ FK_INLINE void brent_eval2(int n, struct scratch *s0, struct brent_state *b0, st
 {
 	struct fk_vsums v0 = { .AE = { 0 } }, v1 = { .AE = { 0 } };
 	struct fk_sums r0, r1;
-	const double t0 = b0->t, t1 = b1->t;
 	for (int j = 0; j < n; j += FK_LANES) {
-		fk_vd a0 = fk_load(s0->a + j), e0 = fk_exp_neg(-a0 * t0);
-		fk_vd a1 = fk_load(s1->a + j), e1 = fk_exp_neg(-a1 * t1);
-		fk_store(s0->ek + j, e0);
-		fk_store(s1->ek + j, e1);
-		fk_vsums_add(&v0, fk_load(s0->A + j), fk_load(s0->B + j), a0, fk_load(s0->w + j),
-			     fk_load(s0->S + j), e0);
-		fk_vsums_add(&v1, fk_load(s1->A + j), fk_load(s1->B + j), a1, fk_load(s1->w + j),
-			     fk_load(s1->S + j), e1);
+		fk_exp_accumulate_step(&v0, s0->A, s0->B, s0->a, s0->w, s0->S, b0->t, s0->ek, j);
+		fk_exp_accumulate_step(&v1, s1->A, s1->B, s1->a, s1->w, s1->S, b1->t, s1->ek, j);
 	}
 	fk_vsums_reduce(&v0, &r0);
 	fk_vsums_reduce(&v1, &r1);
-	fk_nnls2(b0->SS, b0->SA, b0->AA, &r0, &b0->sol);
-	fk_nnls2(b1->SS, b1->SA, b1->AA, &r1, &b1->sol);
-	b0->fb = b0->sol.dchi2_dt * t0;
-	b0->have = 1;
-	b1->fb = b1->sol.dchi2_dt * t1;
-	b1->have = 1;
+	brent_take(b0, &r0);
+	brent_take(b1, &r1);
 }
 
 /* Two searches side by side, each in its own scratch. */

@@ -297,6 +297,17 @@ FK_INLINE void fk_accumulate(int n, const double *restrict A, const double *rest
 	fk_vsums_reduce(&v, out);
 }
 
+/* One block of fk_exp_accumulate: samples j..j+FK_LANES-1 (brent_eval2
+ * interleaves two pixels' blocks). */
+FK_INLINE void fk_exp_accumulate_step(struct fk_vsums *v, const double *A, const double *B,
+				      const double *a, const double *w, const double *S, double t,
+				      double *e, int j)
+{
+	fk_vd aj = fk_load(a + j), ej = fk_exp_neg(-aj * t);
+	fk_store(e + j, ej);
+	fk_vsums_add(v, fk_load(A + j), fk_load(B + j), aj, fk_load(w + j), fk_load(S + j), ej);
+}
+
 /* fk_exp_all and fk_accumulate in one pass (the root search's step):
  * e[j] = exp(-a[j] t) is stored and summed without being read back. */
 FK_INLINE void fk_exp_accumulate(int n, const double *restrict A, const double *restrict B,
@@ -305,12 +316,8 @@ FK_INLINE void fk_exp_accumulate(int n, const double *restrict A, const double *
 				 struct fk_sums *out)
 {
 	struct fk_vsums v = { .AE = { 0 } };   /* all zero */
-	for (int j = 0; j < n; j += FK_LANES) {
-		fk_vd aj = fk_load(a + j), ej = fk_exp_neg(-aj * t);
-		fk_store(e + j, ej);
-		fk_vsums_add(&v, fk_load(A + j), fk_load(B + j), aj, fk_load(w + j), fk_load(S + j),
-			     ej);
-	}
+	for (int j = 0; j < n; j += FK_LANES)
+		fk_exp_accumulate_step(&v, A, B, a, w, S, t, e, j);
 	fk_vsums_reduce(&v, out);
 }
 
